@@ -1,0 +1,22 @@
+"""jslug: a differentiable incompressible SPH solver for liquid slugs in pipes (JAX).
+
+Korzilius, Tijsseling, Bozkus, Anthonissen, Schilders (2017),
+"Modeling Liquid Slugs Accelerating in Inclined Conduits",
+ASME J. Pressure Vessel Technol. 139(6).
+
+Importing jslug enables JAX's float64 mode (``jax_enable_x64``): the solver
+runs in float64 by default; a scene may ask for float32 (``solver.dtype``).
+"""
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+
+from .scene import Block, Scene, SceneError, Solver, load_scene  # noqa: E402
+from .simulate import Result, SimulationError, load, simulate  # noqa: E402
+from . import scenes  # noqa: E402
+
+
+__all__ = ["Block", "Scene", "SceneError", "Solver", "load_scene", "scenes", "simulate", "Result",
+           "SimulationError", "load"]
+__version__ = "0.1.0"

@@ -1,0 +1,37 @@
+"""Boundary conditions of the pressure equation.
+
+Walls: the Neumann condition from Eq. (2) for a free-slip wall at rest,
+dp/dn = rho g.n, becomes p_ghost = p_src + rho g.(x_ghost - x_src) for a
+mirror particle (PHYSICS.md section 6); with a curved wall the centripetal
+term is added here (issue 5).
+
+Free surface: p = P on the surface exposed to the driving gas, p = 0
+downstream. Which surface particle sees which gas is decided by the axial
+position of the slug's body: surface particles behind the mean axial position
+of the interior particles face the driving gas (that includes every holdup
+layer and droplet left behind the slug), the others face the downstream gas.
+The interior particles lie almost all in the inner slug, which has no free
+surface, so the split falls in the gap between the tail and front surfaces.
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+
+def ghost_pressure_offset(x_ghost, x_src, rho, g):
+    """rho g.(x_ghost - x_src) (G,), Pa."""
+    return rho * jnp.sum((x_ghost - x_src) * g, axis=-1)
+
+
+def split_position(s, active, surface):
+    """Axial position separating upstream from downstream free surface, m."""
+    interior = active & ~surface
+    n_int = jnp.sum(interior)
+    w = jnp.where(n_int > 0, interior, active).astype(s.dtype)
+    return jnp.sum(w * s) / jnp.maximum(jnp.sum(w), 1.0)
+
+
+def surface_pressure(s, active, surface, P):
+    """Dirichlet values (N,): P on the upstream surface, 0 elsewhere; and the upstream mask."""
+    upstream = surface & active & (s < split_position(s, active, surface))
+    return jnp.where(upstream, P, 0.0).astype(s.dtype), upstream

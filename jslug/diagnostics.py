@@ -1,0 +1,91 @@
+"""Diagnostics at output times (Sec. 4 and Appendix A), jitted once per scene.
+
+Definitions (s is the axial coordinate of the conduit):
+- detached: fewer than ``detached_min_neighbors`` neighbours (fluid or mirror)
+  within the kernel support: isolated particles and small droplets.
+- front_position / tail_position: largest / smallest s of attached particles.
+- front_velocity: mean axial velocity of the attached free-surface particles
+  downstream of the slug body (Sec. 4.1).
+- x_t, x_f: flow-separation points (Appendix A): the largest s of the attached
+  upstream surface particles and the smallest s of the attached downstream
+  ones; inner_length = x_f - x_t (Sec. 4.2).
+- fluid_volume: sum of V sigma_ref / sigma_i over interior particles plus V
+  over surface particles, sigma_i the kernel sum and sigma_ref its value on the
+  initial lattice: it measures compression, which N V alone cannot.
+- max_div_v: largest |div v| over interior particles, 1/s.
+- kinetic_energy: rho V sum |v|^2 / 2 per unit depth, J/m.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from . import neighbors, operators
+from .step import StepConfig, _geometry
+
+UNITS = {
+    "time": "s", "front_position": "m", "front_velocity": "m/s", "tail_position": "m",
+    "x_t": "m", "x_f": "m", "inner_length": "m", "n_interior": "1", "n_surface": "1",
+    "n_detached": "1", "cg_iters": "1", "cg_residual": "1", "cg_iters_max": "1",
+    "max_div_v": "1/s", "fluid_volume": "m^2", "kinetic_energy": "J/m", "mean_axial_velocity": "m/s",
+    "cfl_max": "1", "rebuilds": "1", "steps": "1",
+}
+
+
+def make_diagnostics(cfg: StepConfig, sigma_ref: float):
+    """Return ``diag(state, prm) -> dict`` of scalar diagnostics."""
+    spec = cfg.neighbors
+
+    def diag(state, prm):
+        x, v, active, surface = state.x, state.v, state.active, state.surface
+        nl = state.nbr
+        geo = _geometry(cfg, nl, x)
+        pairs = geo.pairs
+        n_nb = jnp.sum(pairs.mask, axis=1)
+        detached = active & (n_nb < cfg.detached_min_neighbors)
+        attached = active & ~detached
+        s = cfg.conduit.axial(x)
+        u = jnp.sum(v * cfg.conduit.tangent(x), axis=-1)
+        big = jnp.asarray(jnp.inf, x.dtype)
+        front_surface = attached & surface & ~state.upstream
+        tail_surface = attached & state.upstream
+        n_front = jnp.sum(front_surface)
+        front_velocity = jnp.where(n_front > 0, jnp.sum(jnp.where(front_surface, u, 0.0))
+                                   / jnp.maximum(n_front, 1), jnp.nan)
+        x_t = jnp.max(jnp.where(tail_surface, s, -big))
+        x_f = jnp.min(jnp.where(front_surface, s, big))
+        interior = active & ~surface
+        _, vg = neighbors.ghost_positions(spec, nl, x, v)
+        div = operators.divergence(pairs, v, jnp.concatenate([v, vg]), geo.Ginv, cfg.V)
+        sigma = operators.kernel_sum(pairs, cfg.V, cfg.H)
+        vol = (jnp.sum(jnp.where(interior, cfg.V * sigma_ref / jnp.maximum(sigma, 1e-12), 0.0))
+               + cfg.V * jnp.sum(active & surface))
+        n_act = jnp.maximum(jnp.sum(active), 1)
+        return {
+            "time": state.t,
+            "front_position": jnp.max(jnp.where(attached, s, -big)),
+            "tail_position": jnp.min(jnp.where(attached, s, big)),
+            "front_velocity": front_velocity,
+            "x_t": jnp.where(jnp.isfinite(x_t), x_t, jnp.nan),
+            "x_f": jnp.where(jnp.isfinite(x_f), x_f, jnp.nan),
+            "inner_length": jnp.where(jnp.isfinite(x_f - x_t), x_f - x_t, jnp.nan),
+            "n_interior": jnp.sum(interior & attached),
+            "n_surface": jnp.sum(surface & attached),
+            "n_detached": jnp.sum(detached),
+            "max_div_v": jnp.max(jnp.where(interior, jnp.abs(div), 0.0)),
+            "fluid_volume": vol,
+            "kinetic_energy": 0.5 * prm.rho * cfg.V * jnp.sum(jnp.where(active[:, None], v * v, 0.0)),
+            "mean_axial_velocity": jnp.sum(jnp.where(active, u, 0.0)) / n_act,
+        }
+
+    return diag
+
+
+def reference_kernel_sum(cfg: StepConfig, state) -> float:
+    """Median kernel sum over interior particles of the initial state (sigma_ref)."""
+    geo = _geometry(cfg, state.nbr, state.x)
+    sigma = operators.kernel_sum(geo.pairs, cfg.V, cfg.H)
+    interior = state.active & ~state.surface
+    vals = jnp.where(interior, sigma, jnp.nan)
+    med = jnp.nanmedian(vals)
+    return float(jnp.where(jnp.isfinite(med), med, 1.0))

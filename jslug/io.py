@@ -1,0 +1,122 @@
+"""HDF5 results through h5py: one file per run, readable up to its last output.
+
+Layout: attributes ``scene_toml``, ``units`` (JSON), ``status``, ``fault``,
+``jslug_version``; groups ``snapshots`` (x, v, p, surface, upstream, active with
+a leading output axis), ``diagnostics`` (one dataset per name, attribute
+``units``), ``steps`` (per-step records) and ``chunks``. The streaming
+:class:`ResultWriter` grows every dataset along the first axis and flushes
+after each output, so a run that is stopped or killed leaves a valid file.
+"""
+from __future__ import annotations
+
+import json
+
+import h5py
+import numpy as np
+
+SNAPSHOT_FIELDS = ("x", "v", "p", "surface", "upstream", "active")
+
+
+def _append(group, name, value, units=None):
+    value = np.asarray(value)
+    if name not in group:
+        ds = group.create_dataset(name, data=value[None], maxshape=(None,) + value.shape,
+                                  chunks=(1,) + value.shape if value.ndim else (256,))
+        if units is not None:
+            ds.attrs["units"] = units
+    else:
+        ds = group[name]
+        ds.resize(ds.shape[0] + 1, axis=0)
+        ds[-1] = value
+
+
+def _extend(group, name, values):
+    values = np.asarray(values)
+    if name not in group:
+        group.create_dataset(name, data=values, maxshape=(None,) + values.shape[1:], chunks=True)
+    elif len(values):
+        ds = group[name]
+        n = ds.shape[0]
+        ds.resize(n + len(values), axis=0)
+        ds[n:] = values
+
+
+class ResultWriter:
+    """Streams outputs of a running simulation into an HDF5 file."""
+
+    def __init__(self, path, scene_toml: str, units: dict, version: str):
+        self.path = str(path)
+        self.f = h5py.File(self.path, "w")
+        self.f.attrs["scene_toml"] = scene_toml
+        self.f.attrs["units"] = json.dumps(units)
+        self.f.attrs["status"] = "running"
+        self.f.attrs["fault"] = ""
+        self.f.attrs["jslug_version"] = version
+        for g in ("snapshots", "diagnostics", "steps", "chunks"):
+            self.f.create_group(g)
+
+    def output(self, snapshot: dict | None, diagnostics: dict, units: dict):
+        if snapshot is not None:
+            for k, val in snapshot.items():
+                _append(self.f["snapshots"], k, val)
+        for k, val in diagnostics.items():
+            _append(self.f["diagnostics"], k, val, units.get(k))
+        self.f.flush()
+
+    def steps(self, records: dict):
+        for k, val in records.items():
+            _extend(self.f["steps"], k, val)
+
+    def chunk(self, record: dict):
+        for k, val in record.items():
+            _append(self.f["chunks"], k, val)
+
+    def finish(self, status: str, fault: str = "", extra: dict | None = None):
+        self.f.attrs["status"] = status
+        self.f.attrs["fault"] = fault
+        for k, val in (extra or {}).items():
+            self.f.attrs[k] = val
+        self.f.flush()
+
+    def close(self):
+        if self.f:
+            self.f.close()
+            self.f = None
+
+
+def write_result(path, result):
+    """Write a complete :class:`jslug.Result` to ``path``."""
+    from . import __version__
+    w = ResultWriter(path, result.scene.to_toml(), result.units, __version__)
+    try:
+        g = w.f
+        for k, val in result.snapshots.items():
+            g["snapshots"].create_dataset(k, data=np.asarray(val))
+        for k, val in result.diagnostics.items():
+            ds = g["diagnostics"].create_dataset(k, data=np.asarray(val))
+            if k in result.units:
+                ds.attrs["units"] = result.units[k]
+        for k, val in result.steps.items():
+            g["steps"].create_dataset(k, data=np.asarray(val))
+        for k, val in result.chunks.items():
+            g["chunks"].create_dataset(k, data=np.asarray(val))
+        w.finish(result.status, result.fault, {"timing": json.dumps(result.timing),
+                                              "reallocations": json.dumps(result.reallocations)})
+    finally:
+        w.close()
+
+
+def read_result(path) -> dict:
+    """Read a result file into plain dicts (complete or interrupted runs)."""
+    with h5py.File(path, "r") as f:
+        n_out = min((f["diagnostics"][k].shape[0] for k in f["diagnostics"]), default=0)
+        if "snapshots" in f and len(f["snapshots"]):
+            n_out = min([n_out] + [f["snapshots"][k].shape[0] for k in f["snapshots"]])
+        snaps = {k: f["snapshots"][k][:n_out] for k in f["snapshots"]}
+        diags = {k: f["diagnostics"][k][:n_out] for k in f["diagnostics"]}
+        steps = {k: f["steps"][k][()] for k in f["steps"]}
+        n_steps = min((len(v) for v in steps.values()), default=0)
+        steps = {k: v[:n_steps] for k, v in steps.items()}
+        chunks = {k: f["chunks"][k][()] for k in f["chunks"]}
+        attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+    return {"snapshots": snaps, "diagnostics": diags, "steps": steps, "chunks": chunks, "attrs": attrs}

@@ -1,0 +1,260 @@
+"""Fixed-capacity neighbour lists on a cell grid that follows the particles.
+
+Following jax-md's ``neighbor_list`` contract: capacities are Python ints chosen
+on the host (:class:`NeighborSpec`), :func:`build` runs under ``jit`` and never
+truncates silently -- it returns an ``overflow`` bitmask (one bit per capacity)
+together with the counts it needed, so the host can reallocate with more room
+and redo the chunk (see :mod:`jslug.simulate`).
+
+Walls enter as *ghost* (mirror) particles: every fluid particle within the
+search radius of a wall gets a mirror image in it; a particle close to two
+walls (a corner) also gets the image mirrored in both. Ghost positions are
+recomputed from their source particles every step; only the membership is
+fixed between rebuilds.
+
+The grid covers only the bounding box of the particles, and cells are found by
+sorting cell ids (``argsort`` + ``searchsorted``), so memory is O(N) however far
+the slug travels. Cell ids are column-major, so the three cells (ix, iy-1..iy+1)
+are contiguous in the sorted order: one range per column, three per particle.
+
+Lists are *Verlet* lists with a skin: they stay valid while
+``2 max_i |dx_i - c| + max_w |c - R_w c| < skin`` where ``dx_i`` is the
+displacement since the build, ``c`` the mean displacement and ``R_w`` the
+reflection of wall w. Subtracting ``c`` makes the test blind to a uniform
+translation, which is what a slug mostly does.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+OVERFLOW_NEIGHBORS = 1
+OVERFLOW_CELL = 2
+OVERFLOW_GHOSTS = 4
+OVERFLOW_GRID = 8
+
+
+@dataclass(frozen=True)
+class NeighborSpec:
+    """Static capacities and geometry of the neighbour search.
+
+    Args:
+        capacity: number of fluid particle slots N.
+        max_neighbors: K, list entries per fluid particle.
+        column_capacity: particles that may lie in one column of three cells.
+        ghost_capacity: G, mirror-particle slots.
+        radius: search radius (kernel support + skin), m.
+        skin: Verlet skin, m.
+        walls: tuple of walls (see :mod:`jslug.geometry`).
+    """
+
+    capacity: int
+    max_neighbors: int
+    column_capacity: int
+    ghost_capacity: int
+    radius: float
+    skin: float
+    walls: tuple = ()
+
+    @property
+    def wall_pairs(self):
+        w = len(self.walls)
+        return tuple((a, b) for a in range(w) for b in range(a + 1, w))
+
+    @property
+    def n_all(self):
+        """Length of the combined (fluid + ghost) array; index n_all is the pad."""
+        return self.capacity + self.ghost_capacity
+
+
+class NeighborList(NamedTuple):
+    """Neighbour list state (a pytree).
+
+    idx: (N, K) int32 indices into the combined array [fluid, ghosts, pad];
+        empty entries hold ``n_all`` (the pad row).
+    ghost_src: (G,) int32 source fluid particle of each ghost (``capacity`` if empty).
+    ghost_w1, ghost_w2: (G,) int32 walls of the first and second reflection (-1: none).
+    x_ref: (N, 2) positions at the build, m.
+    overflow: int32 bitmask of OVERFLOW_* bits.
+    needed: (3,) int32 the largest neighbour count, column count and ghost count seen.
+    """
+
+    idx: jax.Array
+    ghost_src: jax.Array
+    ghost_w1: jax.Array
+    ghost_w2: jax.Array
+    x_ref: jax.Array
+    overflow: jax.Array
+    needed: jax.Array
+
+    @property
+    def mask(self):
+        return self.idx < (self.idx.shape[0] + self.ghost_src.shape[0])
+
+    @property
+    def ghost_valid(self):
+        return self.ghost_w1 >= 0
+
+
+def _mirror_by_index(walls, w, x, v=None):
+    """Mirror points x (G, 2) (and vectors v) in wall number w (G,), -1 leaves them."""
+    xo, vo = x, v
+    for k, wall in enumerate(walls):
+        sel = (w == k)[:, None]
+        xo = jnp.where(sel, wall.mirror(x), xo)
+        if v is not None:
+            vo = jnp.where(sel, wall.mirror_vector(x, v), vo)
+    return xo, vo
+
+
+def ghost_positions(spec: NeighborSpec, nl: NeighborList, x, v=None):
+    """Positions (and free-slip velocities) of the ghost particles.
+
+    Args:
+        x: (N, 2) fluid positions, m. v: optional (N, 2) velocities, m/s.
+    Returns:
+        (G, 2) ghost positions and (G, 2) ghost velocities (or None).
+    """
+    src = jnp.minimum(nl.ghost_src, spec.capacity - 1)
+    xs = x[src]
+    vs = None if v is None else v[src]
+    x1, v1 = _mirror_by_index(spec.walls, nl.ghost_w1, xs, vs)
+    x2, v2 = _mirror_by_index(spec.walls, nl.ghost_w2, x1, v1)
+    return x2, v2
+
+
+def _select_ghosts(spec: NeighborSpec, x, active):
+    """Choose mirror images: one per wall within the radius, one per close wall pair."""
+    n = spec.capacity
+    if not spec.walls:
+        g = spec.ghost_capacity
+        return (jnp.full((g,), n, jnp.int32), jnp.full((g,), -1, jnp.int32),
+                jnp.full((g,), -1, jnp.int32), jnp.int32(0))
+    near = jnp.stack([(w.signed_distance(x) < spec.radius) & active for w in spec.walls], axis=1)
+    cand_src, cand_w1, cand_w2, cand_ok = [], [], [], []
+    ids = jnp.arange(n, dtype=jnp.int32)
+    for k in range(len(spec.walls)):
+        cand_src.append(ids)
+        cand_w1.append(jnp.full((n,), k, jnp.int32))
+        cand_w2.append(jnp.full((n,), -1, jnp.int32))
+        cand_ok.append(near[:, k])
+    for a, b in spec.wall_pairs:
+        cand_src.append(ids)
+        cand_w1.append(jnp.full((n,), a, jnp.int32))
+        cand_w2.append(jnp.full((n,), b, jnp.int32))
+        cand_ok.append(near[:, a] & near[:, b])
+    ok = jnp.concatenate(cand_ok)
+    (sel,) = jnp.nonzero(ok, size=spec.ghost_capacity, fill_value=ok.shape[0])
+    valid = sel < ok.shape[0]
+    sel_c = jnp.minimum(sel, ok.shape[0] - 1)
+    src = jnp.where(valid, jnp.concatenate(cand_src)[sel_c], n).astype(jnp.int32)
+    w1 = jnp.where(valid, jnp.concatenate(cand_w1)[sel_c], -1).astype(jnp.int32)
+    w2 = jnp.where(valid, jnp.concatenate(cand_w2)[sel_c], -1).astype(jnp.int32)
+    return src, w1, w2, jnp.sum(ok).astype(jnp.int32)
+
+
+def build(spec: NeighborSpec, x, active) -> NeighborList:
+    """Build ghosts and the neighbour list of every fluid particle (jit-able).
+
+    Args:
+        spec: static capacities.
+        x: (N, 2) fluid positions, m.
+        active: (N,) bool, which slots hold particles.
+    Returns:
+        A :class:`NeighborList`; check ``overflow`` before trusting it.
+    """
+    x = jax.lax.stop_gradient(x)
+    n, k_max, c_max = spec.capacity, spec.max_neighbors, spec.column_capacity
+    g_src, g_w1, g_w2, n_ghost = _select_ghosts(spec, x, active)
+    proto = NeighborList(jnp.zeros((0, 0), jnp.int32), g_src, g_w1, g_w2, x, jnp.int32(0),
+                         jnp.zeros(3, jnp.int32))
+    xg, _ = ghost_positions(spec, proto, x)
+    g_ok = g_w1 >= 0
+    pts = jnp.concatenate([x, xg])
+    ok = jnp.concatenate([active, g_ok])
+    m = pts.shape[0]
+
+    cell = spec.radius
+    big = jnp.asarray(jnp.finfo(x.dtype).max / 4, x.dtype)
+    lo = jnp.min(jnp.where(ok[:, None], pts, big), axis=0)
+    hi = jnp.max(jnp.where(ok[:, None], pts, -big), axis=0)
+    ncell = jnp.floor((hi - lo) / cell).astype(jnp.int32) + 3
+    grid_overflow = ncell[0].astype(x.dtype) * ncell[1].astype(x.dtype) >= 2.0**31 - 1
+    ci = jnp.floor((pts - lo) / cell).astype(jnp.int32) + 1  # >= 1 so ix-1, iy-1 exist
+    ny = ncell[1]
+    sentinel_id = jnp.iinfo(jnp.int32).max
+    cid = jnp.where(ok, ci[:, 0] * ny + ci[:, 1], sentinel_id)
+    order = jnp.argsort(cid).astype(jnp.int32)
+    scid = cid[order]
+
+    qi = ci[:n]
+    cols = qi[:, 0:1] + jnp.arange(-1, 2, dtype=jnp.int32)[None, :]  # (N, 3)
+    key_lo = cols * ny + (qi[:, 1:2] - 1)
+    key_hi = cols * ny + (qi[:, 1:2] + 1)
+    start = jnp.searchsorted(scid, key_lo.ravel(), side="left", method="sort").reshape(n, 3)
+    end = jnp.searchsorted(scid, key_hi.ravel(), side="right", method="sort").reshape(n, 3)
+    count = (end - start).astype(jnp.int32)
+    slot = jnp.arange(c_max, dtype=jnp.int32)
+    pos = jnp.minimum(start[:, :, None] + slot, m - 1)
+    cand = order[pos].reshape(n, 3 * c_max)
+    in_col = (slot[None, None, :] < count[:, :, None]).reshape(n, 3 * c_max)
+    d = x[:, None, :] - pts[cand]
+    r2 = jnp.sum(d * d, axis=-1)
+    self_id = jnp.arange(n, dtype=jnp.int32)[:, None]
+    keep = in_col & (r2 < cell * cell) & (cand != self_id) & active[:, None]
+
+    rank = jnp.cumsum(keep, axis=1, dtype=jnp.int32) - 1
+    n_nb = rank[:, -1] + 1
+    target = jnp.where(keep & (rank < k_max), rank, k_max)
+    rows = jnp.broadcast_to(self_id, target.shape)
+    idx = jnp.full((n, k_max + 1), m, jnp.int32).at[rows, target].set(cand, mode="drop")[:, :k_max]
+
+    max_nb = jnp.max(jnp.where(active, n_nb, 0))
+    max_col = jnp.max(jnp.where(active[:, None], count, 0))
+    overflow = (jnp.where(max_nb > k_max, OVERFLOW_NEIGHBORS, 0)
+                | jnp.where(max_col > c_max, OVERFLOW_CELL, 0)
+                | jnp.where(n_ghost > spec.ghost_capacity, OVERFLOW_GHOSTS, 0)
+                | jnp.where(grid_overflow, OVERFLOW_GRID, 0)).astype(jnp.int32)
+    needed = jnp.stack([max_nb, max_col, n_ghost]).astype(jnp.int32)
+    return NeighborList(idx, g_src, g_w1, g_w2, x, overflow, needed)
+
+
+def needs_rebuild(spec: NeighborSpec, nl: NeighborList, x, active):
+    """True when the skin criterion (module docstring) no longer guarantees the list."""
+    disp = x - nl.x_ref
+    w = active.astype(x.dtype)[:, None]
+    c = jnp.sum(disp * w, axis=0) / jnp.maximum(jnp.sum(w), 1.0)
+    rel = jnp.sqrt(jnp.max(jnp.sum(((disp - c) * w) ** 2, axis=-1)))
+    wall_term = jnp.asarray(0.0, x.dtype)
+    for wall in spec.walls:
+        wall_term = jnp.maximum(wall_term, jnp.linalg.norm(c - wall.mirror_vector(c[None], c[None])[0]))
+    return 2.0 * rel + wall_term >= spec.skin
+
+
+def brute_force(x, active, walls, radius):
+    """All-pairs reference (numpy, O(N^2)) for tests: sets of (i, image) pairs.
+
+    Returns a list of sets; each set holds the rounded positions of every
+    fluid particle or mirror image within ``radius`` of particle i.
+    """
+    import numpy as np
+    x = np.asarray(x)
+    active = np.asarray(active)
+    imgs = [x]
+    for w in walls:
+        imgs.append(np.asarray(w.mirror(jnp.asarray(x))))
+    out = []
+    for i in range(x.shape[0]):
+        s = set()
+        if active[i]:
+            for im_k, im in enumerate(imgs):
+                d = np.linalg.norm(im - x[i], axis=1)
+                for j in np.nonzero((d < radius) & active)[0]:
+                    if im_k == 0 and j == i:
+                        continue
+                    s.add((round(im[j, 0], 9), round(im[j, 1], 9)))
+        out.append(s)
+    return out

@@ -1,0 +1,202 @@
+"""Pressure Poisson equation (5) by matrix-free preconditioned conjugate gradient.
+
+The system, for the unknown pressures of interior fluid particles i, is
+
+    sum_j c_ij (p_i - p_j) = -(rho / dt) <div v*>_i                      (5)
+
+with the Laplacian coefficients c_ij of :func:`jslug.operators.laplacian_coefficients`.
+Neighbours j are interior particles (unknowns), free-surface particles
+(Dirichlet values P or 0, moved to the right-hand side) or ghosts, whose
+pressure is their source's plus the hydrostatic offset of the Neumann wall
+condition, p_ghost = p_src + rho g.(x_ghost - x_src) (PHYSICS.md section 6).
+A ghost of particle i itself contributes only its offset. Non-unknown rows are
+identity rows, so every shape is fixed; the operator is symmetric positive
+definite because c_ij is symmetric and the Dirichlet part is eliminated.
+
+The CG is a ``lax.while_loop`` that returns the iteration count;
+``lax.custom_linear_solve`` makes the solve differentiable implicitly (the
+adjoint is another solve with the same operator).
+
+Preconditioner. A slug is a long thin domain (L/D of 100 and more) whose
+pressure is nearly linear along it; with Jacobi alone CG needs of the order of
+L/d iterations to carry the end values through. The default preconditioner is
+therefore two-level (additive): Jacobi plus a coarse correction on M hat
+functions of the axial coordinate,
+
+    M^-1 r = D^-1 r + Z (Z^T A Z)^-1 Z^T r,
+
+with Z_ia the hat function of node a at particle i (zero on Dirichlet rows).
+Z^T A Z (M x M) is assembled from the pair coefficients in one pass, so the
+cost is about two matvecs per step; the coarse matrix is factorised once per
+step. M = 0 gives plain Jacobi.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+class PoissonSystem(NamedTuple):
+    """Everything the matvec needs (all (N, K) or (N,) arrays)."""
+
+    nb_src: jax.Array      # (N, K) fluid source index of each neighbour (N for pad)
+    coef: jax.Array        # (N, K) c_ij with self-images zeroed
+    diag: jax.Array        # (N,) sum_j c_ij
+    unknown: jax.Array     # (N,) bool
+
+
+def assemble(coef, nb_src, nb_offset, unknown, p_known, source):
+    """Build the operator and right-hand side.
+
+    Args:
+        coef: (N, K) Laplacian coefficients c_ij.
+        nb_src: (N, K) fluid index of each neighbour's source; N for the pad.
+        nb_offset: (N, K) pressure offset of each neighbour (0 for fluid), Pa.
+        unknown: (N,) bool rows solved for.
+        p_known: (N,) Dirichlet values (free surface P or 0; 0 for empty slots), Pa.
+        source: (N,) right-hand side -(rho/dt) div v*, Pa/m^2.
+    Returns:
+        (PoissonSystem, rhs (N,)).
+    """
+    n = unknown.shape[0]
+    self_img = nb_src == jnp.arange(n, dtype=nb_src.dtype)[:, None]
+    c_eff = jnp.where(self_img, 0.0, coef)
+    diag = jnp.sum(c_eff, axis=1)
+    unknown = unknown & (diag > 0)
+    unk_pad = jnp.concatenate([unknown, jnp.zeros((1,), bool)])
+    pk_pad = jnp.concatenate([p_known, jnp.zeros((1,), p_known.dtype)])
+    known_nb = ~unk_pad[nb_src]
+    rhs_unknown = (source + jnp.sum(jnp.where(known_nb, c_eff * pk_pad[nb_src], 0.0), axis=1)
+                   + jnp.sum(coef * nb_offset, axis=1))
+    rhs = jnp.where(unknown, rhs_unknown, p_known)
+    c_unk = jnp.where(known_nb, 0.0, c_eff)
+    return PoissonSystem(nb_src, c_unk, diag, unknown), rhs
+
+
+def matvec(sys: PoissonSystem, p):
+    """A p for the assembled system (identity on non-unknown rows)."""
+    p_pad = jnp.concatenate([p, jnp.zeros((1,), p.dtype)])
+    lap = sys.diag * p - jnp.sum(sys.coef * p_pad[sys.nb_src], axis=1)
+    return jnp.where(sys.unknown, lap, p)
+
+
+def coarse_space(sys: PoissonSystem, s, n_nodes: int):
+    """Hat-function coarse space in the axial coordinate s (N,) and its Galerkin matrix.
+
+    Returns (node index a_i (N,), weight w_i (N,), Cholesky factor of Z^T A Z).
+    """
+    n = s.shape[0]
+    m = n_nodes
+    big = jnp.asarray(jnp.finfo(s.dtype).max / 4, s.dtype)
+    lo = jnp.min(jnp.where(sys.unknown, s, big))
+    hi = jnp.max(jnp.where(sys.unknown, s, -big))
+    width = jnp.maximum(hi - lo, jnp.finfo(s.dtype).eps) / (m - 1)
+    u = jnp.clip((s - lo) / width, 0.0, m - 1 - 1e-9)
+    a = jnp.floor(u).astype(jnp.int32)
+    a = jnp.minimum(a, m - 2)
+    w = jnp.where(sys.unknown, u - a, 0.0)
+    z0 = jnp.where(sys.unknown, 1.0 - w, 0.0)
+    z1 = w
+    # diagonal part sum_i Z_ia d_i Z_ib
+    rows = jnp.stack([a, a, a + 1, a + 1], axis=1)
+    cols = jnp.stack([a, a + 1, a, a + 1], axis=1)
+    zz = jnp.stack([z0 * z0, z0 * z1, z1 * z0, z1 * z1], axis=1) * sys.diag[:, None]
+    E = jax.ops.segment_sum(zz.ravel(), (rows * m + cols).ravel(), num_segments=m * m)
+    # off-diagonal part -sum_ik Z_ia c_ik Z_jb over unknown neighbours j = src(k)
+    jn = jnp.minimum(sys.nb_src, n - 1)
+    aj = a[jn]
+    zj0 = jnp.where(sys.nb_src < n, z0[jn], 0.0)
+    zj1 = jnp.where(sys.nb_src < n, z1[jn], 0.0)
+    ai = jnp.broadcast_to(a[:, None], jn.shape)
+    c = sys.coef
+    vals = jnp.stack([z0[:, None] * c * zj0, z0[:, None] * c * zj1,
+                      z1[:, None] * c * zj0, z1[:, None] * c * zj1], axis=-1)
+    r_ = jnp.stack([ai, ai, ai + 1, ai + 1], axis=-1)
+    c_ = jnp.stack([aj, aj + 1, aj, aj + 1], axis=-1)
+    E = E - jax.ops.segment_sum(vals.ravel(), (r_ * m + c_).ravel(), num_segments=m * m)
+    E = E.reshape(m, m)
+    E = 0.5 * (E + E.T)
+    dg = jnp.diagonal(E)
+    scale = jnp.maximum(jnp.max(dg), jnp.finfo(s.dtype).tiny)
+    E = E + jnp.diag(jnp.where(dg <= 1e-12 * scale, scale, 0.0))
+    L = jnp.linalg.cholesky(E)
+    return a, w, z0, L
+
+
+def make_preconditioner(sys: PoissonSystem, s=None, n_nodes: int = 0):
+    """Jacobi (n_nodes = 0) or two-level Jacobi + axial coarse correction; returns r -> M^-1 r."""
+    minv = jnp.where(sys.unknown, 1.0 / jnp.where(sys.unknown, sys.diag, 1.0), 1.0)
+    if n_nodes <= 1 or s is None:
+        return lambda r: minv * r
+    a, w, z0, L = coarse_space(sys, s, n_nodes)
+    m = n_nodes
+
+    def apply(r):
+        rc = (jax.ops.segment_sum(z0 * r, a, num_segments=m)
+              + jax.ops.segment_sum(w * r, a + 1, num_segments=m))
+        y = jax.scipy.linalg.cho_solve((L, True), rc)
+        return minv * r + z0 * y[a] + w * y[a + 1]
+    return apply
+
+
+def pcg(A, b, x0, precond, tol, max_iter):
+    """Jacobi-preconditioned CG as a while loop.
+
+    Stops when ||b - A x|| <= tol ||b|| (recurrence residual) or after max_iter.
+    Returns (x, iterations).
+    """
+    bnorm = jnp.sqrt(jnp.sum(b * b))
+    thresh = tol * jnp.maximum(bnorm, jnp.finfo(b.dtype).tiny)
+    r0 = b - A(x0)
+    z0 = precond(r0)
+    init = (x0, r0, z0, jnp.sum(r0 * z0), jnp.int32(0))
+
+    def cond(c):
+        _, r, _, _, k = c
+        return (jnp.sqrt(jnp.sum(r * r)) > thresh) & (k < max_iter)
+
+    def body(c):
+        x, r, d, rz, k = c
+        Ad = A(d)
+        dAd = jnp.sum(d * Ad)
+        alpha = jnp.where(dAd > 0, rz / jnp.where(dAd > 0, dAd, 1.0), 0.0)
+        x = x + alpha * d
+        r = r - alpha * Ad
+        z = precond(r)
+        rz_new = jnp.sum(r * z)
+        beta = jnp.where(rz > 0, rz_new / jnp.where(rz > 0, rz, 1.0), 0.0)
+        return x, r, z + beta * d, rz_new, k + 1
+
+    x, _, _, _, k = jax.lax.while_loop(cond, body, init)
+    return x, k
+
+
+def solve(sys: PoissonSystem, rhs, p_guess, tol, max_iter, s=None, coarse_nodes: int = 0):
+    """Solve A p = rhs, differentiable implicitly; warm-started from ``p_guess``.
+
+    Args:
+        s: (N,) axial coordinate for the coarse preconditioner (with ``coarse_nodes`` > 1).
+    Returns:
+        (p (N,), iterations (int32), true relative residual ||rhs - A p|| / ||rhs||).
+    """
+    minv = make_preconditioner(jax.lax.stop_gradient(sys),
+                               None if s is None else jax.lax.stop_gradient(s), coarse_nodes)
+    x0 = jax.lax.stop_gradient(jnp.where(sys.unknown, p_guess, rhs))
+    A = lambda q: matvec(sys, q)
+
+    def _solve(Aop, b):
+        x, k = pcg(Aop, b, x0, minv, tol, max_iter)
+        return x, k
+
+    def _tsolve(Aop, b):
+        # the adjoint solve starts from zero: the warm start belongs to the primal
+        x, k = pcg(Aop, b, jnp.zeros_like(b), minv, tol, max_iter)
+        return x, k
+
+    p, iters = jax.lax.custom_linear_solve(A, rhs, _solve, _tsolve, symmetric=True, has_aux=True)
+    res = rhs - A(p)
+    rel = jnp.sqrt(jnp.sum(res * res)) / jnp.maximum(jnp.sqrt(jnp.sum(rhs * rhs)),
+                                                      jnp.finfo(rhs.dtype).tiny)
+    return p, iters, jax.lax.stop_gradient(rel)

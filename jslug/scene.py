@@ -1,0 +1,463 @@
+"""Scenes: geometry, fluid, physics, solver settings and declared effects.
+
+A :class:`Scene` is plain data. :meth:`Scene.validate` checks it and raises a
+:class:`SceneError` naming the parameter and the fix; :meth:`Scene.build`
+turns it into the static :class:`~jslug.step.StepConfig`, the traced
+:class:`~jslug.step.Params` and the initial particle arrays. Scenes round-trip
+through TOML (:meth:`Scene.to_toml`, :func:`load_scene`).
+
+Time-step limit (stated once, used in validation and at run time): the CFL
+number ``C = dt U / h`` must not exceed ``solver.cfl_max`` (default 0.5; the
+paper's Sec. 4 runs reach about 0.37). Before a run, U is estimated as the
+largest of the initial speed, the dynamic-pressure speed ``sqrt(2 |P| / rho)``
+and the free-fall speed ``sqrt(2 |g| extent)`` over the fluid's extent; during
+a fixed-dt run the measured max speed is used and the run stops past the limit.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import asdict, dataclass, field, fields, replace
+
+import jax.numpy as jnp
+import numpy as np
+
+from . import neighbors
+from .geometry import Conduit, gravity_vector, straight_pipe
+from .kernels import SUPPORT_PER_H, smoothing_length
+from .step import FUTURE_EFFECTS, KNOWN_EFFECTS, Params, StepConfig
+
+
+class SceneError(ValueError):
+    """A scene parameter is invalid; the message names it and the fix."""
+
+
+@dataclass
+class Block:
+    """A rectangle [x0, x0 + length] x [y0, y0 + height] (m) filled on the hexagonal lattice.
+
+    Rows are ``d sqrt(3)/2`` apart and centred in the height; each row holds
+    ``round(length / d) + 1`` particles starting at x0, odd rows shifted by ``d/2``
+    (so the lattice spans [x0, x0 + length + d/2]). This reproduces the paper's
+    counts: 9223 for 2 m x 0.1 m at d = 5 mm, 46,023 for 1 m x 0.01 m at 0.5 mm.
+    """
+
+    x0: float
+    y0: float
+    length: float
+    height: float
+    velocity: tuple = (0.0, 0.0)
+
+
+def hex_block(block: Block, d: float):
+    """Particle positions (n, 2) of a :class:`Block` on the hexagonal lattice with spacing d."""
+    dy = d * math.sqrt(3.0) / 2.0
+    rows = int(math.floor(block.height / dy + 1e-9))
+    cols = int(round(block.length / d)) + 1
+    if rows < 1 or cols < 1:
+        raise SceneError(f"Block {block} holds no particle at d = {d}: make it larger than d")
+    y_margin = (block.height - (rows - 1) * dy) / 2.0
+    x_margin = 0.0
+    pts = []
+    for r in range(rows):
+        xs = block.x0 + x_margin + (d / 2.0 if r % 2 else 0.0) + d * np.arange(cols)
+        pts.append(np.stack([xs, np.full(cols, block.y0 + y_margin + r * dy)], axis=1))
+    return np.concatenate(pts)
+
+
+@dataclass
+class Solver:
+    """Numerical settings. Capacities left at 0 are sized automatically.
+
+    cg_tol: relative PPE residual; max_cg_iter: CG iteration cap.
+    coarse_nodes: axial coarse-space size of the CG preconditioner (0: Jacobi only).
+    adaptive_dt: pick dt each step from cfl_target (scene dt is the maximum).
+    cfl_max: fixed-dt runs stop above this CFL number dt max|v| / h.
+    skin: Verlet skin in units of d.  shift_A: shifting coefficient A.
+    dtype: 'float64' (default) or 'float32'.
+    """
+
+    cg_tol: float = 1e-8
+    max_cg_iter: int = 1000
+    coarse_nodes: int = 64
+    adaptive_dt: bool = False
+    cfl_max: float = 0.5
+    cfl_target: float = 0.25
+    skin: float = 0.4
+    shift_A: float = 1.0
+    shift_max_fraction: float = 0.1
+    dtype: str = "float64"
+    max_neighbors: int = 0
+    column_capacity: int = 0
+    ghost_capacity: int = 0
+
+
+DEFAULT_EFFECTS = ("gravity", "friction", "free_surface", "shifting", "drive")
+
+
+@dataclass
+class Scene:
+    """Everything a run needs. SI units.
+
+    Args:
+        name: label stored with results.
+        d: initial particle spacing, m.
+        D: conduit height (hydraulic diameter in Eq. 3), m; ``None`` for no conduit.
+        conduit: walls and axial direction; default: straight pipe of height D.
+        blocks: fluid blocks filled on the hexagonal lattice.
+        positions, velocities: explicit particles (n, 2) in addition to blocks.
+        rho: density, kg/m^3.  P: driving pressure at the tail, Pa.  f: friction factor.
+        g: gravitational acceleration, m/s^2.  theta: conduit inclination, rad
+            (gravity is (-g sin theta, -g cos theta) in the pipe frame).
+        dt: time step, s.  t_end: end time, s.  output_interval: time between outputs, s.
+        effects: declared effects, from 'gravity', 'friction', 'free_surface',
+            'shifting', 'drive'. Undeclared effects are not computed.
+        solver: :class:`Solver` settings.
+    """
+
+    name: str = "scene"
+    d: float = 1e-3
+    D: float | None = 0.01
+    conduit: Conduit | None = None
+    blocks: list = field(default_factory=list)
+    positions: np.ndarray | None = None
+    velocities: np.ndarray | None = None
+    rho: float = 1000.0
+    P: float = 0.0
+    f: float = 0.0
+    g: float = 9.81
+    theta: float = 0.0
+    dt: float = 1e-5
+    t_end: float = 0.1
+    output_interval: float = 0.01
+    effects: tuple = DEFAULT_EFFECTS
+    solver: Solver = field(default_factory=Solver)
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def h(self) -> float:
+        return smoothing_length(self.d)
+
+    @property
+    def H(self) -> float:
+        return SUPPORT_PER_H * self.h
+
+    @property
+    def volume_per_particle(self) -> float:
+        return self.d * self.d * math.sqrt(3.0) / 2.0
+
+    def get_conduit(self) -> Conduit:
+        if self.conduit is not None:
+            return self.conduit
+        if self.D is None:
+            return Conduit()
+        return straight_pipe(self.D)
+
+    def particles(self):
+        """Initial positions (n, 2) and velocities (n, 2) of all particles, m and m/s."""
+        xs, vs = [], []
+        for b in self.blocks:
+            if not isinstance(b, Block):
+                raise SceneError(f"blocks must hold jslug.scene.Block objects, got {type(b).__name__}")
+            p = hex_block(b, self.d)
+            xs.append(p)
+            vs.append(np.broadcast_to(np.asarray(b.velocity, float), p.shape))
+        if self.positions is not None:
+            p = np.asarray(self.positions, float).reshape(-1, 2)
+            xs.append(p)
+            v = np.zeros_like(p) if self.velocities is None else np.asarray(self.velocities, float).reshape(-1, 2)
+            if v.shape != p.shape:
+                raise SceneError(f"velocities has shape {v.shape} but positions has {p.shape}: give one velocity per particle")
+            vs.append(v)
+        if not xs:
+            raise SceneError("the scene has no fluid: add a Block to `blocks` or give `positions`")
+        return np.concatenate(xs), np.concatenate(vs)
+
+    def gravity(self) -> tuple:
+        return gravity_vector(self.g, self.theta)
+
+    def velocity_scale(self, v0=None) -> float:
+        """Speed U used by the pre-run CFL check (module docstring), m/s."""
+        x, v = self.particles() if v0 is None else (None, v0)
+        if x is None:
+            x, _ = self.particles()
+        extent = float(np.max(np.ptp(x, axis=0))) if len(x) > 1 else 0.0
+        u = float(np.max(np.hypot(v[:, 0], v[:, 1]))) if len(v) else 0.0
+        g = abs(self.g) if "gravity" in self.effects else 0.0
+        p = abs(self.P) if "drive" in self.effects else 0.0
+        return max(u, math.sqrt(2.0 * p / self.rho), math.sqrt(2.0 * g * extent))
+
+    def max_stable_dt(self) -> float:
+        """Largest dt the pre-run CFL check accepts, s."""
+        U = self.velocity_scale()
+        return math.inf if U == 0 else self.solver.cfl_max * self.h / U
+
+    # --------------------------------------------------------------- validation
+    def validate(self) -> "Scene":
+        """Check every parameter; raise :class:`SceneError` naming the first bad one."""
+        def finite_pos(name, val, allow_zero=False):
+            if not isinstance(val, (int, float)) or isinstance(val, bool) or not math.isfinite(val) \
+                    or (val < 0 if allow_zero else val <= 0):
+                need = "non-negative" if allow_zero else "positive"
+                raise SceneError(f"{name} must be a {need} finite number, got {val!r}")
+
+        finite_pos("d (particle spacing, m)", self.d)
+        finite_pos("rho (density, kg/m^3)", self.rho)
+        finite_pos("dt (time step, s)", self.dt)
+        finite_pos("t_end (end time, s)", self.t_end)
+        finite_pos("output_interval (s)", self.output_interval)
+        finite_pos("f (friction factor)", self.f, allow_zero=True)
+        finite_pos("g (gravitational acceleration, m/s^2)", self.g, allow_zero=True)
+        if not (isinstance(self.P, (int, float)) and math.isfinite(self.P)):
+            raise SceneError(f"P (driving pressure, Pa) must be finite, got {self.P!r}")
+        if not (isinstance(self.theta, (int, float)) and math.isfinite(self.theta) and abs(self.theta) <= math.pi / 2):
+            raise SceneError(f"theta (inclination, rad) must be within [-pi/2, pi/2], got {self.theta!r}")
+        if self.D is not None:
+            finite_pos("D (conduit diameter, m)", self.D)
+            if self.D / self.d < 6.0:
+                raise SceneError(
+                    f"d = {self.d} m is too coarse for the conduit D = {self.D} m: {self.D / self.d:.1f} "
+                    f"particles across, at least 6 needed; choose d <= {self.D / 6:.3g} m")
+        effects = tuple(self.effects)
+        for e in effects:
+            if e in FUTURE_EFFECTS:
+                raise SceneError(f"effect {e!r} is not available yet ({FUTURE_EFFECTS[e]}); remove it from effects")
+            if e not in KNOWN_EFFECTS:
+                raise SceneError(f"unknown effect {e!r} in effects; known effects: {', '.join(KNOWN_EFFECTS)}")
+        if "free_surface" not in effects:
+            raise SceneError("effects must include 'free_surface': the pressure equation takes its "
+                             "Dirichlet condition (p = P or 0) from the free surface")
+        if self.P != 0 and "drive" not in effects:
+            raise SceneError(f"P = {self.P} Pa but 'drive' is not in effects: add 'drive' or set P = 0")
+        if "friction" in effects and self.f > 0 and self.D is None:
+            raise SceneError("'friction' needs the conduit diameter D (Eq. 3): set D or remove 'friction'")
+        s = self.solver
+        if s.dtype not in ("float64", "float32"):
+            raise SceneError(f"solver.dtype must be 'float64' or 'float32', got {s.dtype!r}")
+        finite_pos("solver.cg_tol", s.cg_tol)
+        finite_pos("solver.cfl_max", s.cfl_max)
+        finite_pos("solver.cfl_target", s.cfl_target)
+        finite_pos("solver.skin (in units of d)", s.skin)
+        finite_pos("solver.shift_A", s.shift_A, allow_zero=True)
+        if not (isinstance(s.coarse_nodes, int) and (s.coarse_nodes == 0 or s.coarse_nodes >= 2)):
+            raise SceneError(f"solver.coarse_nodes must be 0 (Jacobi only) or an integer >= 2, got {s.coarse_nodes!r}")
+        if not (isinstance(s.max_cg_iter, int) and s.max_cg_iter >= 1):
+            raise SceneError(f"solver.max_cg_iter must be a positive integer, got {s.max_cg_iter!r}")
+        if self.output_interval < self.dt * (1 - 1e-9):
+            raise SceneError(f"output_interval = {self.output_interval} s is shorter than dt = {self.dt} s: "
+                             "make it at least one time step")
+        if not s.adaptive_dt:
+            ratio = self.output_interval / self.dt
+            if abs(ratio - round(ratio)) > 1e-6 * ratio:
+                raise SceneError(f"output_interval = {self.output_interval} s is not a whole number of "
+                                 f"time steps dt = {self.dt} s: choose a multiple of dt")
+        x, v = self.particles()
+        if not np.all(np.isfinite(x)) or not np.all(np.isfinite(v)):
+            raise SceneError("particle positions and velocities must be finite")
+        conduit = self.get_conduit()
+        for k, wall in enumerate(conduit.walls):
+            sd = np.asarray(wall.signed_distance(jnp.asarray(x)))
+            if np.any(sd <= 0):
+                i = int(np.argmin(sd))
+                raise SceneError(f"particle {i} at {x[i].tolist()} lies outside wall {k} ({wall}) by "
+                                 f"{-sd[i]:.3g} m: move the fluid inside the conduit")
+        dmin, i, j = _closest_pair(x, self.d)
+        if dmin < 0.5 * self.d:
+            raise SceneError(f"particles {i} and {j} overlap (distance {dmin:.3g} m < d/2 = {self.d / 2:.3g} m): "
+                             "blocks must not overlap and explicit positions must be at least d/2 apart")
+        if not s.adaptive_dt and self.dt > self.max_stable_dt() * (1 + 1e-9):
+            raise SceneError(
+                f"dt = {self.dt} s is past the stability estimate: CFL = dt U / h with U = "
+                f"{self.velocity_scale():.3g} m/s and h = {self.h:.3g} m gives "
+                f"{self.dt * self.velocity_scale() / self.h:.3g} > solver.cfl_max = {s.cfl_max}; "
+                f"use dt <= {self.max_stable_dt():.3g} s or solver.adaptive_dt = true")
+        return self
+
+    # ------------------------------------------------------------------- build
+    def build(self, n_capacity: int | None = None, grow: dict | None = None):
+        """Static config, traced params and initial arrays for :func:`jslug.step.make_step`.
+
+        Args:
+            n_capacity: particle slots (default: the particle count).
+            grow: capacities from a previous overflow, keys of :class:`Solver`.
+        Returns:
+            (StepConfig, Params, x (N, 2), v (N, 2), active (N,)).
+        """
+        self.validate()
+        x, v = self.particles()
+        n = len(x) if n_capacity is None else n_capacity
+        s = self.solver
+        dtype = jnp.float64 if s.dtype == "float64" else jnp.float32
+        V = self.volume_per_particle
+        radius = self.H + s.skin * self.d
+        per_area = 1.0 / V
+        k_auto = int(math.ceil(1.3 * math.pi * radius**2 * per_area)) + 4
+        col_auto = int(math.ceil(1.5 * 3 * radius**2 * per_area)) + 4
+        conduit = self.get_conduit()
+        n_near = 0
+        for wall in conduit.walls:
+            n_near += int(np.sum(np.asarray(wall.signed_distance(jnp.asarray(x))) < 2 * radius))
+        g_auto = max(16, int(math.ceil(1.5 * n_near)) + 16) if conduit.walls else 1
+        grow = grow or {}
+        spec = neighbors.NeighborSpec(
+            capacity=n,
+            max_neighbors=grow.get("max_neighbors", s.max_neighbors or k_auto),
+            column_capacity=grow.get("column_capacity", s.column_capacity or col_auto),
+            ghost_capacity=grow.get("ghost_capacity", s.ghost_capacity or g_auto),
+            radius=radius, skin=s.skin * self.d, walls=conduit.walls)
+        cfg = StepConfig(neighbors=spec, conduit=conduit, d=self.d, h=self.h, H=self.H, V=V,
+                         effects=frozenset(self.effects), max_cg_iter=s.max_cg_iter,
+                         coarse_nodes=s.coarse_nodes,
+                         adaptive_dt=s.adaptive_dt, cfl_max=s.cfl_max, cfl_target=s.cfl_target,
+                         shift_max_fraction=s.shift_max_fraction)
+        prm = self.params(dtype)
+        xa = np.zeros((n, 2)); va = np.zeros((n, 2)); act = np.zeros(n, bool)
+        xa[: len(x)] = x; va[: len(x)] = v; act[: len(x)] = True
+        return cfg, prm, jnp.asarray(xa, dtype), jnp.asarray(va, dtype), jnp.asarray(act)
+
+    def params(self, dtype=None) -> Params:
+        """The traced physical scalars of this scene."""
+        if dtype is None:
+            dtype = jnp.float64 if self.solver.dtype == "float64" else jnp.float32
+        a = lambda val: jnp.asarray(val, dtype)
+        return Params(P=a(self.P), rho=a(self.rho), f=a(self.f), D=a(self.D if self.D else 1.0),
+                      g=jnp.asarray(self.gravity(), dtype), dt=a(self.dt), shift_A=a(self.solver.shift_A),
+                      cg_tol=a(self.solver.cg_tol))
+
+    # -------------------------------------------------------------------- TOML
+    def to_dict(self) -> dict:
+        out = {k: getattr(self, k) for k in ("name", "d", "rho", "P", "f", "g", "theta", "dt", "t_end",
+                                             "output_interval")}
+        if self.D is not None:
+            out["D"] = self.D
+        out["effects"] = list(self.effects)
+        out["solver"] = asdict(self.solver)
+        out["blocks"] = [{"x0": b.x0, "y0": b.y0, "length": b.length, "height": b.height,
+                          "velocity": list(b.velocity)} for b in self.blocks]
+        if self.conduit is not None:
+            out["conduit"] = self.conduit.to_dict()
+        if self.positions is not None:
+            out["positions"] = np.asarray(self.positions, float).tolist()
+            if self.velocities is not None:
+                out["velocities"] = np.asarray(self.velocities, float).tolist()
+        return out
+
+    def to_toml(self) -> str:
+        return _dump_toml(self.to_dict())
+
+    def save(self, path):
+        with open(path, "w") as fh:
+            fh.write(self.to_toml())
+
+    @staticmethod
+    def from_dict(d: dict) -> "Scene":
+        d = dict(d)
+        known = {f.name for f in fields(Scene)}
+        for key in d:
+            if key not in known:
+                raise SceneError(f"unknown scene key {key!r}; known keys: {', '.join(sorted(known))}")
+        if "solver" in d:
+            sk = {f.name for f in fields(Solver)}
+            for key in d["solver"]:
+                if key not in sk:
+                    raise SceneError(f"unknown solver key {key!r}; known keys: {', '.join(sorted(sk))}")
+            d["solver"] = Solver(**d["solver"])
+        if "blocks" in d:
+            bk = {f.name for f in fields(Block)}
+            blocks = []
+            for b in d["blocks"]:
+                for key in b:
+                    if key not in bk:
+                        raise SceneError(f"unknown block key {key!r}; known keys: {', '.join(sorted(bk))}")
+                b = dict(b)
+                if "velocity" in b:
+                    b["velocity"] = tuple(b["velocity"])
+                blocks.append(Block(**b))
+            d["blocks"] = blocks
+        if "conduit" in d:
+            d["conduit"] = Conduit.from_dict(d["conduit"])
+        if "effects" in d:
+            d["effects"] = tuple(d["effects"])
+        for key in ("positions", "velocities"):
+            if key in d:
+                d[key] = np.asarray(d[key], float)
+        return Scene(**d)
+
+    def replace(self, **kw) -> "Scene":
+        """A copy with some fields replaced (``solver`` may be a dict of solver fields)."""
+        if isinstance(kw.get("solver"), dict):
+            kw["solver"] = replace(self.solver, **kw["solver"])
+        return replace(self, **kw)
+
+
+def load_scene(path) -> Scene:
+    """Read a scene from a TOML file."""
+    with open(path, "rb") as fh:
+        return Scene.from_dict(tomllib.load(fh))
+
+
+def _closest_pair(x, d):
+    """Smallest pairwise distance among particles (cell sort, O(N log N))."""
+    if len(x) < 2:
+        return math.inf, -1, -1
+    cell = d
+    keys = np.floor(x / cell).astype(np.int64)
+    order = np.lexsort((keys[:, 1], keys[:, 0]))
+    best = (math.inf, -1, -1)
+    from collections import defaultdict
+    buckets = defaultdict(list)
+    for i in order:
+        buckets[(keys[i, 0], keys[i, 1])].append(i)
+    for (cx, cy), members in buckets.items():
+        near = []
+        for dx in (-1, 0, 1):
+            for dy in (-1, 0, 1):
+                near.extend(buckets.get((cx + dx, cy + dy), ()))
+        near = np.asarray(near)
+        for i in members:
+            dd = np.hypot(*(x[near] - x[i]).T)
+            dd[near == i] = np.inf
+            k = int(np.argmin(dd))
+            if dd[k] < best[0]:
+                best = (float(dd[k]), int(i), int(near[k]))
+    return best
+
+
+def _toml_value(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def _dump_toml(d: dict) -> str:
+    """A small TOML writer for the scene layout (scalars, lists, tables, arrays of tables)."""
+    lines, tables, arrays = [], [], []
+    for k, v in d.items():
+        if isinstance(v, dict):
+            tables.append((k, v))
+        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            arrays.append((k, v))
+        else:
+            lines.append(f"{k} = {_toml_value(v)}")
+    for k, v in tables:
+        sub = {kk: vv for kk, vv in v.items() if not (isinstance(vv, list) and vv and isinstance(vv[0], dict))}
+        lines.append(f"\n[{k}]")
+        lines.extend(f"{kk} = {_toml_value(vv)}" for kk, vv in sub.items())
+        for kk, vv in v.items():
+            if isinstance(vv, list) and vv and isinstance(vv[0], dict):
+                for item in vv:
+                    lines.append(f"\n[[{k}.{kk}]]")
+                    lines.extend(f"{a} = {_toml_value(b)}" for a, b in item.items())
+    for k, v in arrays:
+        for item in v:
+            lines.append(f"\n[[{k}]]")
+            lines.extend(f"{a} = {_toml_value(b)}" for a, b in item.items())
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,327 @@
+"""Run a scene: chunks of ``lax.scan`` steps, flags checked once per chunk.
+
+:func:`simulate` builds the step once per scene structure (cached, so the same
+scene with another P, f, rho, theta or dt reuses the compiled code), runs one
+output interval per chunk and after each chunk looks at the status bits:
+
+- neighbour/ghost/cell overflow: the chunk is discarded, capacities grow to
+  what the failed build needed (plus headroom), and the chunk is redone from
+  its start -- never a silent truncation;
+- NaN, a wall crossing, a CFL violation or a CG failure: the run stops with a
+  diagnosis (step, particle, quantity); the frozen last good state is stored
+  as a final output and :class:`SimulationError` is raised (``throw=False``
+  returns the result with ``status`` set instead).
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import diagnostics as diag_mod
+from . import io
+from .scene import Scene, load_scene
+from .step import OVERFLOW_MASK, StepConfig, describe_fault, make_step
+
+
+class SimulationError(RuntimeError):
+    """A run stopped: NaN, wall crossing, CFL or CG failure. ``.result`` keeps the last good state."""
+
+    def __init__(self, message, result):
+        super().__init__(message)
+        self.result = result
+
+
+STEP_FIELDS = ("t", "dt", "cg_iters", "cg_residual", "cfl", "rebuilt", "shift_limited")
+
+
+@dataclass
+class Result:
+    """Outputs of a run.
+
+    snapshots: name -> (M, N, ...) particle arrays at output times (x in m, v in m/s, p in Pa,
+        surface/upstream/active flags).
+    diagnostics: name -> (M,) arrays; units in ``units``.
+    steps: name -> (S,) per-step records (fixed dt): t, dt, cg_iters, cg_residual, cfl, rebuilt.
+    chunks: name -> per-chunk aggregates (both fixed and adaptive dt).
+    status: 'completed', 'failed' or 'interrupted'; fault: diagnosis text.
+    """
+
+    scene: Scene
+    snapshots: dict
+    diagnostics: dict
+    steps: dict = field(default_factory=dict)
+    chunks: dict = field(default_factory=dict)
+    units: dict = field(default_factory=lambda: dict(diag_mod.UNITS))
+    status: str = "completed"
+    fault: str = ""
+    timing: dict = field(default_factory=dict)
+    reallocations: list = field(default_factory=list)
+    last_state: object = None
+
+    @property
+    def times(self):
+        return self.diagnostics["time"]
+
+    def __getitem__(self, name):
+        return self.diagnostics[name]
+
+    def save(self, path):
+        """Write the result to an HDF5 file (see :mod:`jslug.io`)."""
+        io.write_result(path, self)
+        return path
+
+
+def load(path) -> Result:
+    """Read a result written by :meth:`Result.save` or streamed by ``simulate(out=...)``."""
+    from .scene import Scene
+    import tomllib
+    raw = io.read_result(path)
+    a = raw["attrs"]
+    scene = Scene.from_dict(tomllib.loads(a["scene_toml"]))
+    return Result(scene=scene, snapshots=raw["snapshots"], diagnostics=raw["diagnostics"],
+                  steps=raw["steps"], chunks=raw["chunks"], units=json.loads(a.get("units", "{}")),
+                  status=a.get("status", "unknown"), fault=a.get("fault", ""),
+                  timing=json.loads(a["timing"]) if "timing" in a else {},
+                  reallocations=json.loads(a["reallocations"]) if "reallocations" in a else [])
+
+
+_CACHE: dict = {}
+
+
+class _Runner:
+    """Jitted init, chunk and diagnostics for one StepConfig (cached)."""
+
+    def __init__(self, cfg: StepConfig):
+        self.cfg = cfg
+        init, step = make_step(cfg)
+        self.step = step
+        self.init = jax.jit(init)
+        self._fixed = {}
+        self._adaptive = None
+        self.diag = None
+
+    def fixed(self, n_steps: int):
+        if n_steps not in self._fixed:
+            step = self.step
+
+            def chunk(state, prm):
+                return jax.lax.scan(lambda s, _: step(s, prm), state, None, length=n_steps)
+            self._fixed[n_steps] = jax.jit(chunk)
+        return self._fixed[n_steps]
+
+    def adaptive(self):
+        if self._adaptive is None:
+            step = self.step
+
+            def chunk(state, prm, t_stop):
+                zero = jnp.zeros((), state.x.dtype)
+                acc0 = (jnp.int32(0), jnp.int32(0), jnp.int32(0), zero, zero, jnp.asarray(jnp.inf, state.x.dtype))
+
+                def cond(c):
+                    s, _ = c
+                    return (s.t < t_stop * (1 - 1e-12)) & (s.status == 0)
+
+                def body(c):
+                    s, (n, it_sum, it_max, res_max, cfl_max, dt_min) = c
+                    s, info = step(s, prm, t_stop)
+                    return s, (n + 1, it_sum + info.cg_iters, jnp.maximum(it_max, info.cg_iters),
+                               jnp.maximum(res_max, info.cg_residual), jnp.maximum(cfl_max, info.cfl),
+                               jnp.minimum(dt_min, info.dt))
+                return jax.lax.while_loop(cond, body, (state, acc0))
+            self._adaptive = jax.jit(chunk)
+        return self._adaptive
+
+
+def _runner(cfg) -> _Runner:
+    if cfg not in _CACHE:
+        _CACHE[cfg] = _Runner(cfg)
+    return _CACHE[cfg]
+
+
+def _grow(cfg: StepConfig, needed) -> dict:
+    spec = cfg.neighbors
+    nb, col, gh = (int(c) for c in needed)
+    grow = lambda old, need: max(int(math.ceil(old * 1.25)), int(math.ceil(need * 1.2)) + 2)
+    return {"max_neighbors": grow(spec.max_neighbors, nb) if nb > spec.max_neighbors else spec.max_neighbors,
+            "column_capacity": grow(spec.column_capacity, col) if col > spec.column_capacity else spec.column_capacity,
+            "ghost_capacity": grow(spec.ghost_capacity, gh) if gh > spec.ghost_capacity else spec.ghost_capacity}
+
+
+def _snapshot(state):
+    return {"x": np.asarray(state.x), "v": np.asarray(state.v), "p": np.asarray(state.p),
+            "surface": np.asarray(state.surface), "upstream": np.asarray(state.upstream),
+            "active": np.asarray(state.active)}
+
+
+class _Progress:
+    def __init__(self, t_end, enabled):
+        self.t_end, self.enabled, self.t0 = t_end, enabled, time.perf_counter()
+
+    def update(self, t, steps, cg):
+        if not self.enabled:
+            return
+        el = time.perf_counter() - self.t0
+        frac = min(t / self.t_end, 1.0) if self.t_end > 0 else 1.0
+        bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
+        sys.stderr.write(f"\r[{bar}] t = {t:.4g}/{self.t_end:.4g} s | {steps / max(el, 1e-9):6.1f} steps/s"
+                         f" | CG {cg:5.1f} it/step ")
+        sys.stderr.flush()
+
+    def close(self):
+        if self.enabled:
+            sys.stderr.write("\n")
+
+
+def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progress: bool = False,
+             throw: bool = True, snapshots: bool = True) -> Result:
+    """Run a scene and return its :class:`Result`.
+
+    Args:
+        scene: a :class:`Scene` or the path of a TOML scene file.
+        t_end: end time, s (default: the scene's).
+        out: optional HDF5 path; outputs are streamed there as they are made.
+        progress: print a progress bar (simulated time, steps/s, CG iterations).
+        throw: raise :class:`SimulationError` when the run stops; otherwise return
+            the result with ``status = 'failed'``.
+        snapshots: store particle arrays at output times.
+    """
+    if isinstance(scene, str):
+        scene = load_scene(scene)
+    scene.validate()
+    t_end = scene.t_end if t_end is None else float(t_end)
+    if not (math.isfinite(t_end) and t_end > 0):
+        raise ValueError(f"t_end must be a positive time in s, got {t_end}")
+    t_start = time.perf_counter()
+    cfg, prm, x0, v0, act = scene.build()
+    runner = _runner(cfg)
+    state = runner.init(x0, v0, act, prm)
+    reallocations = []
+    while int(state.nbr.overflow) & OVERFLOW_MASK:
+        grow = _grow(cfg, state.nbr.needed)
+        reallocations.append({"time": 0.0, **grow})
+        cfg, prm, x0, v0, act = scene.build(grow=grow)
+        runner = _runner(cfg)
+        state = runner.init(x0, v0, act, prm)
+    grow = {k: getattr(cfg.neighbors, k) for k in ("max_neighbors", "column_capacity", "ghost_capacity")}
+    sigma_ref = diag_mod.reference_kernel_sum(cfg, state)
+    diag_fn = jax.jit(diag_mod.make_diagnostics(cfg, sigma_ref))
+
+    from . import __version__
+    writer = io.ResultWriter(out, scene.to_toml(), diag_mod.UNITS, __version__) if out else None
+    snaps = {k: [] for k in io.SNAPSHOT_FIELDS}
+    diags: dict = {}
+    steps = {k: [] for k in STEP_FIELDS}
+    chunks: dict = {k: [] for k in ("time", "steps", "cg_iters_mean", "cg_iters_max", "cg_residual_max",
+                                    "cfl_max", "dt_min", "wall_s")}
+
+    def record(st, extra):
+        d = {k: float(v) for k, v in diag_fn(st, prm).items()}
+        d.update(extra)
+        for k, v in d.items():
+            diags.setdefault(k, []).append(v)
+        snap = _snapshot(st) if snapshots else None
+        if snap is not None:
+            for k, v in snap.items():
+                snaps[k].append(v)
+        if writer:
+            writer.output(snap, d, diag_mod.UNITS)
+
+    record(state, {"cg_iters": 0.0, "cg_residual": 0.0, "cg_iters_max": 0.0, "cfl_max": 0.0,
+                   "rebuilds": 0.0, "steps": 0.0})
+    compile_s = time.perf_counter() - t_start
+    bar = _Progress(t_end, progress)
+    status, fault_text = "completed", ""
+    n_out = int(math.ceil(t_end / scene.output_interval - 1e-9))
+    run_s = 0.0
+    first_chunk_s = None
+    try:
+        k = 1
+        while k <= n_out:
+            t_target = min(k * scene.output_interval, t_end)
+            c0 = time.perf_counter()
+            if cfg.adaptive_dt:
+                new, (n, it_sum, it_max, res_max, cfl_max, dt_min) = runner.adaptive()(state, prm, t_target)
+                n = int(n)
+                agg = {"steps": n, "cg_iters_mean": float(it_sum) / max(n, 1), "cg_iters_max": int(it_max),
+                       "cg_residual_max": float(res_max), "cfl_max": float(cfl_max), "dt_min": float(dt_min)}
+                per_step = None
+            else:
+                n_steps = int(round((t_target - float(state.t)) / scene.dt))
+                new, info = runner.fixed(n_steps)(state, prm)
+                per_step = {k2: np.asarray(getattr(info, k2)) for k2 in STEP_FIELDS}
+                taken = per_step["t"] > float(state.t)  # frozen steps do not advance t
+                ok_steps = np.nonzero(np.diff(np.concatenate([[float(state.t)], per_step["t"]])) > 0)[0]
+                per_step = {k2: v[ok_steps] for k2, v in per_step.items()}
+                n = len(ok_steps)
+                del taken
+                agg = {"steps": n,
+                       "cg_iters_mean": float(per_step["cg_iters"].mean()) if n else 0.0,
+                       "cg_iters_max": int(per_step["cg_iters"].max()) if n else 0,
+                       "cg_residual_max": float(per_step["cg_residual"].max()) if n else 0.0,
+                       "cfl_max": float(per_step["cfl"].max()) if n else 0.0,
+                       "dt_min": float(per_step["dt"].min()) if n else 0.0}
+            code = int(new.status)
+            wall = time.perf_counter() - c0
+            if first_chunk_s is None:
+                first_chunk_s = wall
+            else:
+                run_s += wall
+            if code & OVERFLOW_MASK:
+                grow = _grow(cfg, new.nbr.needed)
+                reallocations.append({"time": float(state.t), **grow})
+                cfg, prm, _, _, _ = scene.build(grow=grow)
+                runner = _runner(cfg)
+                fresh = runner.init(state.x, state.v, state.active, prm)
+                state = fresh._replace(p=state.p, t=state.t, step=state.step, rebuilds=state.rebuilds)
+                sigma_ref_new = sigma_ref
+                diag_fn = jax.jit(diag_mod.make_diagnostics(cfg, sigma_ref_new))
+                continue  # redo the chunk with room
+            if per_step is not None:
+                for k2 in STEP_FIELDS:
+                    steps[k2].append(per_step[k2])
+                if writer:
+                    writer.steps(per_step)
+            agg = {"time": float(new.t), **agg, "wall_s": wall}
+            for k2, v in agg.items():
+                chunks[k2].append(v)
+            if writer:
+                writer.chunk(agg)
+            extra = {"cg_iters": agg["cg_iters_mean"], "cg_iters_max": float(agg["cg_iters_max"]),
+                     "cg_residual": agg["cg_residual_max"], "cfl_max": agg["cfl_max"],
+                     "rebuilds": float(new.rebuilds), "steps": float(new.step)}
+            record(new, extra)
+            state = new
+            bar.update(float(state.t), int(state.step), agg["cg_iters_mean"])
+            if code:
+                status, fault_text = "failed", describe_fault(new.fault)
+                break
+            k += 1
+    except KeyboardInterrupt:
+        status, fault_text = "interrupted", f"interrupted by the user at t = {float(state.t):.6g} s"
+    finally:
+        bar.close()
+    timing = {"setup_and_compile_s": compile_s, "first_chunk_s": first_chunk_s or 0.0, "run_s": run_s,
+              "steps": int(state.step)}
+    result = Result(scene=scene,
+                    snapshots={k: np.stack(v) for k, v in snaps.items()} if snapshots else {},
+                    diagnostics={k: np.asarray(v) for k, v in diags.items()},
+                    steps={k: np.concatenate(v) if v else np.zeros(0) for k, v in steps.items()},
+                    chunks={k: np.asarray(v) for k, v in chunks.items()},
+                    status=status, fault=fault_text, timing=timing, reallocations=reallocations,
+                    last_state=state)
+    if writer:
+        writer.finish(status, fault_text, {"timing": json.dumps(timing),
+                                           "reallocations": json.dumps(reallocations)})
+        writer.close()
+    if status == "failed" and throw:
+        raise SimulationError(f"simulation of {scene.name!r} stopped at t = {float(state.t):.6g} s: "
+                              f"{fault_text}. The last good state is kept in the result "
+                              f"(SimulationError.result{', and in ' + str(out) if out else ''}).", result)
+    return result
