@@ -35,3 +35,24 @@ def surface_pressure(s, active, surface, P):
     """Dirichlet values (N,): P on the upstream surface, 0 elsewhere; and the upstream mask."""
     upstream = surface & active & (s < split_position(s, active, surface))
     return jnp.where(upstream, P, 0.0).astype(s.dtype), upstream
+
+
+def wall_collisions(walls, x, v, active, delta):
+    """Inelastic particle-wall collisions (the paper's "particle collisions" remedy at walls).
+
+    The mirror condition keeps particles off a wall only through pressure; where a
+    particle comes closer than ``delta`` to a wall while moving towards it, the
+    normal velocity is removed and the particle is put back at distance ``delta``
+    (Korzilius 2016, collisions "active only when needed"). Returns the corrected
+    (x, v) and the number of collisions, which the step records.
+    """
+    count = jnp.int32(0)
+    for wall in walls:
+        dist = wall.signed_distance(x)
+        n = wall.normal_at(x)
+        vn = jnp.sum(v * n, axis=-1)
+        hit = active & (dist < delta) & (vn < 0)
+        v = jnp.where(hit[:, None], v - vn[:, None] * n, v)
+        x = jnp.where(hit[:, None], x + (delta - dist)[:, None] * n, x)
+        count = count + jnp.sum(hit).astype(jnp.int32)
+    return x, v, count

@@ -17,7 +17,7 @@ HORIZONTAL_VARIANTS = {
     "sec3.2": dict(L0=2.0, D=0.1, P=5e5, f=0.0, d=0.005, dt=2e-5, t_end=0.25, output_interval=0.01),
     "sec4-p1e5": dict(L0=1.0, D=0.01, P=1e5, f=0.02, d=5e-4, dt=1e-5, t_end=0.4, output_interval=0.005),
     "sec4-p1e6": dict(L0=1.0, D=0.01, P=1e6, f=0.02, d=5e-4, dt=5e-6, t_end=0.4, output_interval=0.0025),
-    "coarse": dict(L0=1.0, D=0.01, P=1e5, f=0.02, d=0.01 / 6.5, dt=5e-5, t_end=0.12, output_interval=0.005),
+    "coarse": dict(L0=1.0, D=0.01, P=1e5, f=0.02, d=0.01 / 6.5, dt=5e-5, t_end=0.01, output_interval=0.0005),
 }
 
 

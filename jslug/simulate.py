@@ -38,7 +38,7 @@ class SimulationError(RuntimeError):
         self.result = result
 
 
-STEP_FIELDS = ("t", "dt", "cg_iters", "cg_residual", "cfl", "rebuilt", "shift_limited")
+STEP_FIELDS = ("t", "dt", "cg_iters", "cg_residual", "cfl", "rebuilt", "shift_limited", "wall_collisions")
 
 
 @dataclass

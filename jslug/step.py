@@ -81,6 +81,7 @@ class StepConfig:
         cfl_max: CFL number dt max|v| / h above which a fixed-dt run stops.
         cfl_target: CFL number an adaptive run steps at.
         shift_max_fraction: largest shift per step, in units of h.
+        wall_gap: distance (units of d) below which a particle moving towards a wall collides with it.
         detached_min_neighbors: fewer neighbours than this: "detached" particle.
     """
 
@@ -97,6 +98,7 @@ class StepConfig:
     cfl_max: float = 0.5
     cfl_target: float = 0.25
     shift_max_fraction: float = 0.1
+    wall_gap: float = 0.25
     detached_min_neighbors: int = 6
 
     def has(self, effect: str) -> bool:
@@ -143,6 +145,7 @@ class StepInfo(NamedTuple):
     cfl: jax.Array
     rebuilt: jax.Array
     shift_limited: jax.Array
+    wall_collisions: jax.Array
 
 
 class Geometry(NamedTuple):
@@ -278,6 +281,9 @@ def make_step(cfg: StepConfig):
             v_new = v_new + jnp.einsum("nab,nb->na", gv, dr)
             x_new = x_new + dr
 
+        x_new, v_new, collisions = boundaries.wall_collisions(cfg.conduit.walls, x_new, v_new, active,
+                                                              cfg.wall_gap * cfg.d)
+
         cfl = dt * jnp.sqrt(jnp.max(jnp.sum(v_new * v_new, axis=-1))) / cfg.h
         status, fault = _check(cfg, state, nl, x_new, v_new, p, active, cg_failed, cfl)
         fatal = status != 0
@@ -287,7 +293,7 @@ def make_step(cfg: StepConfig):
         out = jax.tree_util.tree_map(lambda a_, b_: jnp.where(fatal, a_, b_), keep, new)
         # what a failed build needed survives the freeze, so the host can size the reallocation
         out = out._replace(nbr=out.nbr._replace(needed=jnp.maximum(state.nbr.needed, nl.needed)))
-        info = StepInfo(out.t, dt, iters, res, cfl, rebuild, limited)
+        info = StepInfo(out.t, dt, iters, res, cfl, rebuild, limited, collisions)
         return out, info
 
     return init, step

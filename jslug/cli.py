@@ -1,0 +1,251 @@
+"""Command line: ``jslug run``, ``jslug scenes``, ``jslug scene``.
+
+Examples::
+
+    jslug run                              # the default scene (horizontal_slug('coarse'))
+    jslug run my_scene.toml --out runs/a   # writes runs/a/result.h5 and runs/a/slug.png
+    jslug run --t-end 0.005 --out /tmp/x   # a short run
+    jslug scenes                           # list presets and variants
+    jslug scene horizontal_slug --variant sec4-p1e5 -o sec4.toml   # a preset as TOML, to edit
+
+Exit codes: 0 run completed; 1 the run stopped (fault printed on stderr) or its
+picture could not be made; 2 bad command line or scene file.
+"""
+from __future__ import annotations
+
+import argparse
+import inspect
+import os
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def _err(msg):
+    print(f"jslug: error: {msg}", file=sys.stderr)
+
+
+def _first_line(obj) -> str:
+    doc = inspect.getdoc(obj) or ""
+    return doc.strip().splitlines()[0] if doc.strip() else ""
+
+
+# ----------------------------------------------------------------------------- run
+def _load_scene_file(path):
+    """Load a scene file; returns (scene, None) or (None, message)."""
+    import jslug
+    try:
+        return jslug.load_scene(path), None
+    except FileNotFoundError:
+        return None, f"scene file {str(path)!r} not found"
+    except IsADirectoryError:
+        return None, f"scene file {str(path)!r} is a directory, not a TOML file"
+    except PermissionError:
+        return None, f"scene file {str(path)!r} cannot be read (permission denied)"
+    except tomllib.TOMLDecodeError as e:
+        return None, f"scene file {str(path)!r} is not valid TOML: {e}"
+    except UnicodeDecodeError as e:
+        return None, f"scene file {str(path)!r} is not valid TOML (not UTF-8 text): {e}"
+    except jslug.SceneError as e:
+        return None, f"bad scene file {str(path)!r}: {e}"
+    except (TypeError, ValueError, KeyError) as e:  # e.g. a block without x0, a bad wall
+        return None, f"bad scene file {str(path)!r}: {type(e).__name__}: {e}"
+
+
+def _fmt(v, unit=""):
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        return "n/a"
+    return "n/a" if v != v else f"{v:.6g}{(' ' + unit) if unit else ''}"
+
+
+def cmd_run(args) -> int:
+    import jslug
+    from jslug.plot import last_output, slug_figure
+
+    if args.scene is None:
+        scene, source = jslug.scenes.default_scene(), "default scene (jslug.scenes.default_scene())"
+    else:
+        scene, msg = _load_scene_file(args.scene)
+        if scene is None:
+            _err(msg)
+            return EXIT_BAD_INPUT
+        source = f"scene file {args.scene}"
+    if args.t_end is not None:
+        scene = scene.replace(t_end=float(args.t_end))
+    try:
+        scene.validate()
+    except jslug.SceneError as e:
+        where = f" in {args.scene!r}" if args.scene else ""
+        _err(f"invalid scene{where}: {e}")
+        return EXIT_BAD_INPUT
+    except (TypeError, ValueError) as e:
+        where = f" in {args.scene!r}" if args.scene else ""
+        _err(f"invalid scene{where}: {type(e).__name__}: {e}")
+        return EXIT_BAD_INPUT
+
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        _err(f"cannot create output folder {str(out)!r}: {e}")
+        return EXIT_BAD_INPUT
+    h5, png = out / "result.h5", out / "slug.png"
+    n0 = len(scene.particles()[0])
+    print(f"jslug: running {scene.name!r} from {source}: {n0} particles, t_end = {scene.t_end:g} s, "
+          f"dt = {scene.dt:g} s -> {h5}", flush=True)
+
+    t0 = time.perf_counter()
+    result = jslug.simulate(scene, out=str(h5), progress=not args.no_progress, throw=False)
+    wall = time.perf_counter() - t0
+
+    code = EXIT_OK if result.status == "completed" else EXIT_FAILED
+    try:
+        slug_figure(result, str(png))
+    except Exception as e:  # the run's data are in the h5 file; say why the picture is missing
+        _err(f"could not draw {png}: {type(e).__name__}: {e}")
+        png = None
+        code = EXIT_FAILED
+
+    dg = result.diagnostics
+    k = last_output(result)
+    k = (len(dg["time"]) - 1 if "time" in dg and len(dg["time"]) else None) if k is None else k
+    timing = result.timing or {}
+    print(f"status:          {result.status}")
+    print(f"particles:       {n0}")
+    print(f"steps:           {timing.get('steps', 'n/a')}")
+    print(f"wall time:       {wall:.1f} s (setup and compile {timing.get('setup_and_compile_s', 0.0):.1f} s, "
+          f"first chunk {timing.get('first_chunk_s', 0.0):.1f} s, run {timing.get('run_s', 0.0):.1f} s)")
+    if k is not None:
+        print(f"final time:      {_fmt(dg['time'][k], 's')}")
+        if "front_position" in dg:
+            print(f"front position:  {_fmt(dg['front_position'][k], 'm')}")
+        if "front_velocity" in dg:
+            print(f"front velocity:  {_fmt(dg['front_velocity'][k], 'm/s')}")
+    print(f"result:          {h5}")
+    if png is not None:
+        print(f"picture:         {png}")
+    if result.status != "completed":
+        _err(f"run {result.status}: {result.fault or 'no diagnosis'}"
+             f" (the last good output is kept in {h5})")
+    return code
+
+
+# ----------------------------------------------------------------------------- scenes
+def _variant_text(params: dict) -> str:
+    units = {"L0": "m", "D": "m", "P": "Pa", "f": "", "d": "m", "dt": "s", "t_end": "s"}
+    parts = []
+    for key, unit in units.items():
+        if key in params:
+            parts.append(f"{key} = {params[key]:.4g}{(' ' + unit) if unit else ''}")
+    return ", ".join(parts)
+
+
+def cmd_scenes(args) -> int:
+    import jslug
+    presets = jslug.scenes.PRESETS
+    width = max(len(n) for n in presets)
+    print("Preset scenes (jslug scene NAME -o FILE.toml writes one as TOML):")
+    for name, fn in presets.items():
+        print(f"  {name:<{width}}  {_first_line(fn)}")
+    variants = getattr(jslug.scenes, "HORIZONTAL_VARIANTS", {})
+    if variants:
+        try:
+            default_name = jslug.scenes.default_scene().name
+        except Exception:  # pragma: no cover - a broken default should not break the listing
+            default_name = None
+        vw = max(len(v) for v in variants)
+        print("\nVariants of horizontal_slug (jslug scene horizontal_slug --variant V):")
+        for v, params in variants.items():
+            mark = "  [default scene of `jslug run`]" if default_name == f"horizontal_slug[{v}]" else ""
+            print(f"  {v:<{vw}}  {_variant_text(params)}{mark}")
+    return EXIT_OK
+
+
+def cmd_scene(args) -> int:
+    import jslug
+    presets = jslug.scenes.PRESETS
+    if args.name not in presets:
+        _err(f"unknown preset {args.name!r}; known presets: {', '.join(presets)}")
+        return EXIT_BAD_INPUT
+    fn = presets[args.name]
+    kw = {}
+    if args.variant is not None:
+        if "variant" not in inspect.signature(fn).parameters:
+            _err(f"preset {args.name!r} has no variants (--variant is for horizontal_slug)")
+            return EXIT_BAD_INPUT
+        kw["variant"] = args.variant
+    try:
+        scene = fn(**kw)
+        text = scene.to_toml()
+    except (ValueError, TypeError) as e:
+        _err(str(e))
+        return EXIT_BAD_INPUT
+    if scene.D is None:
+        print("jslug: warning: this scene has D = None, which the TOML cannot hold; when the file is "
+              "read back D takes its default (0.01 m): add a D line that fits the scene before running it",
+              file=sys.stderr)
+    header = f"# jslug scene: {args.name}" + (f" --variant {args.variant}" if args.variant else "") \
+        + "\n# Edit the values below and run with: jslug run THIS_FILE.toml\n"
+    if args.output in (None, "-"):
+        sys.stdout.write(header + text)
+        return EXIT_OK
+    try:
+        parent = os.path.dirname(os.path.abspath(args.output))
+        os.makedirs(parent, exist_ok=True)
+        with open(args.output, "w") as fh:
+            fh.write(header + text)
+    except OSError as e:
+        _err(f"cannot write {args.output!r}: {e}")
+        return EXIT_BAD_INPUT
+    print(f"wrote {args.output}")
+    return EXIT_OK
+
+
+# ----------------------------------------------------------------------------- main
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="jslug", description="Liquid slugs in pipes by incompressible SPH (JAX).",
+                                 epilog="Exit codes: 0 completed, 1 run stopped, 2 bad input.")
+    from jslug import __version__
+    ap.add_argument("--version", action="version", version=f"jslug {__version__}")
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+
+    r = sub.add_parser("run", help="run a scene, write DIR/result.h5 and DIR/slug.png",
+                       description="Run a scene (default: jslug.scenes.default_scene()); stream the result "
+                                   "to DIR/result.h5 and draw DIR/slug.png.")
+    r.add_argument("scene", nargs="?", metavar="SCENE.toml", help="scene file (default: the built-in default scene)")
+    r.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out)")
+    r.add_argument("--t-end", type=float, default=None, metavar="T", help="end time in s (default: the scene's)")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.set_defaults(func=cmd_run)
+
+    s = sub.add_parser("scenes", help="list preset scenes and variants")
+    s.set_defaults(func=cmd_scenes)
+
+    w = sub.add_parser("scene", help="write a preset scene as TOML",
+                       description="Write a preset scene as TOML, to edit and run with `jslug run FILE`.")
+    w.add_argument("name", metavar="NAME", help="preset name (see `jslug scenes`)")
+    w.add_argument("--variant", default=None, metavar="V", help="variant (horizontal_slug only)")
+    w.add_argument("-o", "--output", default=None, metavar="FILE.toml", help="output file (default: stdout)")
+    w.set_defaults(func=cmd_scene)
+    return ap
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
+    try:
+        args = ap.parse_args(argv)
+    except SystemExit as e:  # argparse exits 2 on a bad command line, 0 on --help
+        return int(e.code) if isinstance(e.code, int) else EXIT_BAD_INPUT
+    if not getattr(args, "command", None):
+        ap.print_help()
+        return EXIT_BAD_INPUT
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,321 @@
+"""Matplotlib plots of results: particles coloured by pressure, front velocity vs. the 1D model.
+
+- :func:`plot_particles`: scatter of one output's particles coloured by pressure (Pa).
+- :func:`plot_front_velocity`: SPH front velocity (m/s) against time (s), with the
+  closed-form 1D solution (B1) of :func:`jslug.oned.tanh_velocity`.
+- :func:`slug_figure`: the summary picture ``jslug run`` writes (full slug, zooms on
+  tail and front, front velocity vs. B1), saved as PNG.
+
+Failed or interrupted runs are drawn from their last stored (last good) output.
+Without a display (Linux, no ``DISPLAY``/``WAYLAND_DISPLAY``, no ``MPLBACKEND``)
+the non-interactive Agg backend is selected; :func:`slug_figure` does not use
+pyplot at all, so it works under any backend.
+"""
+from __future__ import annotations
+
+import math
+import os
+import sys
+
+import matplotlib
+
+if ("matplotlib.pyplot" not in sys.modules and not os.environ.get("MPLBACKEND")
+        and sys.platform.startswith("linux")
+        and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))):
+    matplotlib.use("Agg")
+
+import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+__all__ = ["plot_particles", "plot_front_velocity", "slug_figure", "b1_parameters", "last_output"]
+
+
+# ----------------------------------------------------------------------------- helpers
+def _finite_particles(x, p, active):
+    x = np.asarray(x, float).reshape(-1, 2)
+    p = np.asarray(p, float).reshape(-1)
+    if p.shape[0] != x.shape[0]:
+        raise ValueError(f"p has {p.shape[0]} values but x has {x.shape[0]} particles")
+    keep = np.all(np.isfinite(x), axis=1) & np.isfinite(p)
+    if active is not None:
+        active = np.asarray(active, bool).reshape(-1)
+        if active.shape[0] != x.shape[0]:
+            raise ValueError(f"active has {active.shape[0]} flags but x has {x.shape[0]} particles")
+        keep &= active
+    return x[keep], p[keep]
+
+
+def _spacing_estimate(x):
+    """Rough particle spacing (m) from the density of the bulk of the particles."""
+    if len(x) < 2:
+        return None
+    lo, hi = np.percentile(x, [1, 99], axis=0)
+    ext = np.maximum(hi - lo, 0.0)
+    area = float(ext[0] * ext[1])
+    if area <= 0:
+        e = float(max(ext))
+        return e / len(x) if e > 0 else None
+    return math.sqrt(area / len(x))
+
+
+def _marker_size(ax, xlim, ylim, d):
+    """Marker area (pt^2) so that a marker is about one spacing d across on screen."""
+    if not d or d <= 0:
+        return 4.0
+    bbox = ax.get_window_extent()
+    dpi = ax.figure.dpi if ax.figure is not None else 72.0
+    w_pt, h_pt = bbox.width * 72.0 / dpi, bbox.height * 72.0 / dpi
+    rx, ry = xlim[1] - xlim[0], ylim[1] - ylim[0]
+    if not (rx > 0 and ry > 0 and w_pt > 0 and h_pt > 0):
+        return 4.0
+    scale = min(w_pt / rx, h_pt / ry)  # pt per m along the tighter direction
+    diam = 0.9 * d * scale
+    return float(np.clip(diam * diam, 0.25, 400.0))
+
+
+def _walls(walls):
+    if walls is None:
+        return ()
+    if hasattr(walls, "walls"):  # a Conduit
+        return tuple(walls.walls)
+    if hasattr(walls, "get_conduit"):  # a Scene
+        return tuple(walls.get_conduit().walls)
+    return tuple(walls)
+
+
+def _draw_walls(ax, walls):
+    for w in _walls(walls):
+        if not (hasattr(w, "point") and hasattr(w, "normal")):
+            continue  # only straight walls are drawn
+        pt = np.asarray(w.point, float)
+        n = np.asarray(w.normal, float)
+        tangent = np.array([-n[1], n[0]])
+        ax.axline(tuple(pt), tuple(pt + tangent), color="0.3", lw=1.2, zorder=0)
+
+
+# ----------------------------------------------------------------------------- particles
+def plot_particles(ax, x, p, active=None, cmap="viridis", *, xlim=None, ylim=None, equal_aspect=False,
+                   d=None, s=None, vmin=None, vmax=None, colorbar=True, walls=None,
+                   label="p (Pa)", **scatter_kw):
+    """Scatter particles coloured by pressure.
+
+    Args:
+        ax: matplotlib Axes.
+        x: (N, 2) positions, m.  p: (N,) pressures, Pa.
+        active: optional (N,) flags; inactive and non-finite particles are skipped.
+        cmap: colour map.
+        xlim: optional (x_min, x_max), m: zoom to that x-range (only particles inside are
+            drawn and used for the colour scale).  ylim: optional (y_min, y_max), m.
+        equal_aspect: same scale in x and y (default False: slugs are long and thin).
+        d: particle spacing, m, to size the markers (default: estimated from x).
+        s: marker area in pt^2 (overrides the automatic size).
+        vmin, vmax: colour range, Pa (default: the drawn particles' range).
+        colorbar: add a colour bar labelled ``label``.
+        walls: optional Scene, Conduit or walls to draw as lines.
+        scatter_kw: passed on to ``ax.scatter``.
+    Returns:
+        the PathCollection of the scatter.
+    """
+    x, p = _finite_particles(x, p, active)
+    if xlim is not None:
+        xlim = (float(xlim[0]), float(xlim[1]))
+        inside = (x[:, 0] >= xlim[0]) & (x[:, 0] <= xlim[1])
+        if ylim is not None:
+            inside &= (x[:, 1] >= ylim[0]) & (x[:, 1] <= ylim[1])
+        x, p = x[inside], p[inside]
+    if equal_aspect:
+        ax.set_aspect("equal", adjustable="box" if xlim is not None and ylim is not None else "datalim")
+    if len(x):
+        pad = lambda lo, hi: (lo - 0.02 * (hi - lo or 1e-3), hi + 0.02 * (hi - lo or 1e-3))
+        xl = xlim if xlim is not None else pad(float(x[:, 0].min()), float(x[:, 0].max()))
+        yl = ylim if ylim is not None else pad(float(x[:, 1].min()), float(x[:, 1].max()))
+    else:
+        xl = xlim if xlim is not None else (0.0, 1.0)
+        yl = ylim if ylim is not None else (0.0, 1.0)
+    ax.set_xlim(*xl)
+    ax.set_ylim(*yl)
+    if s is None:
+        s = _marker_size(ax, xl, yl, d if d else _spacing_estimate(x))
+    if vmin is None and vmax is None and len(p) and float(p.min()) == float(p.max()):
+        vmin, vmax = float(p.min()) - 0.5, float(p.max()) + 0.5  # constant field: a visible scale
+    scatter_kw.setdefault("linewidths", 0)
+    sc = ax.scatter(x[:, 0], x[:, 1], c=p, s=s, cmap=cmap, vmin=vmin, vmax=vmax, **scatter_kw)
+    _draw_walls(ax, walls)
+    ax.set_xlim(*xl)
+    ax.set_ylim(*yl)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    if colorbar and ax.figure is not None:
+        ax.figure.colorbar(sc, ax=ax, label=label)
+    return sc
+
+
+# ----------------------------------------------------------------------------- 1D model
+def b1_parameters(result):
+    """Parameters of the 1D solution (B1) for a result's scene, or None if it has none.
+
+    P is taken as 0 when 'drive' is not among the scene's effects, f as 0 when
+    'friction' is not. L0 is the length of the scene's only block; otherwise the
+    initial front_position - tail_position of the diagnostics.
+    Returns dict(P=Pa, L0=m, f=1, D=m, rho=kg/m^3) or None.
+    """
+    sc = result.scene
+    effects = tuple(sc.effects)
+    P = float(sc.P) if "drive" in effects else 0.0
+    f = float(sc.f) if "friction" in effects else 0.0
+    L0 = None
+    if len(sc.blocks) == 1:
+        L0 = float(sc.blocks[0].length)
+    else:
+        dg = result.diagnostics
+        if "front_position" in dg and "tail_position" in dg and len(dg["front_position"]):
+            L0 = float(dg["front_position"][0] - dg["tail_position"][0])
+        elif sc.blocks:
+            L0 = float(sc.blocks[0].length)
+    if L0 is None or not (math.isfinite(L0) and L0 > 0):
+        return None
+    D = sc.D
+    if D is None:
+        if f > 0:
+            return None  # friction (Eq. 3) needs a diameter
+        D = 1.0  # irrelevant for f = 0
+    return {"P": P, "L0": L0, "f": f, "D": float(D), "rho": float(sc.rho)}
+
+
+def plot_front_velocity(ax, result, b1=True, *, n_b1=300, **plot_kw):
+    """Front velocity of a result against time, with the 1D solution (B1).
+
+    Args:
+        ax: matplotlib Axes.
+        result: a :class:`jslug.Result` (or one from :func:`jslug.load`).
+        b1: also draw :func:`jslug.oned.tanh_velocity` for the scene's P, L0, f, D, rho
+            (see :func:`b1_parameters`).
+        n_b1: number of time samples of the B1 curve.
+        plot_kw: passed to ``ax.plot`` for the SPH curve.
+    Returns:
+        the Axes.
+    """
+    dg = result.diagnostics
+    t = np.asarray(dg.get("time", []), float)
+    u = np.asarray(dg.get("front_velocity", np.full(t.shape, np.nan)), float)
+    plot_kw.setdefault("marker", "o")
+    plot_kw.setdefault("ms", 3)
+    plot_kw.setdefault("label", "SPH front velocity")
+    ax.plot(t, u, **plot_kw)
+    if b1:
+        prm = b1_parameters(result)
+        t_max = float(np.nanmax(t)) if t.size and np.isfinite(t).any() else float(result.scene.t_end)
+        if prm is not None and t_max > 0:
+            from .oned import tanh_velocity
+            tt = np.linspace(0.0, t_max, n_b1)
+            ub = np.asarray(tanh_velocity(tt, **prm))
+            ax.plot(tt, ub, "k--", lw=1.2,
+                    label=(f"1D model (B1): P = {prm['P']:.3g} Pa, L0 = {prm['L0']:.3g} m, "
+                           f"f = {prm['f']:.3g}"))
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("front velocity (m/s)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    return ax
+
+
+# ----------------------------------------------------------------------------- summary figure
+def last_output(result):
+    """Index of the last stored output whose particles are finite (the last good one), or None."""
+    snaps = result.snapshots or {}
+    if "x" not in snaps or len(snaps["x"]) == 0:
+        return None
+    x = np.asarray(snaps["x"])
+    act = np.asarray(snaps["active"], bool) if "active" in snaps else np.ones(x.shape[:2], bool)
+    for k in range(len(x) - 1, -1, -1):
+        xk = x[k][act[k]]
+        if len(xk) and np.all(np.isfinite(xk)):
+            return k
+    return len(x) - 1
+
+
+def _axial_window(result, k, name, half, x_k, act_k):
+    """x-range of width 2 half around diagnostics[name][k] (falls back to the particles)."""
+    dg = result.diagnostics
+    s = float(dg[name][k]) if name in dg and len(dg[name]) > k else math.nan
+    if not math.isfinite(s):
+        xs = x_k[act_k][:, 0] if act_k is not None else x_k[:, 0]
+        xs = xs[np.isfinite(xs)]
+        if not len(xs):
+            return None
+        s = float(xs.max() if name == "front_position" else xs.min())
+    conduit = result.scene.get_conduit()
+    c = np.asarray(conduit.origin, float) + s * np.asarray(conduit.axis, float)
+    return (c[0] - half, c[0] + half), s
+
+
+def slug_figure(result, path, *, dpi=130, cmap="viridis"):
+    """Summary picture of a run, saved as PNG; returns ``path``.
+
+    Top: the particles of the last (good) output coloured by pressure, full slug;
+    middle: zooms of 3 D in x around the tail and the front (D = scene.D);
+    bottom: front velocity against time with the 1D solution (B1).
+    """
+    sc = result.scene
+    fig = Figure(figsize=(12, 9.5), dpi=dpi, layout="constrained")
+    gs = fig.add_gridspec(3, 2, height_ratios=[1.0, 1.25, 1.6])
+    ax_full = fig.add_subplot(gs[0, :])
+    ax_tail = fig.add_subplot(gs[1, 0])
+    ax_front = fig.add_subplot(gs[1, 1])
+    ax_u = fig.add_subplot(gs[2, :])
+
+    k = last_output(result)
+    dg = result.diagnostics
+    status = getattr(result, "status", "completed")
+    t_k = None
+    if k is not None:
+        snaps = result.snapshots
+        x_k = np.asarray(snaps["x"][k], float)
+        p_k = np.asarray(snaps["p"][k], float) if "p" in snaps else np.zeros(len(x_k))
+        act_k = np.asarray(snaps["active"][k], bool) if "active" in snaps else np.ones(len(x_k), bool)
+        t_k = float(dg["time"][k]) if "time" in dg and len(dg["time"]) > k else None
+        n_act = int(act_k.sum())
+        ylim = None
+        D = sc.D
+        if D is not None:
+            ylim = (-0.05 * D, 1.05 * D)
+        else:
+            ys = x_k[act_k][:, 1]
+            ys = ys[np.isfinite(ys)]
+            D = float(np.ptp(ys)) if len(ys) > 1 else 10.0 * sc.d
+            D = D if D > 0 else 10.0 * sc.d
+        plot_particles(ax_full, x_k, p_k, act_k, cmap=cmap, d=sc.d, ylim=ylim, walls=sc)
+        when = f"t = {t_k:.4g} s" if t_k is not None else f"output {k}"
+        ax_full.set_title(f"{sc.name}: {n_act} particles at {when}, coloured by pressure")
+        for ax, name, what in ((ax_tail, "tail_position", "tail"), (ax_front, "front_position", "front")):
+            win = _axial_window(result, k, name, 1.5 * D, x_k, act_k)
+            if win is None:
+                ax.text(0.5, 0.5, "no particles", ha="center", va="center", transform=ax.transAxes)
+                continue
+            xl, s = win
+            yl = ylim if ylim is not None else None
+            plot_particles(ax, x_k, p_k, act_k, cmap=cmap, d=sc.d, xlim=xl, ylim=yl,
+                           equal_aspect=yl is not None, walls=sc)
+            ax.axvline(s, color="r", lw=0.8, ls=":")
+            ax.set_title(f"{what}: {name} = {s:.4g} m (3 D window)")
+    else:
+        for ax in (ax_full, ax_tail, ax_front):
+            ax.text(0.5, 0.5, "no particle snapshots stored", ha="center", va="center",
+                    transform=ax.transAxes)
+            ax.set_axis_off()
+
+    if "time" in dg and len(dg["time"]):
+        plot_front_velocity(ax_u, result)
+    else:
+        ax_u.text(0.5, 0.5, "no diagnostics stored", ha="center", va="center", transform=ax_u.transAxes)
+    ax_u.set_title("front velocity: SPH vs. 1D model (B1)")
+
+    head = f"status: {status}"
+    if status != "completed":
+        fault = getattr(result, "fault", "") or ""
+        head += f" ({fault})" if fault else ""
+        if t_k is not None:
+            head += f"; last good output t = {t_k:.4g} s"
+    fig.suptitle(head, color="k" if status == "completed" else "firebrick", fontsize="medium")
+    fig.savefig(path, dpi=dpi)
+    return path
