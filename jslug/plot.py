@@ -58,7 +58,7 @@ def _spacing_estimate(x):
     return math.sqrt(area / len(x))
 
 
-def _marker_size(ax, xlim, ylim, d):
+def _marker_size(ax, xlim, ylim, d, equal_aspect=False):
     """Marker area (pt^2) so that a marker is about one spacing d across on screen."""
     if not d or d <= 0:
         return 4.0
@@ -68,9 +68,11 @@ def _marker_size(ax, xlim, ylim, d):
     rx, ry = xlim[1] - xlim[0], ylim[1] - ylim[0]
     if not (rx > 0 and ry > 0 and w_pt > 0 and h_pt > 0):
         return 4.0
-    scale = min(w_pt / rx, h_pt / ry)  # pt per m along the tighter direction
-    diam = 0.9 * d * scale
-    return float(np.clip(diam * diam, 0.25, 400.0))
+    if equal_aspect:  # the box shrinks at draw time to the tighter of the two scales
+        diam = 0.9 * d * min(w_pt / rx, h_pt / ry)
+    else:  # a long thin slug is squeezed along x: size by y, so the particles paint a band
+        diam = 1.2 * d * max(w_pt / rx, h_pt / ry)
+    return float(np.clip(diam * diam, 0.25, 1600.0))
 
 
 def _walls(walls):
@@ -81,6 +83,20 @@ def _walls(walls):
     if hasattr(walls, "get_conduit"):  # a Scene
         return tuple(walls.get_conduit().walls)
     return tuple(walls)
+
+
+def _axis_aligned_wall_coords(walls):
+    """x of vertical and y of horizontal straight walls, m."""
+    wx, wy = [], []
+    for w in _walls(walls):
+        if not (hasattr(w, "point") and hasattr(w, "normal")):
+            continue
+        n = np.asarray(w.normal, float)
+        if abs(n[0]) < 1e-12:
+            wy.append(float(w.point[1]))
+        elif abs(n[1]) < 1e-12:
+            wx.append(float(w.point[0]))
+    return np.asarray(wx, float), np.asarray(wy, float)
 
 
 def _draw_walls(ax, walls):
@@ -127,15 +143,18 @@ def plot_particles(ax, x, p, active=None, cmap="viridis", *, xlim=None, ylim=Non
         ax.set_aspect("equal", adjustable="box" if xlim is not None and ylim is not None else "datalim")
     if len(x):
         pad = lambda lo, hi: (lo - 0.02 * (hi - lo or 1e-3), hi + 0.02 * (hi - lo or 1e-3))
-        xl = xlim if xlim is not None else pad(float(x[:, 0].min()), float(x[:, 0].max()))
-        yl = ylim if ylim is not None else pad(float(x[:, 1].min()), float(x[:, 1].max()))
+        # axis-aligned walls (a straight pipe's y = 0 and y = D) are kept in view
+        wx, wy = _axis_aligned_wall_coords(walls)
+        xs, ys = np.concatenate([x[:, 0], wx]), np.concatenate([x[:, 1], wy])
+        xl = xlim if xlim is not None else pad(float(xs.min()), float(xs.max()))
+        yl = ylim if ylim is not None else pad(float(ys.min()), float(ys.max()))
     else:
         xl = xlim if xlim is not None else (0.0, 1.0)
         yl = ylim if ylim is not None else (0.0, 1.0)
     ax.set_xlim(*xl)
     ax.set_ylim(*yl)
     if s is None:
-        s = _marker_size(ax, xl, yl, d if d else _spacing_estimate(x))
+        s = _marker_size(ax, xl, yl, d if d else _spacing_estimate(x), equal_aspect)
     if vmin is None and vmax is None and len(p) and float(p.min()) == float(p.max()):
         vmin, vmax = float(p.min()) - 0.5, float(p.max()) + 0.5  # constant field: a visible scale
     scatter_kw.setdefault("linewidths", 0)

@@ -82,7 +82,7 @@ def matvec(sys: PoissonSystem, p):
     return jnp.where(sys.unknown, lap, p)
 
 
-def coarse_space(sys: PoissonSystem, s, n_nodes: int):
+def coarse_space(sys: PoissonSystem, s, n_nodes: int, min_width=0.0):
     """Hat-function coarse space in the axial coordinate s (N,) and its Galerkin matrix.
 
     Returns (node index a_i (N,), weight w_i (N,), Cholesky factor of Z^T A Z).
@@ -92,7 +92,8 @@ def coarse_space(sys: PoissonSystem, s, n_nodes: int):
     big = jnp.asarray(jnp.finfo(s.dtype).max / 4, s.dtype)
     lo = jnp.min(jnp.where(sys.unknown, s, big))
     hi = jnp.max(jnp.where(sys.unknown, s, -big))
-    width = jnp.maximum(hi - lo, jnp.finfo(s.dtype).eps) / (m - 1)
+    # nodes closer than min_width would hold too few particles (a near-singular coarse matrix)
+    width = jnp.maximum(jnp.maximum(hi - lo, jnp.finfo(s.dtype).eps) / (m - 1), min_width)
     u = jnp.clip((s - lo) / width, 0.0, m - 1 - 1e-9)
     a = jnp.floor(u).astype(jnp.int32)
     a = jnp.minimum(a, m - 2)
@@ -120,17 +121,17 @@ def coarse_space(sys: PoissonSystem, s, n_nodes: int):
     E = 0.5 * (E + E.T)
     dg = jnp.diagonal(E)
     scale = jnp.maximum(jnp.max(dg), jnp.finfo(s.dtype).tiny)
-    E = E + jnp.diag(jnp.where(dg <= 1e-12 * scale, scale, 0.0))
+    E = E + jnp.diag(jnp.where(dg <= 1e-12 * scale, scale, 0.0)) + 1e-12 * scale * jnp.eye(m, dtype=E.dtype)
     L = jnp.linalg.cholesky(E)
     return a, w, z0, L
 
 
-def make_preconditioner(sys: PoissonSystem, s=None, n_nodes: int = 0):
+def make_preconditioner(sys: PoissonSystem, s=None, n_nodes: int = 0, min_width=0.0):
     """Jacobi (n_nodes = 0) or two-level Jacobi + axial coarse correction; returns r -> M^-1 r."""
     minv = jnp.where(sys.unknown, 1.0 / jnp.where(sys.unknown, sys.diag, 1.0), 1.0)
     if n_nodes <= 1 or s is None:
         return lambda r: minv * r
-    a, w, z0, L = coarse_space(sys, s, n_nodes)
+    a, w, z0, L = coarse_space(sys, s, n_nodes, min_width)
     m = n_nodes
 
     def apply(r):
@@ -173,16 +174,19 @@ def pcg(A, b, x0, precond, tol, max_iter):
     return x, k
 
 
-def solve(sys: PoissonSystem, rhs, p_guess, tol, max_iter, s=None, coarse_nodes: int = 0):
+def solve(sys: PoissonSystem, rhs, p_guess, tol, max_iter, s=None, coarse_nodes: int = 0,
+          coarse_min_width=0.0):
     """Solve A p = rhs, differentiable implicitly; warm-started from ``p_guess``.
 
     Args:
         s: (N,) axial coordinate for the coarse preconditioner (with ``coarse_nodes`` > 1).
+        coarse_min_width: smallest spacing of coarse nodes, m.
     Returns:
         (p (N,), iterations (int32), true relative residual ||rhs - A p|| / ||rhs||).
     """
     minv = make_preconditioner(jax.lax.stop_gradient(sys),
-                               None if s is None else jax.lax.stop_gradient(s), coarse_nodes)
+                               None if s is None else jax.lax.stop_gradient(s), coarse_nodes,
+                               coarse_min_width)
     x0 = jax.lax.stop_gradient(jnp.where(sys.unknown, p_guess, rhs))
     A = lambda q: matvec(sys, q)
 

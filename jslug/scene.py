@@ -117,7 +117,7 @@ class Scene:
 
     name: str = "scene"
     d: float = 1e-3
-    D: float | None = 0.01
+    D: float | None = None
     conduit: Conduit | None = None
     blocks: list = field(default_factory=list)
     positions: np.ndarray | None = None

@@ -255,10 +255,11 @@ def make_step(cfg: StepConfig):
         if nb_off is None:
             nb_off = jnp.zeros_like(coef)
         unknown = active & ~surface
-        system, rhs = pressure.assemble(coef, geo.nb_src, nb_off, unknown, p_known,
-                                        -(prm.rho / dt) * div)
+        source = -(prm.rho / dt) * div
+        system, rhs = pressure.assemble(coef, geo.nb_src, nb_off, unknown, p_known, source)
         p, iters, res = pressure.solve(system, rhs, state.p, prm.cg_tol, cfg.max_cg_iter,
-                                       s=cfg.conduit.axial(x), coarse_nodes=cfg.coarse_nodes)
+                                       s=cfg.conduit.axial(x), coarse_nodes=cfg.coarse_nodes,
+                                       coarse_min_width=4.0 * cfg.H)
         cg_failed = (res > prm.cg_tol * 10.0) | ((iters >= cfg.max_cg_iter) & (res > prm.cg_tol))
 
         # (6) accelerations with the corrected gradient

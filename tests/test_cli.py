@@ -1,0 +1,141 @@
+"""The command line (jslug.cli) and the summary picture (jslug.plot)."""
+import numpy as np
+import pytest
+
+import jslug
+import jslug.cli
+import jslug.plot
+
+
+@pytest.fixture(scope="module")
+def tiny_toml(tmp_path_factory):
+    """A short, small slug: 917 particles, 40 steps."""
+    path = tmp_path_factory.mktemp("scene") / "tiny.toml"
+    path.write_text(jslug.scenes.horizontal_slug("coarse", t_end=0.002, L0=0.2).to_toml())
+    return path
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tiny_toml, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    code = jslug.cli.main(["run", str(tiny_toml), "--out", str(out), "--no-progress"])
+    return code, out
+
+
+def test_run_writes_result_and_picture(tiny_run, capsys):
+    code, out = tiny_run
+    assert code == 0
+    assert (out / "result.h5").is_file()
+    png = out / "slug.png"
+    assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    r = jslug.load(out / "result.h5")
+    assert r.status == "completed"
+    assert r.snapshots["x"].shape[0] == len(r.diagnostics["time"]) >= 2
+    assert r.diagnostics["time"][-1] == pytest.approx(0.002)
+    assert r.scene.blocks[0].length == pytest.approx(0.2)
+
+
+def test_run_summary(tiny_toml, tmp_path, capsys):
+    # t-end shorter than the scene's: a second run of the same scene reuses the compiled step
+    code = jslug.cli.main(["run", str(tiny_toml), "--out", str(tmp_path), "--t-end", "0.001", "--no-progress"])
+    assert code == 0
+    text = capsys.readouterr().out
+    for word in ("status:", "completed", "particles:", "917", "steps:", "wall time:",
+                 "front position:", "front velocity:"):
+        assert word in text
+    assert jslug.load(tmp_path / "result.h5").diagnostics["time"][-1] == pytest.approx(0.001)
+
+
+def test_scenes_lists_presets(capsys):
+    assert jslug.cli.main(["scenes"]) == 0
+    text = capsys.readouterr().out
+    assert "horizontal_slug" in text
+    for name in jslug.scenes.PRESETS:
+        assert name in text
+    for v in jslug.scenes.HORIZONTAL_VARIANTS:
+        assert v in text
+
+
+def test_scene_writes_loadable_toml(tmp_path, capsys):
+    path = tmp_path / "sec4.toml"
+    assert jslug.cli.main(["scene", "horizontal_slug", "--variant", "sec4-p1e5", "-o", str(path)]) == 0
+    scene = jslug.load_scene(path)
+    ref = jslug.scenes.horizontal_slug("sec4-p1e5")
+    assert scene.to_dict() == ref.to_dict()
+
+
+def test_scene_bad_name_and_variant(capsys):
+    assert jslug.cli.main(["scene", "no_such_preset"]) == 2
+    assert "no_such_preset" in capsys.readouterr().err
+    assert jslug.cli.main(["scene", "horizontal_slug", "--variant", "nope"]) == 2
+    assert "nope" in capsys.readouterr().err
+
+
+def test_unknown_key_exit_2(tmp_path, capsys):
+    path = tmp_path / "bad.toml"
+    path.write_text(jslug.scenes.horizontal_slug("coarse", t_end=0.002, L0=0.2).to_toml()
+                    .replace("rho = ", "viscosity_typo = 1.0\nrho = ", 1))
+    assert jslug.cli.main(["run", str(path), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "viscosity_typo" in err and str(path) in err
+    assert not (tmp_path / "o" / "result.h5").exists()
+
+
+def test_missing_file_exit_2(tmp_path, capsys):
+    path = tmp_path / "missing.toml"
+    assert jslug.cli.main(["run", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "missing.toml" in err and "not found" in err
+
+
+def test_invalid_toml_exit_2(tmp_path, capsys):
+    path = tmp_path / "broken.toml"
+    path.write_text("d = = 1\n")
+    assert jslug.cli.main(["run", str(path), "--out", str(tmp_path / "o")]) == 2
+    assert "broken.toml" in capsys.readouterr().err
+
+
+def test_invalid_value_exit_2(tmp_path, capsys):
+    path = tmp_path / "neg.toml"
+    path.write_text(jslug.scenes.horizontal_slug("coarse", t_end=0.002, L0=0.2).to_toml()
+                    .replace("rho = 1000.0", "rho = -1.0"))
+    assert jslug.cli.main(["run", str(path), "--out", str(tmp_path / "o")]) == 2
+    assert "rho" in capsys.readouterr().err
+
+
+def test_no_command_and_bad_option():
+    assert jslug.cli.main([]) == 2
+    assert jslug.cli.main(["run", "--no-such-option"]) == 2
+
+
+def _fake_result(status="failed"):
+    """A hand-made result: 3 outputs, the last one with a NaN front velocity, no block."""
+    scene = jslug.scenes.horizontal_slug("coarse", L0=0.05)
+    x0, _ = scene.particles()
+    xs = np.stack([x0, x0 + [0.001, 0.0], x0 + [0.003, 0.0]])
+    n = len(x0)
+    p = np.linspace(1e5, 0.0, n)[None].repeat(3, axis=0)
+    active = np.ones((3, n), bool)
+    active[2, :5] = False
+    time = np.array([0.0, 0.002, 0.004])
+    diags = {"time": time, "front_velocity": np.array([0.0, 0.9, np.nan]),
+             "front_position": xs[:, :, 0].max(axis=1), "tail_position": xs[:, :, 0].min(axis=1)}
+    scene.blocks = []
+    scene.positions = x0
+    return jslug.Result(scene=scene, snapshots={"x": xs, "p": p, "active": active}, diagnostics=diags,
+                        status=status, fault="step 81: particle crossed a wall, particle 3")
+
+
+def test_slug_figure_on_failed_result(tmp_path):
+    r = _fake_result()
+    prm = jslug.plot.b1_parameters(r)
+    assert prm["L0"] == pytest.approx(r.diagnostics["front_position"][0] - r.diagnostics["tail_position"][0])
+    path = jslug.plot.slug_figure(r, str(tmp_path / "f.png"))
+    assert (tmp_path / "f.png").stat().st_size > 10_000 and path == str(tmp_path / "f.png")
+
+
+def test_slug_figure_without_snapshots(tmp_path):
+    r = _fake_result("completed")
+    r.snapshots = {}
+    jslug.plot.slug_figure(r, str(tmp_path / "g.png"))
+    assert (tmp_path / "g.png").is_file()
