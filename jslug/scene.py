@@ -71,6 +71,7 @@ class Solver:
 
     cg_tol: relative PPE residual; max_cg_iter: CG iteration cap.
     coarse_nodes: axial coarse-space size of the CG preconditioner (0: Jacobi only).
+    pressure_corrections: extra PPE passes (surface depth, Laplacian defect); 0: plain scheme.
     adaptive_dt: pick dt each step from cfl_target (scene dt is the maximum).
     cfl_max: fixed-dt runs stop above this CFL number dt max|v| / h.
     skin: Verlet skin in units of d.  shift_A: shifting coefficient A.
@@ -80,6 +81,7 @@ class Solver:
     cg_tol: float = 1e-8
     max_cg_iter: int = 1000
     coarse_nodes: int = 64
+    pressure_corrections: int = 2
     adaptive_dt: bool = False
     cfl_max: float = 0.5
     cfl_target: float = 0.25
@@ -127,6 +129,7 @@ class Scene:
     f: float = 0.0
     g: float = 9.81
     theta: float = 0.0
+    nu: float = 0.0
     dt: float = 1e-5
     t_end: float = 0.1
     output_interval: float = 0.01
@@ -241,6 +244,8 @@ class Scene:
         finite_pos("solver.shift_A", s.shift_A, allow_zero=True)
         if not (isinstance(s.coarse_nodes, int) and (s.coarse_nodes == 0 or s.coarse_nodes >= 2)):
             raise SceneError(f"solver.coarse_nodes must be 0 (Jacobi only) or an integer >= 2, got {s.coarse_nodes!r}")
+        if not (isinstance(s.pressure_corrections, int) and 0 <= s.pressure_corrections <= 5):
+            raise SceneError(f"solver.pressure_corrections must be an integer from 0 to 5, got {s.pressure_corrections!r}")
         if not (isinstance(s.max_cg_iter, int) and s.max_cg_iter >= 1):
             raise SceneError(f"solver.max_cg_iter must be a positive integer, got {s.max_cg_iter!r}")
         if self.output_interval < self.dt * (1 - 1e-9):
@@ -307,7 +312,7 @@ class Scene:
             radius=radius, skin=s.skin * self.d, walls=conduit.walls)
         cfg = StepConfig(neighbors=spec, conduit=conduit, d=self.d, h=self.h, H=self.H, V=V,
                          effects=frozenset(self.effects), max_cg_iter=s.max_cg_iter,
-                         coarse_nodes=s.coarse_nodes,
+                         coarse_nodes=s.coarse_nodes, pressure_corrections=s.pressure_corrections,
                          adaptive_dt=s.adaptive_dt, cfl_max=s.cfl_max, cfl_target=s.cfl_target,
                          shift_max_fraction=s.shift_max_fraction)
         prm = self.params(dtype)
@@ -322,11 +327,11 @@ class Scene:
         a = lambda val: jnp.asarray(val, dtype)
         return Params(P=a(self.P), rho=a(self.rho), f=a(self.f), D=a(self.D if self.D else 1.0),
                       g=jnp.asarray(self.gravity(), dtype), dt=a(self.dt), shift_A=a(self.solver.shift_A),
-                      cg_tol=a(self.solver.cg_tol))
+                      cg_tol=a(self.solver.cg_tol), nu=a(self.nu))
 
     # -------------------------------------------------------------------- TOML
     def to_dict(self) -> dict:
-        out = {k: getattr(self, k) for k in ("name", "d", "rho", "P", "f", "g", "theta", "dt", "t_end",
+        out = {k: getattr(self, k) for k in ("name", "d", "rho", "P", "f", "g", "theta", "nu", "dt", "t_end",
                                              "output_interval")}
         if self.D is not None:
             out["D"] = self.D

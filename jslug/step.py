@@ -11,7 +11,12 @@ The step reads like the paper's list:
 0. neighbour list: rebuilt only when the Verlet skin is used up;
 1. kernel data, Gamma (9) and its regularised inverse; free surface (Marrone);
 2. auxiliary velocity v* = v^n + (g + a_friction) dt            (Eq. 4, Eq. 3);
-3. pressure Poisson equation by PCG                             (Eq. 5);
+3. pressure Poisson equation by PCG                             (Eq. 5),
+   then ``pressure_corrections`` passes that evaluate the free-surface Dirichlet
+   value at each surface particle's depth, p = P - delta (grad p . n), and move
+   the Laplacian's first-order defect m_i . grad p to the right-hand side
+   (without them a hexagonal tail face goes unstable within ~10 ms, see the
+   README);
 4. accelerations with the corrected gradient                    (Eq. 6);
 5. v^{n+1} = v* + a dt                                          (Eq. 7);
 6. x^{n+1} = x^n + (v^n + v^{n+1}) dt / 2                        (Eq. 8);
@@ -60,7 +65,8 @@ QUANTITIES = {0: "", 1: "position", 2: "velocity", 3: "pressure"}
 
 TRACES = {"step": 0}
 
-KNOWN_EFFECTS = ("gravity", "friction", "free_surface", "shifting", "drive")
+
+KNOWN_EFFECTS = ("gravity", "friction", "free_surface", "shifting", "drive", "viscosity")
 FUTURE_EFFECTS = {"hybrid": "issue 4 (hybrid 1D-2D model)", "bends": "issue 5 (curved walls)",
                   "monitors": "issue 5 (monitor points)"}
 
@@ -77,6 +83,8 @@ class StepConfig:
         effects: declared effects, a subset of KNOWN_EFFECTS.
         max_cg_iter: iteration cap of the PPE solve.
         coarse_nodes: axial coarse-space size of the PPE preconditioner (0: Jacobi only).
+        pressure_corrections: extra PPE passes that move the Dirichlet value to the
+            particle's depth and remove the Laplacian's first-order defect (0: the plain scheme).
         adaptive_dt: choose dt from the CFL limit each step (``Params.dt`` is then the maximum).
         cfl_max: CFL number dt max|v| / h above which a fixed-dt run stops.
         cfl_target: CFL number an adaptive run steps at.
@@ -94,6 +102,7 @@ class StepConfig:
     effects: frozenset = field(default_factory=frozenset)
     max_cg_iter: int = 1000
     coarse_nodes: int = 64
+    pressure_corrections: int = 2
     adaptive_dt: bool = False
     cfl_max: float = 0.5
     cfl_target: float = 0.25
@@ -116,6 +125,7 @@ class Params(NamedTuple):
     dt: jax.Array       # time step (maximum time step when adaptive), s
     shift_A: jax.Array  # shifting coefficient A
     cg_tol: jax.Array   # relative residual tolerance of the PPE
+    nu: jax.Array       # kinematic (artificial) viscosity, m^2/s
 
 
 class State(NamedTuple):
@@ -188,6 +198,20 @@ def classify(cfg: StepConfig, geo: Geometry, x, active, P):
     return surface, upstream, p_known, lam, normal
 
 
+def _surface_depth(cfg, geo, x, surface, normal):
+    """Depth delta_i (N,) of each surface particle below the outermost surface layer, m.
+
+    delta_i = max over surface neighbours j of (x_j - x_i) . n_i (zero for the
+    outermost particles). Marrone's test flags both columns of a staggered
+    (hexagonal) face; the inner column lies about d/2 deeper.
+    """
+    n = x.shape[0]
+    fluid_nb = geo.pairs.idx < n
+    src_surface = jnp.concatenate([surface, jnp.zeros((1,), bool)])[jnp.minimum(geo.nb_src, n)] & fluid_nb
+    out = jnp.einsum("nka,na->nk", -geo.pairs.dx, normal)
+    return jnp.where(surface, jnp.max(jnp.where(geo.pairs.mask & src_surface, jnp.maximum(out, 0.0), 0.0), axis=1), 0.0)
+
+
 def _ghost_offsets(cfg, nl, x, geo, prm):
     """Pressure offset of every neighbour entry (N, K): the wall Neumann term."""
     n = cfg.neighbors.capacity
@@ -239,6 +263,13 @@ def make_step(cfg: StepConfig):
             acc = acc + prm.g
         if cfg.has("friction"):
             acc = acc + friction_acceleration(v, cfg.conduit.tangent(x), prm.f, prm.D)
+        if cfg.has("viscosity"):
+            # laminar viscosity (Morris et al. 1997) with the PPE's Laplacian coefficients;
+            # mirror ghosts carry free-slip velocities, so walls exert no shear
+            coef_v = operators.laplacian_coefficients(geo.pairs, cfg.V, cfg.h)
+            _, vg0 = neighbors.ghost_positions(spec, nl, x, v)
+            v_nb = operators.gather(jnp.concatenate([v, vg0]), nl.idx)
+            acc = acc - prm.nu * jnp.einsum("nk,nka->na", coef_v, v[:, None, :] - v_nb)
         v_star = jnp.where(active[:, None], v + acc * dt, 0.0)
 
         # (5) pressure Poisson equation
@@ -256,15 +287,27 @@ def make_step(cfg: StepConfig):
             nb_off = jnp.zeros_like(coef)
         unknown = active & ~surface
         source = -(prm.rho / dt) * div
-        system, rhs = pressure.assemble(coef, geo.nb_src, nb_off, unknown, p_known, source)
-        p, iters, res = pressure.solve(system, rhs, state.p, prm.cg_tol, cfg.max_cg_iter,
-                                       s=cfg.conduit.axial(x), coarse_nodes=cfg.coarse_nodes,
-                                       coarse_min_width=4.0 * cfg.H)
-        cg_failed = (res > prm.cg_tol * 10.0) | ((iters >= cfg.max_cg_iter) & (res > prm.cg_tol))
+        solve = lambda src, pk, guess: pressure.solve(
+            *pressure.assemble(coef, geo.nb_src, nb_off, unknown, pk, src), guess, prm.cg_tol,
+            cfg.max_cg_iter, s=cfg.conduit.axial(x), coarse_nodes=cfg.coarse_nodes,
+            coarse_min_width=4.0 * cfg.H)
+        p, iters, res = solve(source, p_known, state.p)
+        hit_cap = iters >= cfg.max_cg_iter
+        if cfg.pressure_corrections:
+            depth = _surface_depth(cfg, geo, x, surface, normal)
+            m_i = jnp.einsum("nk,nka->na", coef, -geo.pairs.dx)
+        for _ in range(cfg.pressure_corrections):
+            g = _pressure_gradient(geo, p, _with_ghosts(p, nl, n), nb_off, cfg.V)
+            # Dirichlet value at the particle, not at the outer layer: p = P - delta (grad p . n)
+            p_known_k = jnp.where(surface, p_known - depth * jnp.sum(g * normal, axis=-1), p_known)
+            # first-order defect of the Laplacian where the support is truncated
+            p, it_k, res = solve(source - jnp.sum(m_i * g, axis=-1), p_known_k, p)
+            iters = iters + it_k
+            hit_cap = hit_cap | (it_k >= cfg.max_cg_iter)
+        cg_failed = (res > prm.cg_tol * 10.0) | (hit_cap & (res > prm.cg_tol))
 
         # (6) accelerations with the corrected gradient
-        p_all = jnp.concatenate([p, p[jnp.minimum(nl.ghost_src, n - 1)]])
-        grad_p = _pressure_gradient(geo, p, p_all, nb_off, cfg.V)
+        grad_p = _pressure_gradient(geo, p, _with_ghosts(p, nl, n), nb_off, cfg.V)
         a = -grad_p / prm.rho
 
         # (7), (8)
@@ -298,6 +341,11 @@ def make_step(cfg: StepConfig):
         return out, info
 
     return init, step
+
+
+def _with_ghosts(p, nl, n):
+    """Pressure of fluid then ghost entries (ghosts: their source's; offsets are added per pair)."""
+    return jnp.concatenate([p, p[jnp.minimum(nl.ghost_src, n - 1)]])
 
 
 def _pressure_gradient(geo: Geometry, p, p_all, nb_off, V):
