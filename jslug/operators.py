@@ -78,9 +78,10 @@ def regularized_inverse(G, s0=0.25, delta_max=0.25):
 
     For sigma_min(G) >= s0 this is the exact inverse. Below it the inverse is
     the Tikhonov form (G^T G + delta^2 I)^-1 G^T with delta growing smoothly
-    to ``delta_max`` as sigma_min -> 0, so the gain of the correction never
-    exceeds 1 / (2 delta_max) = 2: an isolated particle (G = 0) gets a zero
-    gradient, a thin layer a bounded one, never NaN.
+    to ``delta_max`` as sigma_min -> 0, so the gain sigma / (sigma^2 + delta^2)
+    stays bounded (at most about 4.3, near sigma_min = 0.21; 1 / (2 delta_max) = 2
+    as sigma_min -> 0): an isolated particle (G = 0) gets a zero gradient, a thin
+    layer a bounded one, never NaN.
 
     Args:
         G: (N, 2, 2).

@@ -113,8 +113,11 @@ class Scene:
             (gravity is (-g sin theta, -g cos theta) in the pipe frame).
         dt: time step, s.  t_end: end time, s.  output_interval: time between outputs, s.
         effects: declared effects, from 'gravity', 'friction', 'free_surface',
-            'shifting', 'drive'. Undeclared effects are not computed.
+            'shifting', 'drive', 'viscosity'. Undeclared effects are not computed.
         solver: :class:`Solver` settings.
+        particle_volume: volume (area) per particle, m^2; default the hexagonal
+            lattice's d^2 sqrt(3)/2. Set it for explicit positions on another
+            lattice (d^2 for a square one).
     """
 
     name: str = "scene"
@@ -135,6 +138,7 @@ class Scene:
     output_interval: float = 0.01
     effects: tuple = DEFAULT_EFFECTS
     solver: Solver = field(default_factory=Solver)
+    particle_volume: float | None = None
 
     # ------------------------------------------------------------------ derived
     @property
@@ -147,6 +151,9 @@ class Scene:
 
     @property
     def volume_per_particle(self) -> float:
+        """Particle volume V, m^2: ``particle_volume`` or the hexagonal-lattice area d^2 sqrt(3)/2."""
+        if self.particle_volume is not None:
+            return float(self.particle_volume)
         return self.d * self.d * math.sqrt(3.0) / 2.0
 
     def get_conduit(self) -> Conduit:
@@ -211,6 +218,9 @@ class Scene:
         finite_pos("output_interval (s)", self.output_interval)
         finite_pos("f (friction factor)", self.f, allow_zero=True)
         finite_pos("g (gravitational acceleration, m/s^2)", self.g, allow_zero=True)
+        finite_pos("nu (kinematic viscosity, m^2/s)", self.nu, allow_zero=True)
+        if self.particle_volume is not None:
+            finite_pos("particle_volume (m^2)", self.particle_volume)
         if not (isinstance(self.P, (int, float)) and math.isfinite(self.P)):
             raise SceneError(f"P (driving pressure, Pa) must be finite, got {self.P!r}")
         if not (isinstance(self.theta, (int, float)) and math.isfinite(self.theta) and abs(self.theta) <= math.pi / 2):
@@ -232,6 +242,11 @@ class Scene:
                              "Dirichlet condition (p = P or 0) from the free surface")
         if self.P != 0 and "drive" not in effects:
             raise SceneError(f"P = {self.P} Pa but 'drive' is not in effects: add 'drive' or set P = 0")
+        if self.nu != 0 and "viscosity" not in effects:
+            raise SceneError(f"nu = {self.nu} m^2/s but 'viscosity' is not in effects: add 'viscosity' or set nu = 0")
+        if "viscosity" in effects and self.nu > 0 and self.dt > 0.125 * self.h**2 / self.nu * (1 + 1e-9):
+            raise SceneError(f"dt = {self.dt} s is past the explicit viscous limit 0.125 h^2 / nu = "
+                             f"{0.125 * self.h**2 / self.nu:.3g} s (nu = {self.nu} m^2/s): reduce dt or nu")
         if "friction" in effects and self.f > 0 and self.D is None:
             raise SceneError("'friction' needs the conduit diameter D (Eq. 3): set D or remove 'friction'")
         s = self.solver
@@ -335,6 +350,8 @@ class Scene:
                                              "output_interval")}
         if self.D is not None:
             out["D"] = self.D
+        if self.particle_volume is not None:
+            out["particle_volume"] = self.particle_volume
         out["effects"] = list(self.effects)
         out["solver"] = asdict(self.solver)
         out["blocks"] = [{"x0": b.x0, "y0": b.y0, "length": b.length, "height": b.height,

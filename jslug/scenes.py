@@ -5,6 +5,14 @@ Variants of :func:`horizontal_slug` (paper values):
 - ``sec4-p1e5``: L0 = 1 m, D = 0.01 m, f = 0.02, P = 1e5 Pa, d = 0.5 mm, dt = 1e-5 s (46,023 particles).
 - ``sec4-p1e6``: as sec4-p1e5 with P = 1e6 Pa, dt = 5e-6 s.
 - ``coarse``: sec4-p1e5 at d = D / 6.5, dt = 5e-5 s: the CLI's default scene (minutes on 2 cores).
+
+Artificial viscosity. The paper's model is inviscid. Its tail face, pushed by the
+gas, is Rayleigh-Taylor unstable (growth rate sqrt(a k), fastest at the particle
+scale); the paper damps the particle scale with particle collisions. The presets
+declare the 'viscosity' effect with nu = NU_ALPHA h sqrt(2 P / rho): it vanishes
+linearly as h -> 0, and it does not act on a plug flow (a uniform velocity has
+no Laplacian) or at the free-slip walls. Pass ``nu=0`` and effects without
+'viscosity' for the paper's inviscid scheme.
 """
 from __future__ import annotations
 
@@ -12,6 +20,8 @@ import math
 
 from .scene import Block, Scene, Solver
 from .geometry import Conduit, LineWall
+
+NU_ALPHA = 0.01
 
 HORIZONTAL_VARIANTS = {
     "sec3.2": dict(L0=2.0, D=0.1, P=5e5, f=0.0, d=0.005, dt=2e-5, t_end=0.25, output_interval=0.01),
@@ -36,8 +46,12 @@ def horizontal_slug(variant: str = "coarse", **overrides) -> Scene:
     if not (isinstance(L0, (int, float)) and math.isfinite(L0) and L0 > 0):
         raise ValueError(f"L0 (initial slug length, m) must be positive, got {L0!r}")
     effects = p.pop("effects", None)
+    if "nu" not in p and (effects is None or "viscosity" in effects):
+        h = 1.5 * p["d"]
+        p["nu"] = NU_ALPHA * h * math.sqrt(2.0 * abs(p["P"]) / p.get("rho", 1000.0))
     if effects is None:
-        effects = ("gravity", "free_surface", "shifting", "drive") + (("friction",) if p["f"] > 0 else ())
+        effects = (("gravity", "free_surface", "shifting", "drive") + (("friction",) if p["f"] > 0 else ())
+                   + (("viscosity",) if p.get("nu", 0.0) > 0 else ()))
     solver = p.pop("solver", None) or Solver()
     name = p.pop("name", f"horizontal_slug[{variant}]")
     return Scene(name=name, blocks=[Block(0.0, 0.0, L0, D)], effects=tuple(effects), solver=solver, **p)
@@ -71,7 +85,7 @@ def hydrostatic_tank(width: float = 0.1, depth: float = 0.1, d: float = 0.005, *
     W = nx * d
     conduit = Conduit(walls=(LineWall((0.0, 0.0), (0.0, 1.0)), LineWall((0.0, 0.0), (1.0, 0.0)),
                              LineWall((W, 0.0), (-1.0, 0.0))), axis=(1.0, 0.0))
-    kw = dict(name="hydrostatic_tank", d=d, D=None, conduit=conduit, positions=pos, dt=2e-4,
+    kw = dict(name="hydrostatic_tank", d=d, D=None, conduit=conduit, positions=pos, particle_volume=d * d, dt=2e-4,
               t_end=0.1, output_interval=0.01, effects=("gravity", "free_surface"))
     kw.update(overrides)
     return Scene(**kw)

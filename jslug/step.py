@@ -13,7 +13,7 @@ The step reads like the paper's list:
 2. auxiliary velocity v* = v^n + (g + a_friction) dt            (Eq. 4, Eq. 3);
 3. pressure Poisson equation by PCG                             (Eq. 5),
    then ``pressure_corrections`` passes that evaluate the free-surface Dirichlet
-   value at each surface particle's depth, p = P - delta (grad p . n), and move
+   value at each upstream surface particle's depth, p = P - delta (grad p . n), and move
    the Laplacian's first-order defect m_i . grad p to the right-hand side
    (without them a hexagonal tail face goes unstable within ~10 ms, see the
    README);
@@ -64,6 +64,7 @@ FAULT_NAMES = {
 QUANTITIES = {0: "", 1: "position", 2: "velocity", 3: "pressure"}
 
 TRACES = {"step": 0}
+
 
 
 KNOWN_EFFECTS = ("gravity", "friction", "free_surface", "shifting", "drive", "viscosity")
@@ -209,7 +210,8 @@ def _surface_depth(cfg, geo, x, surface, normal):
     fluid_nb = geo.pairs.idx < n
     src_surface = jnp.concatenate([surface, jnp.zeros((1,), bool)])[jnp.minimum(geo.nb_src, n)] & fluid_nb
     out = jnp.einsum("nka,na->nk", -geo.pairs.dx, normal)
-    return jnp.where(surface, jnp.max(jnp.where(geo.pairs.mask & src_surface, jnp.maximum(out, 0.0), 0.0), axis=1), 0.0)
+    depth = jnp.max(jnp.where(geo.pairs.mask & src_surface, jnp.maximum(out, 0.0), 0.0), axis=1)
+    return jnp.where(surface, depth, 0.0)
 
 
 def _ghost_offsets(cfg, nl, x, geo, prm):
@@ -298,8 +300,11 @@ def make_step(cfg: StepConfig):
             m_i = jnp.einsum("nk,nka->na", coef, -geo.pairs.dx)
         for _ in range(cfg.pressure_corrections):
             g = _pressure_gradient(geo, p, _with_ghosts(p, nl, n), nb_off, cfg.V)
-            # Dirichlet value at the particle, not at the outer layer: p = P - delta (grad p . n)
-            p_known_k = jnp.where(surface, p_known - depth * jnp.sum(g * normal, axis=-1), p_known)
+            # Dirichlet value at the particle, not at the outer layer: p = P - delta (grad p . n),
+            # on the upstream surface only. The tail face is Rayleigh-Taylor unstable under the
+            # drive and needs it; on the (stable) front, a particle ahead of the face would make
+            # its neighbours "deeper", raise their pressure and push itself further out.
+            p_known_k = jnp.where(upstream, p_known - depth * jnp.sum(g * normal, axis=-1), p_known)
             # first-order defect of the Laplacian where the support is truncated
             p, it_k, res = solve(source - jnp.sum(m_i * g, axis=-1), p_known_k, p)
             iters = iters + it_k
