@@ -9,9 +9,9 @@ Definitions (s is the axial coordinate of the conduit):
 - x_t, x_f: flow-separation points (Appendix A): the largest s of the attached
   upstream surface particles and the smallest s of the attached downstream
   ones; inner_length = x_f - x_t (Sec. 4.2).
-- fluid_volume: sum of V sigma_ref / sigma_i over interior particles plus V
-  over surface particles, sigma_i the kernel sum and sigma_ref its value on the
-  initial lattice: it measures compression, which N V alone cannot.
+- fluid_volume: sum of V sigma_ref / sigma_i over interior particles with no
+  free-surface neighbour plus V over the others, sigma_i the kernel sum and
+  sigma_ref its initial median: it measures compression, which N V alone cannot.
 - max_div_v: largest |div v| over interior particles, 1/s.
 - kinetic_energy: rho V sum |v|^2 / 2 per unit depth, J/m.
 """
@@ -58,8 +58,13 @@ def make_diagnostics(cfg: StepConfig, sigma_ref: float):
         _, vg = neighbors.ghost_positions(spec, nl, x, v)
         div = operators.divergence(pairs, v, jnp.concatenate([v, vg]), geo.Ginv, cfg.V)
         sigma = operators.kernel_sum(pairs, cfg.V, cfg.H)
-        vol = (jnp.sum(jnp.where(interior, cfg.V * sigma_ref / jnp.maximum(sigma, 1e-12), 0.0))
-               + cfg.V * jnp.sum(active & surface))
+        # only particles whose whole support is fluid or mirror measure compression; next
+        # to a free surface the kernel sum is truncated and they count as V
+        surf_pad = jnp.concatenate([surface, jnp.zeros((1,), bool)])
+        near_surface = jnp.any(pairs.mask & surf_pad[jnp.minimum(geo.nb_src, x.shape[0])], axis=1)
+        deep = interior & ~near_surface
+        vol = (jnp.sum(jnp.where(deep, cfg.V * sigma_ref / jnp.maximum(sigma, 1e-12), 0.0))
+               + cfg.V * jnp.sum(active & ~deep))
         n_act = jnp.maximum(jnp.sum(active), 1)
         return {
             "time": state.t,

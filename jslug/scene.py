@@ -72,6 +72,7 @@ class Solver:
     cg_tol: relative PPE residual; max_cg_iter: CG iteration cap.
     coarse_nodes: axial coarse-space size of the CG preconditioner (0: Jacobi only).
     pressure_corrections: extra PPE passes (surface depth, Laplacian defect); 0: plain scheme.
+    density_relaxation: share of a particle's kernel-sum error the PPE removes per step (0: off).
     adaptive_dt: pick dt each step from cfl_target (scene dt is the maximum).
     cfl_max: fixed-dt runs stop above this CFL number dt max|v| / h.
     skin: Verlet skin in units of d.  shift_A: shifting coefficient A.
@@ -82,6 +83,7 @@ class Solver:
     max_cg_iter: int = 1000
     coarse_nodes: int = 64
     pressure_corrections: int = 2
+    density_relaxation: float = 0.05
     adaptive_dt: bool = False
     cfl_max: float = 0.5
     cfl_target: float = 0.25
@@ -155,6 +157,19 @@ class Scene:
         if self.particle_volume is not None:
             return float(self.particle_volume)
         return self.d * self.d * math.sqrt(3.0) / 2.0
+
+    def lattice_kernel_sum(self) -> float:
+        """Kernel sum sum_j V K_ij of the undisturbed lattice (hexagonal, or square when
+        ``particle_volume`` is d^2): the reference of the density relaxation."""
+        from .kernels import wendland
+        k = np.arange(-8, 9)
+        if self.particle_volume is not None and abs(self.particle_volume - self.d**2) < 1e-12 * self.d**2:
+            X, Y = np.meshgrid(k * self.d, k * self.d)
+        else:
+            I, J = np.meshgrid(k, k)
+            X, Y = (I + 0.5 * (J % 2)) * self.d, J * self.d * math.sqrt(3.0) / 2.0
+        r = np.hypot(X, Y).ravel()
+        return float(self.volume_per_particle * np.sum(np.asarray(wendland(jnp.asarray(r), self.H))))
 
     def get_conduit(self) -> Conduit:
         if self.conduit is not None:
@@ -257,6 +272,10 @@ class Scene:
         finite_pos("solver.cfl_target", s.cfl_target)
         finite_pos("solver.skin (in units of d)", s.skin)
         finite_pos("solver.shift_A", s.shift_A, allow_zero=True)
+        finite_pos("solver.density_relaxation", s.density_relaxation, allow_zero=True)
+        if s.density_relaxation > 0.5:
+            raise SceneError(f"solver.density_relaxation = {s.density_relaxation} overcorrects (values above "
+                             "0.5 oscillate): use a value in [0, 0.5], e.g. 0.05")
         if not (isinstance(s.coarse_nodes, int) and (s.coarse_nodes == 0 or s.coarse_nodes >= 2)):
             raise SceneError(f"solver.coarse_nodes must be 0 (Jacobi only) or an integer >= 2, got {s.coarse_nodes!r}")
         if not (isinstance(s.pressure_corrections, int) and 0 <= s.pressure_corrections <= 5):
@@ -328,6 +347,7 @@ class Scene:
         cfg = StepConfig(neighbors=spec, conduit=conduit, d=self.d, h=self.h, H=self.H, V=V,
                          effects=frozenset(self.effects), max_cg_iter=s.max_cg_iter,
                          coarse_nodes=s.coarse_nodes, pressure_corrections=s.pressure_corrections,
+                         density_relaxation=float(s.density_relaxation), sigma_ref=self.lattice_kernel_sum(),
                          adaptive_dt=s.adaptive_dt, cfl_max=s.cfl_max, cfl_target=s.cfl_target,
                          shift_max_fraction=s.shift_max_fraction)
         prm = self.params(dtype)

@@ -4,7 +4,8 @@ Variants of :func:`horizontal_slug` (paper values):
 - ``sec3.2``: L0 = 2 m, D = 0.1 m, P = 5e5 Pa, no friction, d = 5 mm (9223 particles).
 - ``sec4-p1e5``: L0 = 1 m, D = 0.01 m, f = 0.02, P = 1e5 Pa, d = 0.5 mm, dt = 1e-5 s (46,023 particles).
 - ``sec4-p1e6``: as sec4-p1e5 with P = 1e6 Pa, dt = 5e-6 s.
-- ``coarse``: sec4-p1e5 at d = D / 6.5, dt = 5e-5 s: the CLI's default scene (minutes on 2 cores).
+- ``coarse``: sec4-p1e5 at d = D / 6.06 (7 rows), dt = 5e-5 s, t_end = 0.08 s: the CLI's default
+  scene (about two minutes on 2 cores).
 
 Artificial viscosity. The paper's model is inviscid. Its tail face, pushed by the
 gas, is Rayleigh-Taylor unstable (growth rate sqrt(a k), fastest at the particle
@@ -21,13 +22,15 @@ import math
 from .scene import Block, Scene, Solver
 from .geometry import Conduit, LineWall
 
-NU_ALPHA = 0.01
+NU_ALPHA = 0.02
 
 HORIZONTAL_VARIANTS = {
     "sec3.2": dict(L0=2.0, D=0.1, P=5e5, f=0.0, d=0.005, dt=2e-5, t_end=0.25, output_interval=0.01),
     "sec4-p1e5": dict(L0=1.0, D=0.01, P=1e5, f=0.02, d=5e-4, dt=1e-5, t_end=0.4, output_interval=0.005),
     "sec4-p1e6": dict(L0=1.0, D=0.01, P=1e6, f=0.02, d=5e-4, dt=5e-6, t_end=0.4, output_interval=0.0025),
-    "coarse": dict(L0=1.0, D=0.01, P=1e5, f=0.02, d=0.01 / 6.5, dt=5e-5, t_end=0.01, output_interval=0.0005),
+    # 7 hexagonal rows fill D exactly (d = D / (7 sqrt(3)/2)): the wall rows sit dy/2 from the walls
+    "coarse": dict(L0=1.0, D=0.01, P=1e5, f=0.02, d=0.01 / (7 * math.sqrt(3) / 2), dt=5e-5, t_end=0.08,
+                   output_interval=0.002),
 }
 
 
@@ -48,7 +51,10 @@ def horizontal_slug(variant: str = "coarse", **overrides) -> Scene:
     effects = p.pop("effects", None)
     if "nu" not in p and (effects is None or "viscosity" in effects):
         h = 1.5 * p["d"]
-        p["nu"] = NU_ALPHA * h * math.sqrt(2.0 * abs(p["P"]) / p.get("rho", 1000.0))
+        rho = p.get("rho", 1000.0)
+        ok = isinstance(rho, (int, float)) and rho > 0 and math.isfinite(p["P"]) and math.isfinite(h)
+        # left at 0 for bad inputs, so that validation names the bad parameter instead
+        p["nu"] = NU_ALPHA * h * math.sqrt(2.0 * abs(p["P"]) / rho) if ok else 0.0
     if effects is None:
         effects = (("gravity", "free_surface", "shifting", "drive") + (("friction",) if p["f"] > 0 else ())
                    + (("viscosity",) if p.get("nu", 0.0) > 0 else ()))

@@ -84,6 +84,8 @@ class StepConfig:
         effects: declared effects, a subset of KNOWN_EFFECTS.
         max_cg_iter: iteration cap of the PPE solve.
         coarse_nodes: axial coarse-space size of the PPE preconditioner (0: Jacobi only).
+        density_relaxation: fraction of the kernel-sum error removed per step (0: off).
+        sigma_ref: kernel sum of the undisturbed lattice.
         pressure_corrections: extra PPE passes that move the Dirichlet value to the
             particle's depth and remove the Laplacian's first-order defect (0: the plain scheme).
         adaptive_dt: choose dt from the CFL limit each step (``Params.dt`` is then the maximum).
@@ -104,6 +106,8 @@ class StepConfig:
     max_cg_iter: int = 1000
     coarse_nodes: int = 64
     pressure_corrections: int = 2
+    density_relaxation: float = 0.0
+    sigma_ref: float = 1.0
     adaptive_dt: bool = False
     cfl_max: float = 0.5
     cfl_target: float = 0.25
@@ -289,6 +293,15 @@ def make_step(cfg: StepConfig):
             nb_off = jnp.zeros_like(coef)
         unknown = active & ~surface
         source = -(prm.rho / dt) * div
+        if cfg.density_relaxation:
+            # density invariance (Shao & Lo 2003): where the kernel sum of a particle with a
+            # full support drifts from the lattice value, the PPE pushes it back, so volume
+            # errors do not accumulate over thousands of steps
+            sigma = operators.kernel_sum(geo.pairs, cfg.V, cfg.H)
+            surf_pad = jnp.concatenate([surface, jnp.zeros((1,), bool)])
+            deep = unknown & ~jnp.any(geo.pairs.mask & surf_pad[jnp.minimum(geo.nb_src, n)], axis=1)
+            source = source + jnp.where(deep, cfg.density_relaxation * prm.rho * (sigma - cfg.sigma_ref)
+                                        / (cfg.sigma_ref * dt * dt), 0.0)
         solve = lambda src, pk, guess: pressure.solve(
             *pressure.assemble(coef, geo.nb_src, nb_off, unknown, pk, src), guess, prm.cg_tol,
             cfg.max_cg_iter, s=cfg.conduit.axial(x), coarse_nodes=cfg.coarse_nodes,

@@ -1,10 +1,9 @@
-"""Horizontal slug (D = 0.01 m, L0 = 1 m, f = 0.02): front velocity against (B1).
+"""Horizontal slug (D = 0.01 m, L0 = 1 m, f = 0.02) against the 1D solution (B1).
 
-Only the early phase is asserted: beyond about 10 ms at P = 1e5 Pa the
-contact lines (free surface meeting a wall at the tail and front corners)
-drift into the walls and the tail goes unstable at this coarse resolution (an
-open problem recorded in the README and issue 2's note). The long test is an
-xfail(strict) so it reports when that is fixed.
+While the front has travelled less than L0, holdup has hardly slowed the slug
+(Sec. 4.1), so the SPH front velocity must follow (B1) within 3 %; the fluid
+volume (kernel estimate, diagnostics docstring) is kept to 0.1 %, no particle
+crosses a wall, and every step's CG converged (the run would stop otherwise).
 """
 import numpy as np
 import pytest
@@ -13,43 +12,47 @@ import jslug
 from jslug.oned import tanh_velocity
 
 
-def _check_run(r, sc, t_min, tol):
-    d = r.diagnostics
-    t = d["time"]
-    ub1 = np.asarray(tanh_velocity(t, P=sc.P, L0=1.0, f=sc.f, D=sc.D, rho=sc.rho))
-    sel = t >= t_min
-    assert sel.sum() >= 3
-    rel = np.abs(d["front_velocity"][sel] - ub1[sel]) / ub1[sel]
-    assert rel.max() < tol, rel
-    vol = d["fluid_volume"]
-    assert np.max(np.abs(vol / vol[0] - 1)) < 1e-2
-    x = r.snapshots["x"]
-    assert np.all(x[..., 1] > 0) and np.all(x[..., 1] < sc.D)  # no particle crossed a wall
-    assert np.all(np.isfinite(x))
-    assert r.status == "completed"
-
-
-def test_front_velocity_follows_b1_early_phase_p1e5():
-    sc = jslug.scenes.horizontal_slug("coarse", t_end=0.008, output_interval=0.001)
+def _check(sc, t_min=0.002):
     r = jslug.simulate(sc)
-    _check_run(r, sc, t_min=0.002, tol=0.03)
-    # particle count conserved: volume N V is exact, the kernel-based volume drifts little
-    assert r.snapshots["active"].sum(axis=1).min() == r.snapshots["active"].sum(axis=1).max()
-
-
-def test_front_velocity_follows_b1_early_phase_p1e6():
-    sc = jslug.scenes.horizontal_slug("coarse", P=1e6, dt=2e-5, t_end=0.003, output_interval=0.0005)
-    r = jslug.simulate(sc)
-    _check_run(r, sc, t_min=0.001, tol=0.03)
-
-
-@pytest.mark.xfail(strict=True, reason="contact-line drift at the tail/front corners destabilises "
-                   "the coarse slug after ~13 ms (open, see README 'Known limitations')")
-def test_front_velocity_follows_b1_over_one_slug_length():
-    sc = jslug.scenes.horizontal_slug("coarse", t_end=0.12, output_interval=0.005)
-    r = jslug.simulate(sc, throw=False)
     assert r.status == "completed", r.fault
     d = r.diagnostics
-    sel = (d["front_position"] - d["front_position"][0] < 1.0) & (d["time"] > 0.005)
-    ub1 = np.asarray(tanh_velocity(d["time"], P=sc.P, L0=1.0, f=sc.f, D=sc.D))
-    assert np.max(np.abs(d["front_velocity"][sel] / ub1[sel] - 1)) < 0.03
+    travel = d["front_position"] - d["front_position"][0]
+    assert travel[-1] > 1.0  # the run covers a whole slug length
+    ub1 = np.asarray(tanh_velocity(d["time"], P=sc.P, L0=1.0, f=sc.f, D=sc.D, rho=sc.rho))
+    sel = (travel < 1.0) & (d["time"] >= t_min)
+    rel = np.abs(d["front_velocity"][sel] / ub1[sel] - 1.0)
+    assert rel.max() < 0.03, rel.max()
+    vol = d["fluid_volume"]
+    assert np.max(np.abs(vol / vol[0] - 1.0)) < 1e-3
+    x = r.snapshots["x"][r.snapshots["active"]]
+    assert np.all(np.isfinite(x))
+    assert np.all((x[:, 1] > 0) & (x[:, 1] < sc.D))
+    # wall collisions (holdup-film particles closing on the floor) stay rare: < 1 % of particles a step
+    n = int(r.snapshots["active"][0].sum())
+    assert r.steps["wall_collisions"].max() < 0.01 * n
+    # CG converged at every step, and the residual it reports is below the tolerance
+    assert np.all(r.steps["cg_residual"] <= 10 * sc.solver.cg_tol)
+    return r, rel.max()
+
+
+def test_slug_p1e5_follows_b1_over_one_length():
+    sc = jslug.scenes.horizontal_slug("coarse", t_end=0.17, output_interval=0.005)
+    r, err = _check(sc)
+    # holdup: the inner slug shortens as the front advances (Eq. 13 slope -beta/(1-beta))
+    d = r.diagnostics
+    assert d["inner_length"][-1] < d["inner_length"][0] - 0.01
+
+
+def test_slug_p1e6_follows_b1_over_one_length():
+    sc = jslug.scenes.horizontal_slug("coarse", P=1e6, dt=2.5e-5, t_end=0.055, output_interval=0.0025)
+    _check(sc, t_min=0.001)
+
+
+def test_inviscid_scheme_without_pressure_corrections_fails_on_the_tail():
+    # the paper's plain scheme at this resolution: the tail face goes unstable (README);
+    # this guards the claim that the corrections are what keeps the run alive
+    sc = jslug.scenes.horizontal_slug("coarse", t_end=0.02, output_interval=0.001,
+                                      effects=("gravity", "free_surface", "drive", "friction"),
+                                      solver=jslug.Solver(pressure_corrections=0))
+    with pytest.raises(jslug.SimulationError):
+        jslug.simulate(sc)

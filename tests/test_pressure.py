@@ -1,0 +1,262 @@
+"""Pressure Poisson equation (jslug.pressure) inside one step of a small hydrostatic tank."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jslug
+from jslug import boundaries, free_surface, neighbors, operators, pressure
+from jslug import step as step_mod
+
+# the plain scheme (one PPE solve per step), so that the system rebuilt below is the step's own
+PLAIN = jslug.Solver(pressure_corrections=0, density_relaxation=0.0)
+
+
+@pytest.fixture(scope="module")
+def tank():
+    scene = jslug.scenes.hydrostatic_tank(width=0.05, depth=0.05, d=0.005, solver=PLAIN)
+    cfg, prm, x, v, act = scene.build()
+    init, step = step_mod.make_step(cfg)
+    init, step = jax.jit(init), jax.jit(step)
+    s0 = init(x, v, act, prm)
+    s1, info = step(s0, prm)
+    return dict(scene=scene, cfg=cfg, prm=prm, x=x, v=v, act=act, init=init, step=step, s0=s0, s1=s1,
+                info=info)
+
+
+def _system(cfg, prm, state, v):
+    return _system_jit(cfg, prm, state, v)
+
+
+def _system_impl(cfg, prm, state, v):
+    """The PPE of one step at ``state`` with velocity ``v``, rebuilt from the public operators."""
+    spec = cfg.neighbors
+    n = spec.capacity
+    x, act = state.x, state.active
+    nl = state.nbr
+    dt, g, rho = prm.dt, prm.g, prm.rho
+    xg, _ = neighbors.ghost_positions(spec, nl, x)
+    x_all = jnp.concatenate([x, xg])
+    pairs = operators.pair_geometry(x, x_all, nl.idx, spec.n_all, cfg.H)
+    G = operators.gamma_matrix(pairs, cfg.V)
+    Ginv, _ = operators.regularized_inverse(G)
+    surface, _, _ = free_surface.detect(pairs, x, x_all, G, Ginv, cfg.V, 0.5 * cfg.H)
+    surface = surface & act
+    v_star = jnp.where(act[:, None], v + g * dt, 0.0)
+    _, vg = neighbors.ghost_positions(spec, nl, x, v_star - g * dt)
+    vg = vg + g * dt
+    div = operators.divergence(pairs, v_star, jnp.concatenate([v_star, vg]), Ginv, cfg.V)
+    coef = operators.laplacian_coefficients(pairs, cfg.V, cfg.h)
+    src_all = jnp.concatenate([jnp.arange(n, dtype=jnp.int32), nl.ghost_src, jnp.array([n], jnp.int32)])
+    nb_src = src_all[nl.idx]
+    off_g = boundaries.ghost_pressure_offset(xg, x[jnp.minimum(nl.ghost_src, n - 1)], rho, g)
+    nb_off = operators.gather(jnp.concatenate([jnp.zeros(n, x.dtype), off_g]), nl.idx)
+    unknown = act & ~surface
+    p_known = jnp.zeros(n, x.dtype)  # no 'drive': the surface is at p = 0
+    source = -(rho / dt) * div
+    sys_, rhs = pressure.assemble(coef, nb_src, nb_off, unknown, p_known, source)
+    return dict(sys=sys_, rhs=rhs, coef=coef, nb_src=nb_src, nb_off=nb_off, unknown=unknown,
+                surface=surface, source=source, pairs=pairs, Ginv=Ginv, div=div, v_star=v_star)
+
+
+_system_jit = jax.jit(_system_impl, static_argnums=0)
+
+
+def test_one_step_ok(tank):
+    s1, info, cfg = tank["s1"], tank["info"], tank["cfg"]
+    assert int(s1.status) == 0, step_mod.describe_fault(s1.fault)
+    assert int(s1.step) == 1
+    assert 0 < int(info.cg_iters) < cfg.max_cg_iter
+    assert float(info.cg_residual) <= float(tank["prm"].cg_tol)
+    p = np.asarray(s1.p)
+    assert np.all(np.isfinite(p)) and p.max() > 0
+
+
+def test_reported_residual_is_true_residual(tank):
+    cfg, prm, s0, s1, info = tank["cfg"], tank["prm"], tank["s0"], tank["s1"], tank["info"]
+    # the list was not rebuilt in the first step (nothing moved), so s0.nbr is the step's list
+    assert not bool(info.rebuilt)
+    S = _system(cfg, prm, s0, s0.v)
+    assert np.array_equal(np.asarray(S["surface"]), np.asarray(s1.surface))
+    p = s1.p
+    res = S["rhs"] - pressure.matvec(S["sys"], p)
+    true_rel = float(jnp.linalg.norm(res) / jnp.linalg.norm(S["rhs"]))
+    reported = float(info.cg_residual)
+    tol = float(prm.cg_tol)
+    assert (abs(true_rel - reported) <= 1e-6 * max(true_rel, reported)) or (true_rel < tol and reported < tol)
+    assert true_rel < tol
+
+    # independently of assemble/matvec: sum_j c_ij (p_i - p_j) = source_i on the unknown rows,
+    # with p_ghost = p_src + offset (self images included) and surface neighbours at p = 0
+    n = cfg.neighbors.capacity
+    c = np.asarray(S["coef"])
+    src = np.asarray(S["nb_src"])
+    off = np.asarray(S["nb_off"])
+    unk = np.asarray(S["unknown"])
+    pn = np.asarray(p)
+    pj = np.where(src < n, np.concatenate([pn, [0.0]])[src] + off, 0.0)
+    lhs = np.sum(c * (pn[:, None] - pj), axis=1)
+    srcv = np.asarray(S["source"])
+    scale = np.max(np.abs(np.sum(c * off, axis=1)))
+    assert scale > 0
+    np.testing.assert_allclose(lhs[unk], srcv[unk], rtol=0, atol=1e-6 * scale)
+    # Dirichlet rows: the surface particles hold p = 0
+    assert np.all(pn[~unk & np.asarray(s1.active)] == 0.0)
+
+
+def test_coarse_preconditioner_same_pressure(tank):
+    cfg, prm, s0, s1, info = tank["cfg"], tank["prm"], tank["s0"], tank["s1"], tank["info"]
+    assert cfg.coarse_nodes == 64  # the scene default, used by the fixture's step
+    c0 = dataclasses.replace(cfg, coarse_nodes=0)
+    _, step0 = step_mod.make_step(c0)
+    out0, info0 = jax.jit(step0)(s0, prm)
+    assert int(out0.status) == 0
+    assert int(info0.cg_iters) < c0.max_cg_iter and int(info.cg_iters) < cfg.max_cg_iter
+    p0, p64 = np.asarray(out0.p), np.asarray(s1.p)
+    scale = np.max(np.abs(p0))
+    assert scale > 0
+    assert np.max(np.abs(p0 - p64)) <= 1e-6 * scale
+
+
+@pytest.fixture(scope="module")
+def short_slug():
+    """A slug with fewer axial particle positions (38) than coarse nodes (64)."""
+    scene = jslug.scenes.horizontal_slug("coarse", L0=0.03, P=2e4, f=0.02, dt=5e-5, t_end=0.001,
+                                         output_interval=0.001)
+    cfg, prm, x, v, act = scene.build()
+    init, _ = step_mod.make_step(cfg)
+    s0 = jax.jit(init)(x, v, act, prm)
+    return cfg, prm, s0
+
+
+@pytest.mark.parametrize("which", ["tank", "short_slug"])
+def test_coarse_preconditioner_spd_with_more_nodes_than_particle_columns(which, tank, short_slug):
+    """More coarse nodes than distinct axial positions must not break the preconditioner."""
+    if which == "tank":
+        cfg, prm, s0 = tank["cfg"], tank["prm"], tank["s0"]
+    else:
+        cfg, prm, s0 = short_slug
+    S = _system(cfg, prm, s0, s0.v)
+    s = cfg.conduit.axial(s0.x)
+    unk = np.asarray(S["sys"].unknown)
+    assert len(np.unique(np.round(np.asarray(s)[unk], 9))) < 64
+    M = jax.jit(lambda sy, s_, r: jax.vmap(pressure.make_preconditioner(sy, s_, 64))(r))
+    rng = np.random.default_rng(1)
+    r = jnp.asarray(rng.normal(size=(8, s.shape[0])))
+    Mr = np.asarray(M(S["sys"], s, r))
+    assert np.all(np.isfinite(Mr))
+    assert np.all(np.sum(np.asarray(r) * Mr, axis=1) > 0)
+    rhs = S["rhs"] + jnp.where(S["sys"].unknown, 1e3, 0.0)  # make sure the system is not trivial
+    solve = jax.jit(lambda sy, b, s_, m: pressure.solve(sy, b, jnp.zeros_like(b), 1e-10, 500, s=s_,
+                                                        coarse_nodes=m)[:2], static_argnums=3)
+    p64, it64 = solve(S["sys"], rhs, s, 64)
+    p0, it0 = solve(S["sys"], rhs, s, 0)
+    assert np.all(np.isfinite(np.asarray(p64)))
+    assert int(it64) < 500 and int(it0) < 500
+    np.testing.assert_allclose(np.asarray(p64), np.asarray(p0), rtol=0,
+                               atol=1e-7 * float(jnp.max(jnp.abs(p0))))
+
+
+def _divergent_field(x, W, depth, rng, K=2, M=1, amp=0.05):
+    """A smooth random field with v.n = 0 on the walls (x = 0, x = W, y = 0) and nonzero divergence."""
+    X, Y = x[:, 0] / W, x[:, 1] / depth
+    vx = np.zeros(len(x))
+    vy = np.zeros(len(x))
+    for k in range(1, K + 1):
+        for m in range(M):
+            a, b = rng.normal(size=2)
+            vx += a * np.sin(k * np.pi * X) * np.cos(m * np.pi * Y)
+            vy += b * np.cos((k - 1) * np.pi * X) * np.sin((m + 0.5) * np.pi * Y)
+    v = np.stack([vx, vy], axis=1)
+    return amp * v / np.max(np.abs(v))
+
+
+PROJ_D = 0.0025
+PROJ_W = 0.05
+
+
+@pytest.fixture(scope="module")
+def proj_tank():
+    """A 20 x 20 tank without gravity (so v* = v): the step is a pure projection."""
+    scene = jslug.scenes.hydrostatic_tank(width=PROJ_W, depth=PROJ_W, d=PROJ_D, g=0.0)
+    return scene.build()
+
+
+_COMPILED = {}
+
+
+def _project(cfg, prm, x, v, act):
+    if cfg not in _COMPILED:
+        init, step = step_mod.make_step(cfg)
+        _COMPILED[cfg] = (jax.jit(init), jax.jit(step))
+    init, step = _COMPILED[cfg]
+    s0 = init(x, v, act, prm)
+    s1, info = step(s0, prm)
+    assert int(s1.status) == 0, step_mod.describe_fault(s1.fault)
+    S = _system(cfg, prm, s0, v)
+
+    def div(vel):
+        _, vg = neighbors.ghost_positions(cfg.neighbors, s0.nbr, s0.x, vel)
+        return np.asarray(operators.divergence(S["pairs"], vel, jnp.concatenate([vel, vg]), S["Ginv"], cfg.V))
+
+    # the step's divergence of v* is the input's
+    np.testing.assert_allclose(np.asarray(S["div"]), div(v), rtol=1e-12, atol=1e-9)
+    return np.asarray(S["unknown"]), np.abs(div(v)), np.abs(div(s1.v))
+
+
+@pytest.mark.parametrize("volume", [
+    "lattice",
+    # Scene.volume_per_particle is the hexagonal-lattice area sqrt(3)/2 d^2, but the
+    # hydrostatic_tank preset fills a square lattice (area d^2): the PPE Laplacian is
+    # 13 % too weak, the pressure 15-20 % too large, and the projection overshoots
+    # (max residual divergence below the surface rows 0.17 of the input, instead of 0.02).
+    "scene",
+])
+def test_projection_removes_divergence(proj_tank, volume):
+    cfg, prm, x, v, act = proj_tank
+    if volume == "lattice":
+        cfg = dataclasses.replace(cfg, V=PROJ_D**2)
+    xn = np.asarray(x)
+    rng = np.random.default_rng(7)
+    worst_deep, worst_rms = 0.0, 0.0
+    for _ in range(3):
+        vin = jnp.asarray(_divergent_field(xn, PROJ_W, PROJ_W, rng))
+        interior, d_in, d_out = _project(cfg, prm, x, vin, act)
+        assert interior.sum() > 300
+        ref = np.max(d_in[interior])
+        assert ref > 0.5  # 1/s: the input really is divergent
+        # the rows next to the Dirichlet (surface) row see a one-sided Laplacian; measure
+        # the maximum below them (3.5 d under the top particle row: 16 of 20 rows)
+        deep = interior & (xn[:, 1] < xn[:, 1].max() - 3.5 * PROJ_D)
+        assert deep.sum() >= 300
+        worst_deep = max(worst_deep, np.max(d_out[deep]) / ref)
+        worst_rms = max(worst_rms, np.sqrt(np.mean(d_out[interior] ** 2) / np.mean(d_in[interior] ** 2)))
+    # below the surface rows: at least a factor 10 (about 45 with the lattice's volume)
+    assert worst_deep < 0.1, f"max |div v| below the surface rows only dropped by {1 / worst_deep:.1f}x"
+    # everywhere in the interior, surface rows included: the rms still drops (about 4x)
+    assert worst_rms < 0.4, worst_rms
+
+
+def test_tank_particle_volume_is_lattice_area(tank):
+    """The particle volume V = m / rho should be the area per particle of the lattice filled.
+
+    hydrostatic_tank fills a square lattice (area d^2 per particle) but the step uses
+    Scene.volume_per_particle = sqrt(3)/2 d^2 (hexagonal lattice). Visible as Gamma
+    (documented as the identity in the bulk) and the Shepard sum being 0.86 in the bulk.
+    """
+    cfg, prm, s0 = tank["cfg"], tank["prm"], tank["s0"]
+    d = tank["scene"].d
+    xn = np.asarray(s0.x)
+    S = _system(cfg, prm, s0, s0.v)
+    G = np.asarray(operators.gamma_matrix(S["pairs"], cfg.V))
+    shepard = np.asarray(operators.kernel_sum(S["pairs"], cfg.V, cfg.H))
+    # bulk and wall rows: everything farther than H below the free surface
+    deep = xn[:, 1] < xn[:, 1].max() - cfg.H
+    assert deep.sum() > 20
+    # on the square lattice with mirror walls every deep particle sees the same full stencil
+    assert np.ptp(G[deep][:, 0, 0]) < 1e-9
+    np.testing.assert_allclose(G[deep], np.broadcast_to(np.eye(2), G[deep].shape), atol=0.03)
+    np.testing.assert_allclose(shepard[deep], 1.0, atol=0.03)
+    assert cfg.V == pytest.approx(d * d, rel=1e-12)

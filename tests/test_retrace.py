@@ -1,0 +1,43 @@
+"""Another P or f (traced Params) reuses the compiled step: no retrace."""
+import numpy as np
+
+import jslug
+from jslug import step as step_mod
+from jslug.scene import Solver
+
+
+def _scene(P, f):
+    # the same scene as the end-to-end test in test_neighbors.py (so the compiled code may be shared)
+    return jslug.scenes.horizontal_slug("coarse", L0=0.03, P=P, f=f, dt=5e-5, t_end=0.002,
+                                        output_interval=0.001, solver=Solver(),
+                                        effects=("gravity", "free_surface", "shifting", "drive", "friction"))
+
+
+def test_no_retrace_for_new_params():
+    first = jslug.simulate(_scene(2e4, 0.02))
+    n = step_mod.TRACES["step"]
+    assert n >= 1  # the counter does count traces (at least once in this session)
+    second = jslug.simulate(_scene(1e4, 0.05))
+    assert step_mod.TRACES["step"] == n
+    third = jslug.simulate(_scene(3e4, 0.0))  # f = 0 but friction declared: still the same structure
+    assert step_mod.TRACES["step"] == n
+    for r in (first, second, third):
+        assert r.status == "completed", r.fault
+    # the parameters did reach the traced step: different P, different motion
+    x1, x2, x3 = (r.snapshots["x"][-1] for r in (first, second, third))
+    x0 = first.snapshots["x"][0]
+    d1 = np.mean(x1[:, 0] - x0[:, 0])
+    d2 = np.mean(x2[:, 0] - x0[:, 0])
+    d3 = np.mean(x3[:, 0] - x0[:, 0])
+    assert d2 < d1 < d3
+    assert d1 > 0
+
+
+def test_structure_change_does_retrace():
+    """The counter is live: a change of static structure (here the declared effects) traces again."""
+    sc = _scene(2e4, 0.02)
+    jslug.simulate(sc)
+    n = step_mod.TRACES["step"]
+    sc2 = sc.replace(effects=("gravity", "free_surface", "drive", "friction"))  # no shifting
+    jslug.simulate(sc2)
+    assert step_mod.TRACES["step"] > n
