@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 
 from . import neighbors, operators
-from .step import StepConfig, _geometry
+from .step import StepConfig, _geometry, near_free_surface
 
 UNITS = {
     "time": "s", "front_position": "m", "front_velocity": "m/s", "tail_position": "m",
@@ -60,9 +60,7 @@ def make_diagnostics(cfg: StepConfig, sigma_ref: float):
         sigma = operators.kernel_sum(pairs, cfg.V, cfg.H)
         # only particles whose whole support is fluid or mirror measure compression; next
         # to a free surface the kernel sum is truncated and they count as V
-        surf_pad = jnp.concatenate([surface, jnp.zeros((1,), bool)])
-        near_surface = jnp.any(pairs.mask & surf_pad[jnp.minimum(geo.nb_src, x.shape[0])], axis=1)
-        deep = interior & ~near_surface
+        deep = interior & ~near_free_surface(geo, surface)
         vol = (jnp.sum(jnp.where(deep, cfg.V * sigma_ref / jnp.maximum(sigma, 1e-12), 0.0))
                + cfg.V * jnp.sum(active & ~deep))
         n_act = jnp.maximum(jnp.sum(active), 1)

@@ -203,6 +203,13 @@ def classify(cfg: StepConfig, geo: Geometry, x, active, P):
     return surface, upstream, p_known, lam, normal
 
 
+def near_free_surface(geo: Geometry, surface):
+    """(N,) bool: some free-surface particle (or its mirror) lies within the kernel support."""
+    n = surface.shape[0]
+    surf_pad = jnp.concatenate([surface, jnp.zeros((1,), bool)])
+    return jnp.any(geo.pairs.mask & surf_pad[jnp.minimum(geo.nb_src, n)], axis=1)
+
+
 def _surface_depth(cfg, geo, x, surface, normal):
     """Depth delta_i (N,) of each surface particle below the outermost surface layer, m.
 
@@ -255,8 +262,8 @@ def make_step(cfg: StepConfig):
         geo = _geometry(cfg, nl, x)
         surface, upstream, p_known, lam, normal = classify(cfg, geo, x, active, prm.P)
 
-        vmax = jnp.sqrt(jnp.max(jnp.sum(v * v, axis=-1)))
         if cfg.adaptive_dt:
+            vmax = jnp.sqrt(jnp.max(jnp.sum(v * v, axis=-1)))
             dt = jnp.minimum(prm.dt, cfg.cfl_target * cfg.h / jnp.maximum(vmax, 1e-12))
             if t_stop is not None:
                 dt = jnp.minimum(dt, jnp.maximum(t_stop - state.t, 0.0))
@@ -269,13 +276,13 @@ def make_step(cfg: StepConfig):
             acc = acc + prm.g
         if cfg.has("friction"):
             acc = acc + friction_acceleration(v, cfg.conduit.tangent(x), prm.f, prm.D)
+        coef = operators.laplacian_coefficients(geo.pairs, cfg.V, cfg.h)
         if cfg.has("viscosity"):
             # laminar viscosity (Morris et al. 1997) with the PPE's Laplacian coefficients;
             # mirror ghosts carry free-slip velocities, so walls exert no shear
-            coef_v = operators.laplacian_coefficients(geo.pairs, cfg.V, cfg.h)
             _, vg0 = neighbors.ghost_positions(spec, nl, x, v)
             v_nb = operators.gather(jnp.concatenate([v, vg0]), nl.idx)
-            acc = acc - prm.nu * jnp.einsum("nk,nka->na", coef_v, v[:, None, :] - v_nb)
+            acc = acc - prm.nu * jnp.einsum("nk,nka->na", coef, v[:, None, :] - v_nb)
         v_star = jnp.where(active[:, None], v + acc * dt, 0.0)
 
         # (5) pressure Poisson equation
@@ -287,7 +294,6 @@ def make_step(cfg: StepConfig):
         else:
             _, vg = neighbors.ghost_positions(spec, nl, x, v_star)
         div = operators.divergence(geo.pairs, v_star, jnp.concatenate([v_star, vg]), geo.Ginv, cfg.V)
-        coef = operators.laplacian_coefficients(geo.pairs, cfg.V, cfg.h)
         nb_off = _ghost_offsets(cfg, nl, x, geo, prm)
         if nb_off is None:
             nb_off = jnp.zeros_like(coef)
@@ -298,8 +304,7 @@ def make_step(cfg: StepConfig):
             # full support drifts from the lattice value, the PPE pushes it back, so volume
             # errors do not accumulate over thousands of steps
             sigma = operators.kernel_sum(geo.pairs, cfg.V, cfg.H)
-            surf_pad = jnp.concatenate([surface, jnp.zeros((1,), bool)])
-            deep = unknown & ~jnp.any(geo.pairs.mask & surf_pad[jnp.minimum(geo.nb_src, n)], axis=1)
+            deep = unknown & ~near_free_surface(geo, surface)
             source = source + jnp.where(deep, cfg.density_relaxation * prm.rho * (sigma - cfg.sigma_ref)
                                         / (cfg.sigma_ref * dt * dt), 0.0)
         solve = lambda src, pk, guess: pressure.solve(

@@ -9,7 +9,7 @@ import jslug.plot
 
 @pytest.fixture(scope="module")
 def tiny_toml(tmp_path_factory):
-    """A short, small slug: 917 particles, 40 steps."""
+    """A short, small slug (0.2 m, 7 rows), 40 steps."""
     path = tmp_path_factory.mktemp("scene") / "tiny.toml"
     path.write_text(jslug.scenes.horizontal_slug("coarse", t_end=0.002, L0=0.2).to_toml())
     return path
@@ -40,7 +40,8 @@ def test_run_summary(tiny_toml, tmp_path, capsys):
     code = jslug.cli.main(["run", str(tiny_toml), "--out", str(tmp_path), "--t-end", "0.001", "--no-progress"])
     assert code == 0
     text = capsys.readouterr().out
-    for word in ("status:", "completed", "particles:", "917", "steps:", "wall time:",
+    n = len(jslug.load_scene(tiny_toml).particles()[0])
+    for word in ("status:", "completed", "particles:", str(n), "steps:", "wall time:",
                  "front position:", "front velocity:"):
         assert word in text
     assert jslug.load(tmp_path / "result.h5").diagnostics["time"][-1] == pytest.approx(0.001)
