@@ -73,6 +73,8 @@ class Solver:
     coarse_nodes: axial coarse-space size of the CG preconditioner (0: Jacobi only).
     pressure_corrections: extra PPE passes (surface depth, Laplacian defect); 0: plain scheme.
     density_relaxation: share of a particle's kernel-sum error the PPE removes per step (0: off).
+        Only for lattices that fit the walls (rows dy/2 from each wall): a mismatched
+        wall row reads as a density error and is pushed violently into place.
     adaptive_dt: pick dt each step from cfl_target (scene dt is the maximum).
     cfl_max: fixed-dt runs stop above this CFL number dt max|v| / h.
     skin: Verlet skin in units of d.  shift_A: shifting coefficient A.
@@ -83,7 +85,7 @@ class Solver:
     max_cg_iter: int = 1000
     coarse_nodes: int = 64
     pressure_corrections: int = 2
-    density_relaxation: float = 0.05
+    density_relaxation: float = 0.0
     adaptive_dt: bool = False
     cfl_max: float = 0.5
     cfl_target: float = 0.25

@@ -58,7 +58,13 @@ def horizontal_slug(variant: str = "coarse", **overrides) -> Scene:
     if effects is None:
         effects = (("gravity", "free_surface", "shifting", "drive") + (("friction",) if p["f"] > 0 else ())
                    + (("viscosity",) if p.get("nu", 0.0) > 0 else ()))
-    solver = p.pop("solver", None) or Solver()
+    solver = p.pop("solver", None)
+    if solver is None:
+        # density relaxation only where the hexagonal rows fit the pipe (wall rows dy/2 from the walls)
+        dy = p["d"] * math.sqrt(3.0) / 2.0
+        rows = math.floor(D / dy + 1e-9)
+        fits = abs(D - rows * dy) < 0.05 * dy
+        solver = Solver(density_relaxation=0.05 if fits else 0.0)
     name = p.pop("name", f"horizontal_slug[{variant}]")
     return Scene(name=name, blocks=[Block(0.0, 0.0, L0, D)], effects=tuple(effects), solver=solver, **p)
 
