@@ -256,11 +256,10 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
                 n_steps = int(round((t_target - float(state.t)) / scene.dt))
                 new, info = runner.fixed(n_steps)(state, prm)
                 per_step = {k2: np.asarray(getattr(info, k2)) for k2 in STEP_FIELDS}
-                taken = per_step["t"] > float(state.t)  # frozen steps do not advance t
+                # frozen steps (after a fault) do not advance t: keep only the steps taken
                 ok_steps = np.nonzero(np.diff(np.concatenate([[float(state.t)], per_step["t"]])) > 0)[0]
                 per_step = {k2: v[ok_steps] for k2, v in per_step.items()}
                 n = len(ok_steps)
-                del taken
                 agg = {"steps": n,
                        "cg_iters_mean": float(per_step["cg_iters"].mean()) if n else 0.0,
                        "cg_iters_max": int(per_step["cg_iters"].max()) if n else 0,
@@ -280,8 +279,7 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
                 runner = _runner(cfg)
                 fresh = runner.init(state.x, state.v, state.active, prm)
                 state = fresh._replace(p=state.p, t=state.t, step=state.step, rebuilds=state.rebuilds)
-                sigma_ref_new = sigma_ref
-                diag_fn = jax.jit(diag_mod.make_diagnostics(cfg, sigma_ref_new))
+                diag_fn = jax.jit(diag_mod.make_diagnostics(cfg, sigma_ref))
                 continue  # redo the chunk with room
             if per_step is not None:
                 for k2 in STEP_FIELDS:
