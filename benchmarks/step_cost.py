@@ -72,7 +72,6 @@ def measure(n_target, steps, repeats):
         surface, upstream, p_known, lam, normal = classify(cfg, geo, state.x, state.active, prm.P)
         coef = operators.laplacian_coefficients(geo.pairs, cfg.V, cfg.h)
         off = _ghost_offsets(cfg, state.nbr, state.x, geo, prm)
-        off = jnp.zeros_like(coef) if off is None else off
         system, rhs = pressure.assemble(coef, geo.nb_src, off, state.active & ~surface, p_known,
                                         jnp.zeros_like(state.p))
         return pressure.solve(system, rhs, state.p * 0.999, prm.cg_tol, cfg.max_cg_iter,

@@ -203,11 +203,9 @@ class Scene:
     def gravity(self) -> tuple:
         return gravity_vector(self.g, self.theta)
 
-    def velocity_scale(self, v0=None) -> float:
+    def velocity_scale(self) -> float:
         """Speed U used by the pre-run CFL check (module docstring), m/s."""
-        x, v = self.particles() if v0 is None else (None, v0)
-        if x is None:
-            x, _ = self.particles()
+        x, v = self.particles()
         extent = float(np.max(np.ptp(x, axis=0))) if len(x) > 1 else 0.0
         u = float(np.max(np.hypot(v[:, 0], v[:, 1]))) if len(v) else 0.0
         g = abs(self.g) if "gravity" in self.effects else 0.0
@@ -315,16 +313,18 @@ class Scene:
         return self
 
     # ------------------------------------------------------------------- build
-    def build(self, n_capacity: int | None = None, grow: dict | None = None):
+    def build(self, n_capacity: int | None = None, grow: dict | None = None, validate: bool = True):
         """Static config, traced params and initial arrays for :func:`jslug.step.make_step`.
 
         Args:
             n_capacity: particle slots (default: the particle count).
             grow: capacities from a previous overflow, keys of :class:`Solver`.
+            validate: run :meth:`validate` first (skip it only for a scene already validated).
         Returns:
             (StepConfig, Params, x (N, 2), v (N, 2), active (N,)).
         """
-        self.validate()
+        if validate:
+            self.validate()
         x, v = self.particles()
         n = len(x) if n_capacity is None else n_capacity
         s = self.solver

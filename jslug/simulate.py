@@ -199,14 +199,14 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
     if not (math.isfinite(t_end) and t_end > 0):
         raise ValueError(f"t_end must be a positive time in s, got {t_end}")
     t_start = time.perf_counter()
-    cfg, prm, x0, v0, act = scene.build()
+    cfg, prm, x0, v0, act = scene.build(validate=False)
     runner = _runner(cfg)
     state = runner.init(x0, v0, act, prm)
     reallocations = []
     while int(state.nbr.overflow) & OVERFLOW_MASK:
         grow = _grow(cfg, state.nbr.needed)
         reallocations.append({"time": 0.0, **grow})
-        cfg, prm, x0, v0, act = scene.build(grow=grow)
+        cfg, prm, x0, v0, act = scene.build(grow=grow, validate=False)
         runner = _runner(cfg)
         state = runner.init(x0, v0, act, prm)
     grow = {k: getattr(cfg.neighbors, k) for k in ("max_neighbors", "column_capacity", "ghost_capacity")}
@@ -275,7 +275,7 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
             if code & OVERFLOW_MASK:
                 grow = _grow(cfg, new.nbr.needed)
                 reallocations.append({"time": float(state.t), **grow})
-                cfg, prm, _, _, _ = scene.build(grow=grow)
+                cfg, prm, _, _, _ = scene.build(grow=grow, validate=False)
                 runner = _runner(cfg)
                 fresh = runner.init(state.x, state.v, state.active, prm)
                 state = fresh._replace(p=state.p, t=state.t, step=state.step, rebuilds=state.rebuilds)

@@ -229,7 +229,7 @@ def _ghost_offsets(cfg, nl, x, geo, prm):
     """Pressure offset of every neighbour entry (N, K): the wall Neumann term."""
     n = cfg.neighbors.capacity
     if not (cfg.has("gravity") and cfg.conduit.walls):
-        return None
+        return jnp.zeros(nl.idx.shape, x.dtype)
     src = jnp.minimum(nl.ghost_src, n - 1)
     off_g = boundaries.ghost_pressure_offset(geo.x_all[n:], x[src], prm.rho, prm.g)
     off_all = jnp.concatenate([jnp.zeros((n,), x.dtype), off_g])
@@ -295,8 +295,6 @@ def make_step(cfg: StepConfig):
             _, vg = neighbors.ghost_positions(spec, nl, x, v_star)
         div = operators.divergence(geo.pairs, v_star, jnp.concatenate([v_star, vg]), geo.Ginv, cfg.V)
         nb_off = _ghost_offsets(cfg, nl, x, geo, prm)
-        if nb_off is None:
-            nb_off = jnp.zeros_like(coef)
         unknown = active & ~surface
         source = -(prm.rho / dt) * div
         if cfg.density_relaxation:
