@@ -1,4 +1,4 @@
-"""Command line: ``jslug run``, ``jslug scenes``, ``jslug scene``.
+"""Command line: ``jslug run``, ``jslug scenes``, ``jslug scene``, ``jslug fit-beta``.
 
 Examples::
 
@@ -7,6 +7,7 @@ Examples::
     jslug run --t-end 0.005 --out /tmp/x   # a short run
     jslug scenes                           # list presets and variants
     jslug scene horizontal_slug --variant sec4-p1e5 -o sec4.toml   # a preset as TOML, to edit
+    jslug fit-beta out/result.h5 --window 0.5 3 --free beta,P       # holdup coefficient of a run
 
 Exit codes: 0 run completed; 1 the run stopped (fault printed on stderr) or its
 picture could not be made; 2 bad command line or scene file.
@@ -20,6 +21,8 @@ import sys
 import time
 import tomllib
 from pathlib import Path
+
+import numpy as np
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
@@ -206,6 +209,64 @@ def cmd_scene(args) -> int:
     return EXIT_OK
 
 
+# ----------------------------------------------------------------------------- fit-beta
+def cmd_fit_beta(args) -> int:
+    import jslug
+    from jslug import holdup
+    from jslug.plot import holdup_figure
+
+    path = Path(args.result)
+    if not path.is_file():
+        _err(f"result file {str(path)!r} not found")
+        return EXIT_BAD_INPUT
+    try:
+        result = jslug.load(path)
+    except Exception as e:  # h5py raises OSError, a foreign file KeyError
+        _err(f"cannot read {str(path)!r} as a jslug result: {type(e).__name__}: {e}")
+        return EXIT_BAD_INPUT
+    free = tuple(n.strip() for n in args.free.split(",") if n.strip())
+    window = tuple(args.window) if args.window else None
+    try:
+        fit = holdup.fit_beta(result, window=window, free=free, beta0=args.beta0)
+        prm = holdup.model_parameters(result)
+        h = holdup.front_history(result)
+        sel = holdup._window_mask(h["x"], window)
+        try:
+            length = holdup.beta_from_length(result, window=window)
+        except holdup.HoldupError:
+            length = None
+        try:
+            tail = holdup.beta_from_tail(result)
+        except holdup.HoldupError:
+            tail = None
+    except holdup.HoldupError as e:
+        _err(str(e))
+        return EXIT_BAD_INPUT
+    print(f"{path}: scene {result.scene.name!r}, {int(sel.sum())} samples over a travel of "
+          f"{h['x'][sel].min():.4g} to {h['x'][sel].max():.4g} m")
+    print(f"beta = {fit.beta:.5f} +- {fit.beta_stderr:.5f}   (fit of the corrected (B2) to u({fit.against}); "
+          f"free: {', '.join(fit.free)})")
+    if "P" in fit.free:
+        print(f"P    = {fit.P:.6g} +- {fit.P_stderr:.3g} Pa (scene: {prm['P']:.6g} Pa)")
+    if "f" in fit.free:
+        print(f"f    = {fit.f:.5g} +- {fit.f_stderr:.2g} (scene: {prm['f']:.5g})")
+    print(f"residual {fit.residual_rms:.4g} m/s RMS, velocity noise {fit.noise_rms:.3g} m/s, "
+          f"{fit.iterations} iterations, {'converged' if fit.converged else 'NOT converged'}")
+    if length is not None:
+        print(f"beta from the inner-length slope (Eq. 13): {length.beta:.5f} +- {length.stderr:.5f}")
+    if tail is not None and np.isfinite(tail.beta).any():
+        print(f"beta from the tail depth (Sec. 4.3), last output: {tail.beta[np.isfinite(tail.beta)][-1]:.5f}")
+    out = Path(args.plot) if args.plot else path.with_name(path.stem + "_holdup.png")
+    try:
+        holdup_figure(out, x=h["x"], u=h["u"], params=prm, fit=fit, inner_length=h["inner_length"],
+                      length_estimate=length, tail_estimate=tail, title=f"{result.scene.name}: holdup")
+    except OSError as e:
+        _err(f"cannot write the picture {str(out)!r}: {e}")
+        return EXIT_FAILED
+    print(f"wrote {out}")
+    return EXIT_OK if fit.converged else EXIT_FAILED
+
+
 # ----------------------------------------------------------------------------- main
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="jslug", description="Liquid slugs in pipes by incompressible SPH (JAX).",
@@ -232,6 +293,19 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--variant", default=None, metavar="V", help="variant (horizontal_slug only)")
     w.add_argument("-o", "--output", default=None, metavar="FILE.toml", help="output file (default: stdout)")
     w.set_defaults(func=cmd_scene)
+
+    fb = sub.add_parser("fit-beta", help="fit the holdup coefficient beta to a result's front history",
+                        description="Fit the 1D model's holdup coefficient beta (corrected B2) to the front "
+                                    "velocity of a result, print it with its standard error and the Eq. (13) "
+                                    "and tail-depth estimates, and draw RESULT_holdup.png.")
+    fb.add_argument("result", metavar="RESULT.h5", help="a result written by `jslug run` or Result.save")
+    fb.add_argument("--window", nargs=2, type=float, metavar=("X_MIN", "X_MAX"), default=None,
+                    help="travel range of the fit, m (default: all outputs)")
+    fb.add_argument("--free", default="beta", metavar="NAMES",
+                    help="parameters to fit, comma-separated: beta, and optionally P and/or f (default: beta)")
+    fb.add_argument("--beta0", type=float, default=0.05, help="starting guess (default 0.05)")
+    fb.add_argument("--plot", default=None, metavar="FILE.png", help="picture path (default: RESULT_holdup.png)")
+    fb.set_defaults(func=cmd_fit_beta)
     return ap
 
 

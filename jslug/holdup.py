@@ -125,7 +125,8 @@ class LengthEstimate(NamedTuple):
 
     beta, stderr: from the linear fit over the window.  slope (1), intercept (m): the fit.
     x_mid: (n-1,) midpoints of the samples, m.  beta_series: (n-1,) first-order finite
-    differences through Eq. (13) (NaN where the front did not move).  window, n_points: as used.
+    differences through Eq. (13) (NaN where the front did not move).  window: the travel
+    range of the samples used (smallest, largest), m.  n_points: their number.
     """
 
     beta: float
@@ -180,7 +181,7 @@ def beta_from_length(front_position, inner_length=None, *, window=None) -> Lengt
         s_k = np.where(dx > 0, np.diff(L) / np.where(dx > 0, dx, 1.0), np.nan)
     return LengthEstimate(beta=float(beta), stderr=float(stderr), slope=slope, intercept=intercept,
                           x_mid=0.5 * (x[1:] + x[:-1]), beta_series=_beta_of_slope(s_k),
-                          window=tuple(window) if window is not None else (float(x[0]), float(x[-1])),
+                          window=(float(xs.min()), float(xs.max())),
                           n_points=int(xs.size))
 
 
@@ -298,17 +299,18 @@ class FitResult(NamedTuple):
 
 
 def velocity_noise(u, mask=None):
-    """RMS noise of a sampled signal: std of its second differences over sqrt(6).
+    """RMS noise of a sampled signal: the RMS of its third differences over sqrt(20).
 
-    For white noise of variance sigma^2 on a smooth trend, second differences have
-    variance 6 sigma^2 and remove the trend to second order. Only differences of
-    three consecutive samples inside ``mask`` count.
+    For white noise of variance sigma^2 on a smooth trend, third differences have
+    variance 20 sigma^2 and cancel the trend up to its third derivative times the
+    sample spacing cubed. Only differences of four consecutive samples inside
+    ``mask`` count. A trend that curves sharply between samples inflates it.
     """
     u = jnp.asarray(u)
     m = jnp.ones(u.shape, bool) if mask is None else jnp.asarray(mask, bool)
-    d2 = u[2:] - 2.0 * u[1:-1] + u[:-2]
-    w = (m[2:] & m[1:-1] & m[:-2]).astype(u.dtype)
-    return jnp.sqrt(jnp.sum(w * d2 * d2) / jnp.maximum(jnp.sum(w), 1.0) / 6.0)
+    d3 = u[3:] - 3.0 * u[2:-1] + 3.0 * u[1:-2] - u[:-3]
+    w = (m[3:] & m[2:-1] & m[1:-2] & m[:-3]).astype(u.dtype)
+    return jnp.sqrt(jnp.sum(w * d3 * d3) / jnp.maximum(jnp.sum(w), 1.0) / 20.0)
 
 
 def _model(nat, x, t, consts, use_ode, n_steps):

@@ -113,6 +113,10 @@ def used_up_distance(*, L0, beta):
 
 
 def _log_upper_gamma(a, z):
+    return _log_upper_gamma_parts(a, z)[0]
+
+
+def _log_upper_gamma_parts(a, z):
     """log Gamma(a, z), the upper incomplete gamma function, for 0 < a <= 2 and z > 0.
 
     z >= _Z_CF: the continued fraction (Legendre; modified Lentz, _CF_TERMS fixed
@@ -157,7 +161,22 @@ def _log_upper_gamma(a, z):
     (_, total), _ = jax.lax.scan(series, (t0, t0), jnp.arange(1, _SERIES_TERMS, dtype=t0.dtype))
     lower = jnp.exp(a * jnp.log(zs) - zs) * total
     log_series = jnp.log(jnp.exp(gammaln(a)) - lower)
-    return jnp.where(big, log_cf, log_series)
+    return jnp.where(big, log_cf, log_series), big, jnp.log(h)
+
+
+def _log_upper_gamma_ratio(a, z1, dz):
+    """log Gamma(a, z1 + dz) - log Gamma(a, z1), dz >= 0, keeping its digits for small dz.
+
+    Where both arguments take the continued fraction, the difference is formed as
+    -dz + a log1p(dz / z1) + log h(z1 + dz) - log h(z1) instead of subtracting two
+    numbers of size z1.
+    """
+    z0 = z1 + dz
+    l1, big1, lh1 = _log_upper_gamma_parts(a, z1)
+    l0, big0, lh0 = _log_upper_gamma_parts(a, z0)
+    z1s = jnp.where(big1, z1, 1.0)
+    fine = -dz + a * jnp.log1p(dz / z1s) + lh0 - lh1
+    return jnp.where(big1 & big0, fine, l0 - l1)
 
 
 def holdup_velocity_squared_ratio(x_front, *, L0, f, D, beta):
@@ -174,11 +193,10 @@ def holdup_velocity_squared_ratio(x_front, *, L0, f, D, beta):
     ok = (L > 0) & (jnp.asarray(x_front) >= 0)
     Ls = jnp.where(ok, L, L0)
     z1 = 2.0 * fstar * Ls
-    z0 = 2.0 * fstar * L0
+    dz = 2.0 * fstar * (beta / (1.0 - beta)) * jnp.where(ok, jnp.asarray(x_front), 0.0)  # 2 f* (L0 - L)
     lg1 = _log_upper_gamma(alpha, z1)
-    lg0 = _log_upper_gamma(alpha, z0)
     pre = z1 - alpha * jnp.log(z1) + lg1
-    one_minus_r = -jnp.expm1(lg0 - lg1)
+    one_minus_r = -jnp.expm1(_log_upper_gamma_ratio(alpha, z1, dz))
     return jnp.where(ok, jnp.exp(pre) * one_minus_r, jnp.nan), L
 
 

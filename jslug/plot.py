@@ -5,6 +5,8 @@
   closed-form 1D solution (B1) of :func:`jslug.oned.tanh_velocity`.
 - :func:`slug_figure`: the summary picture ``jslug run`` writes (full slug, zooms on
   tail and front, front velocity vs. B1), saved as PNG.
+- :func:`plot_velocity_vs_travel`, :func:`plot_inner_length`, :func:`plot_beta_estimates`,
+  :func:`holdup_figure`: the holdup plots of Figs. 4 and 6 (``jslug fit-beta``).
 
 Failed or interrupted runs are drawn from their last stored (last good) output.
 Without a display (Linux, no ``DISPLAY``/``WAYLAND_DISPLAY``, no ``MPLBACKEND``)
@@ -27,7 +29,8 @@ if ("matplotlib.pyplot" not in sys.modules and not os.environ.get("MPLBACKEND")
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-__all__ = ["plot_particles", "plot_front_velocity", "slug_figure", "b1_parameters", "last_output"]
+__all__ = ["plot_particles", "plot_front_velocity", "slug_figure", "b1_parameters", "last_output",
+           "plot_velocity_vs_travel", "plot_inner_length", "plot_beta_estimates", "holdup_figure"]
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -336,5 +339,97 @@ def slug_figure(result, path, *, dpi=130, cmap="viridis"):
         if t_k is not None:
             head += f"; last good output t = {t_k:.4g} s"
     fig.suptitle(head, color="k" if status == "completed" else "firebrick", fontsize="medium")
+    fig.savefig(path, dpi=dpi)
+    return path
+
+
+# ----------------------------------------------------------------------------- holdup (Sec. 4)
+def plot_velocity_vs_travel(ax, x, u, *, P, L0, f, D, rho=1000.0, betas=(0.03, 0.045, 0.06), fit=None,
+                            label="SPH front velocity"):
+    """Fig. 4 style: front velocity (m/s) against front travel (m), with the 1D models.
+
+    Draws the data, (B1) (beta = 0), the corrected (B2) for each of ``betas``, and,
+    given a :class:`jslug.holdup.FitResult` ``fit``, (B2) at the fitted beta (and P, f).
+    """
+    from .oned import holdup_velocity, tanh_velocity_at
+    x = np.asarray(x, float)
+    u = np.asarray(u, float)
+    ax.plot(x, u, "o", ms=2.5, color="0.3", label=label)
+    xx = np.linspace(0.0, float(np.nanmax(x)) if x.size else 1.0, 400)
+    ax.plot(xx, np.asarray(tanh_velocity_at(xx, P=P, L0=L0, f=f, D=D, rho=rho)), "k--", lw=1.2,
+            label="1D, no holdup (B1)")
+    for b in betas:
+        ax.plot(xx, np.asarray(holdup_velocity(xx, P=P, L0=L0, f=f, D=D, beta=b, rho=rho)), lw=1.0,
+                label=f"1D with holdup (B2), beta = {b:g}")
+    if fit is not None:
+        ub = holdup_velocity(xx, P=float(fit.P), L0=L0, f=float(fit.f), D=D, beta=float(fit.beta), rho=rho)
+        ax.plot(xx, np.asarray(ub), "r-", lw=2.0,
+                label=f"fitted: beta = {float(fit.beta):.4f} +- {float(fit.beta_stderr):.1g}")
+    ax.set_xlabel("front travel x (m)")
+    ax.set_ylabel("front velocity (m/s)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    return ax
+
+
+def plot_inner_length(ax, x, inner_length, estimate=None):
+    """Fig. 6a style: inner slug length (m) against front travel (m), with the linear fit of Eq. (13)."""
+    x = np.asarray(x, float)
+    ax.plot(x, np.asarray(inner_length, float), "o", ms=2.5, color="0.3", label="SPH inner length x_f - x_t")
+    if estimate is not None:
+        lo, hi = estimate.window
+        xx = np.linspace(lo, hi, 50)
+        ax.plot(xx, estimate.intercept + estimate.slope * xx, "r-", lw=1.8,
+                label=f"linear fit: slope {estimate.slope:.4f}, beta = {estimate.beta:.4f}")
+    ax.set_xlabel("front travel x (m)")
+    ax.set_ylabel("inner length (m)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    return ax
+
+
+def plot_beta_estimates(ax, length_estimate=None, tail_estimate=None, fit=None):
+    """Fig. 6b style: beta against front travel from Eq. (13) (series and fit) and from the tail depth."""
+    if length_estimate is not None:
+        ax.plot(length_estimate.x_mid, length_estimate.beta_series, ".", ms=3, color="0.55",
+                label="Eq. (13), finite differences")
+        ax.axhline(length_estimate.beta, color="k", lw=1.5, label=f"Eq. (13), linear fit: {length_estimate.beta:.4f}")
+    if tail_estimate is not None:
+        ax.plot(tail_estimate.x, tail_estimate.beta, "s-", ms=3, color="tab:blue", lw=0.8,
+                label="tail depth (Sec. 4.3)")
+    if fit is not None:
+        ax.axhline(float(fit.beta), color="r", lw=1.5, ls="--", label=f"fit to u(x): {float(fit.beta):.4f}")
+    ax.set_ylim(-0.05, 0.2)
+    ax.set_xlabel("front travel x (m)")
+    ax.set_ylabel("holdup coefficient beta")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    return ax
+
+
+def holdup_figure(path, *, x, u, params, fit=None, inner_length=None, length_estimate=None,
+                  tail_estimate=None, title=None, dpi=130):
+    """The picture ``jslug fit-beta`` writes: Fig. 4 style (top) and, where data allow, Fig. 6 (bottom).
+
+    Args:
+        path: PNG path.  x, u: front travel (m) and velocity (m/s).
+        params: dict(P, L0, f, D, rho) of the 1D model.  fit: a FitResult.
+        inner_length, length_estimate, tail_estimate: for the Fig. 6 panels (optional).
+    """
+    bottom = inner_length is not None or tail_estimate is not None
+    fig = Figure(figsize=(11, 8.5 if bottom else 4.8), dpi=dpi, layout="constrained")
+    if bottom:
+        gs = fig.add_gridspec(2, 2)
+        ax4 = fig.add_subplot(gs[0, :])
+        ax6a, ax6b = fig.add_subplot(gs[1, 0]), fig.add_subplot(gs[1, 1])
+    else:
+        ax4 = fig.add_subplot(1, 1, 1)
+    kw = {k: params[k] for k in ("P", "L0", "f", "D", "rho")}
+    plot_velocity_vs_travel(ax4, x, u, fit=fit, **kw)
+    ax4.set_title(title or "front velocity against travel: SPH and the 1D models")
+    if bottom:
+        if inner_length is not None:
+            plot_inner_length(ax6a, x, inner_length, length_estimate)
+        plot_beta_estimates(ax6b, length_estimate, tail_estimate, fit)
     fig.savefig(path, dpi=dpi)
     return path

@@ -1,0 +1,148 @@
+"""beta from SPH-like data: Eq. (13), the tail depth (Sec. 4.3), and fit_beta on synthetic (B2) data."""
+import numpy as np
+import pytest
+
+from jslug import holdup, oned
+from jslug.holdup import HoldupError
+
+KW = dict(P=1e5, L0=1.0, D=0.01, f=0.02)
+BETA = 0.0415
+
+
+def _synthetic(rng, beta=BETA, noise=0.01, n=200, t_end=1.4, P=1e5):
+    """A (B2) front history u(x) sampled in time (the ODE's x(t)), with relative noise."""
+    s = oned.integrate(**dict(KW, P=P), beta=beta, t_end=t_end, n_steps=20 * n)
+    t, x, u = (np.asarray(a)[::20] for a in (s.t, s.x, s.u))
+    return t, x, u * (1.0 + noise * rng.standard_normal(u.shape))
+
+
+@pytest.mark.parametrize("beta0", [0.005, 0.02, 0.1, 0.2])
+def test_fit_recovers_beta_from_noisy_b2_data(rng, beta0):
+    t, x, u = _synthetic(rng)
+    r = holdup.fit_beta(x, u, **KW, beta0=beta0)
+    assert r.converged and r.free == ("beta",) and r.against == "x"
+    assert abs(r.beta - BETA) < 5e-4
+    # the fit leaves the noise: residual about the noise level, noise estimate about 1 % of u
+    assert 0.8 < r.residual_rms / r.noise_rms < 1.25
+    assert r.P == KW["P"] and r.f == KW["f"] and r.P_stderr == 0.0
+
+
+def test_fit_against_time_through_the_ode(rng):
+    t, x, u = _synthetic(rng)
+    r = holdup.fit_beta(x, u, t=t, against="t", **KW, beta0=0.2)
+    assert r.converged and r.against == "t"
+    assert abs(r.beta - BETA) < 5e-4
+
+
+@pytest.mark.parametrize("second", ["P", "f"])
+def test_fit_two_free_parameters_recovers_both(rng, second):
+    t, x, u = _synthetic(rng)
+    truth = KW[second]
+    nominal = dict(KW)
+    nominal[second] = 1.3 * truth  # start 30 % off
+    r = holdup.fit_beta(x, u, **nominal, free=("beta", second), beta0=0.1)
+    assert r.converged and r.free == ("beta", second)
+    assert abs(r.beta - BETA) < 1e-3
+    got, err = getattr(r, second), getattr(r, second + "_stderr")
+    assert abs(got / truth - 1.0) < 0.02
+    assert 0 < err < 0.02 * truth
+    assert abs(got - truth) < 4 * err  # the standard error is honest
+
+
+def test_batch_fit_is_one_compilation_and_its_stderr_matches_the_scatter(rng):
+    B = 16
+    rows = [_synthetic(rng) for _ in range(B)]
+    X = np.stack([r[1] for r in rows])
+    U = np.stack([r[2] for r in rows])
+    before = holdup._fit_jit._cache_size()
+    res = holdup.fit_beta_batch(X, U, **KW, beta0=np.linspace(0.005, 0.2, B))
+    assert holdup._fit_jit._cache_size() == before + 1
+    res2 = holdup.fit_beta_batch(X[::-1].copy(), U[::-1].copy(), **KW, beta0=0.05)
+    assert holdup._fit_jit._cache_size() == before + 1  # same shapes: no recompilation
+    assert res.beta.shape == (B,) and np.all(res.converged)
+    np.testing.assert_allclose(res2.beta[::-1], res.beta, rtol=1e-6)
+    assert np.all(np.abs(res.beta - BETA) < 5e-4)
+    # scatter over the noise draws against the curvature-based standard error
+    ratio = np.std(res.beta, ddof=1) / np.mean(res.beta_stderr)
+    assert 0.5 < ratio < 2.0, ratio
+    # one row agrees with the single fit
+    one = holdup.fit_beta(X[3], U[3], **KW, beta0=0.05)
+    assert one.beta == pytest.approx(float(res.beta[3]), rel=1e-6)
+
+
+def test_window_selects_the_travel_range(rng):
+    t, x, u = _synthetic(rng)
+    r = holdup.fit_beta(x, u, **KW, window=(2.0, 12.0))
+    assert r.n_points == int(np.sum((x >= 2.0) & (x <= 12.0)))
+    assert abs(r.beta - BETA) < 1e-3
+    # the early phase alone hardly constrains beta: its standard error is much larger
+    early = holdup.fit_beta(x, u, **KW, window=(0.0, 1.0))
+    assert early.beta_stderr > 5 * r.beta_stderr
+
+
+def test_beta_from_length_recovers_the_slope(rng):
+    x = np.linspace(0.0, 20.0, 300)
+    L = 0.9 - BETA / (1 - BETA) * x + 0.002 * rng.standard_normal(x.size)
+    est = holdup.beta_from_length(x, L)
+    assert abs(est.beta - BETA) < 3 * est.stderr + 1e-4
+    assert est.stderr < 2e-4 and est.n_points == 300
+    assert est.slope == pytest.approx(-BETA / (1 - BETA), rel=0.01)
+    assert est.beta_series.shape == (299,) and est.x_mid.shape == (299,)
+    # the finite-difference series scatters about beta (Fig. 6b is peaky too)
+    assert abs(np.median(est.beta_series) - BETA) < 0.01
+    w = holdup.beta_from_length(x, L, window=(5.0, 10.0))
+    assert w.n_points == int(np.sum((x >= 5) & (x <= 10)))
+    # exact data: exact beta, Eq. (13)
+    exact = holdup.beta_from_length(x, 0.9 - 0.25 * x)
+    assert exact.beta == pytest.approx(0.25 / 1.25, rel=1e-12)
+
+
+def test_beta_from_tail_measures_a_layer_depth():
+    # a film of depth H = 0.3 D on a square lattice behind x_t, then the slug body
+    d, D = 0.001, 0.01
+    xs = np.arange(0.0, 0.2, d) + d / 2
+    film = np.array([(xx, yy) for xx in xs for yy in (np.arange(3) + 0.5) * d])
+    body = np.array([(0.2 + xx, yy) for xx in np.arange(0.0, 0.1, d) + d / 2 for yy in (np.arange(10) + 0.5) * d])
+    pos = np.concatenate([film, body])[None]
+    x_t = np.array([0.2])
+    est = holdup.beta_from_tail(pos, x_t, V=d * d, D=D)
+    assert est.n_behind[0] == len(film)
+    # the film spans [0, 0.2]; its first particle sits d/2 in: a bias of d/2 over the tail length
+    assert est.beta[0] == pytest.approx(0.3 * 0.2 / (0.2 - d / 2), rel=1e-9)
+    # no tail yet: NaN, not a number from nothing
+    est = holdup.beta_from_tail(pos, np.array([np.nan]), V=d * d, D=D)
+    assert np.isnan(est.beta[0])
+
+
+def test_bad_input_gets_clear_errors(rng):
+    t, x, u = _synthetic(rng, n=50)
+    with pytest.raises(HoldupError, match="empty"):
+        holdup.fit_beta(np.array([]), np.array([]), **KW)
+    with pytest.raises(HoldupError, match="must not decrease"):
+        holdup.fit_beta(x[::-1].copy(), u, **KW)
+    bad = u.copy()
+    bad[7] = np.nan
+    with pytest.raises(HoldupError, match="NaN"):
+        holdup.fit_beta(x, bad, **KW)
+    with pytest.raises(HoldupError, match="must match"):
+        holdup.fit_beta(x, u[:-1], **KW)
+    with pytest.raises(HoldupError, match="window"):
+        holdup.fit_beta(x, u, **KW, window=(5.0, 1.0))
+    with pytest.raises(HoldupError, match="holds 0 samples"):
+        holdup.fit_beta(x, u, **KW, window=(100.0, 200.0))
+    with pytest.raises(HoldupError, match="free"):
+        holdup.fit_beta(x, u, **KW, free=("P",))
+    with pytest.raises(HoldupError, match="beta0"):
+        holdup.fit_beta(x, u, **KW, beta0=1.5)
+    with pytest.raises(HoldupError, match="P .driving pressure"):
+        holdup.fit_beta(x, u, **dict(KW, P=-1.0))
+    with pytest.raises(HoldupError, match="required"):
+        holdup.fit_beta(x, u, P=1e5, L0=1.0)
+    with pytest.raises(HoldupError, match="inclined"):
+        holdup.fit_beta(x, u, **KW, theta=0.1, against="x")
+    with pytest.raises(HoldupError, match="times"):
+        holdup.fit_beta(x, u, **KW, against="t")
+    with pytest.raises(HoldupError, match="inner_length"):
+        holdup.beta_from_length(x, x[:-1])
+    with pytest.raises(HoldupError, match="at least 3"):
+        holdup.beta_from_length(x[:2], x[:2])
