@@ -324,12 +324,11 @@ def _model(nat, x, t, consts, use_ode, n_steps):
     return jnp.interp(t, sol.t, sol.u)
 
 
-def _fit_core(x, u, t, w, nominal, consts, beta0, *, free, against, use_ode, n_steps, maxiter, tol, xtol):
-    """One fit (pure, vmappable): returns a dict of arrays."""
+def _fit_core(x, u, t, w, nominal, consts, beta0, mask, *, use_ode, n_steps, maxiter, tol, xtol):
+    """One fit (pure, vmappable): returns a dict of arrays. mask: (3,) bool, which of FREE_NAMES are fitted."""
     import jaxopt
 
     P0, f0 = nominal
-    mask = jnp.array([n in free for n in FREE_NAMES])
     wsum = jnp.maximum(jnp.sum(w), 1.0)
     u_scale = jnp.maximum(jnp.max(jnp.abs(u) * w), 1e-12)
 
@@ -377,13 +376,31 @@ def _fit_core(x, u, t, w, nominal, consts, beta0, *, free, against, use_ode, n_s
             "n_points": jnp.sum(w > 0)}
 
 
-@partial(jax.jit, static_argnames=("free", "against", "use_ode", "n_steps", "maxiter", "tol", "xtol", "batched"))
-def _fit_jit(x, u, t, w, nominal, consts, beta0, *, free, against, use_ode, n_steps, maxiter, tol, xtol, batched):
-    core = partial(_fit_core, free=free, against=against, use_ode=use_ode, n_steps=n_steps, maxiter=maxiter,
-                   tol=tol, xtol=xtol)
+# histories are padded (weight 0) to one of a few lengths, so that fits of different
+# lengths and with different free parameters share one compilation
+_MIN_BUCKET = 64
+
+
+def _bucket(n: int) -> int:
+    return max(_MIN_BUCKET, 1 << (int(n) - 1).bit_length())
+
+
+@partial(jax.jit, static_argnames=("use_ode", "n_steps", "maxiter", "tol", "xtol", "batched"))
+def _fit_jit(x, u, t, w, nominal, consts, beta0, mask, *, use_ode, n_steps, maxiter, tol, xtol, batched):
+    core = partial(_fit_core, use_ode=use_ode, n_steps=n_steps, maxiter=maxiter, tol=tol, xtol=xtol)
     if batched:
-        return jax.vmap(core, in_axes=(0, 0, 0, 0, 0, None, 0))(x, u, t, w, nominal, consts, beta0)
-    return core(x, u, t, w, nominal, consts, beta0)
+        return jax.vmap(core, in_axes=(0, 0, 0, 0, 0, None, 0, None))(x, u, t, w, nominal, consts, beta0, mask)
+    return core(x, u, t, w, nominal, consts, beta0, mask)
+
+
+def _padded(x, u, t, w):
+    """Pad (..., n) histories to the bucket length: padding repeats the last sample with weight 0."""
+    n = x.shape[-1]
+    m = _bucket(n)
+    if m == n:
+        return x, u, t, w
+    rep = lambda a: np.concatenate([a, np.repeat(a[..., -1:], m - n, axis=-1)], axis=-1)
+    return rep(x), rep(u), rep(t), np.concatenate([w, np.zeros(w.shape[:-1] + (m - n,))], axis=-1)
 
 
 def _check_free(free):
@@ -483,10 +500,12 @@ def fit_beta(data, u=None, *, t=None, P=None, L0=None, f=None, D=None, rho=None,
         raise HoldupError(f"beta0 = {beta0!r} must lie in (0, 1)")
     x, u, tt, w = _prepare(x, u, t, window, against)
     _enough(w, free, window)
+    x, u, tt, w = _padded(x, u, tt, w)
     out = _fit_jit(jnp.asarray(x), jnp.asarray(u), jnp.asarray(tt), jnp.asarray(w),
                    jnp.asarray([prm["P"], prm["f"]], float),
                    jnp.asarray([prm["L0"], prm["D"], prm["rho"], prm["theta"]], float), jnp.asarray(b0),
-                   free=free, against=against, use_ode=use_ode, n_steps=int(n_steps), maxiter=int(maxiter),
+                   jnp.asarray([n in free for n in FREE_NAMES]), use_ode=use_ode, n_steps=int(n_steps),
+                   maxiter=int(maxiter),
                    tol=float(tol), xtol=float(xtol), batched=False)
     vals = {k: (bool(v) if k == "converged" else int(v) if k in ("iterations", "n_points") else float(v))
             for k, v in out.items()}
@@ -516,7 +535,7 @@ def _enough(w, free, window):
 def fit_beta_batch(x, u, *, t=None, P, L0, f, D, rho=1000.0, theta=0.0, window=None, free=("beta",),
                    beta0=0.05, against=None, n_steps=2000, maxiter=100, tol=1e-10,
              xtol=1e-8) -> FitResult:
-    """Fit many front histories at once (vmap, one compilation per shape and ``free``).
+    """Fit many front histories at once (vmap; one compilation per route and padded length).
 
     Args:
         x, u: (B, n) front travel (m) and velocity (m/s), one history per row.
@@ -548,11 +567,12 @@ def fit_beta_batch(x, u, *, t=None, P, L0, f, D, rho=1000.0, theta=0.0, window=N
             for b in range(B)]
     for r_ in rows:
         _enough(r_[3], free, window)
-    X, U, T, W = (np.stack([r_[k] for r_ in rows]) for k in range(4))
+    X, U, T, W = _padded(*(np.stack([r_[k] for r_ in rows]) for k in range(4)))
     out = _fit_jit(jnp.asarray(X), jnp.asarray(U), jnp.asarray(T), jnp.asarray(W),
                    jnp.asarray(np.stack([Pv, fv], axis=1)),
                    jnp.asarray([L0, D, rho, theta], float), jnp.asarray(b0),
-                   free=free, against=against, use_ode=use_ode, n_steps=int(n_steps), maxiter=int(maxiter),
+                   jnp.asarray([n in free for n in FREE_NAMES]), use_ode=use_ode, n_steps=int(n_steps),
+                   maxiter=int(maxiter),
                    tol=float(tol), xtol=float(xtol), batched=True)
     vals = {k: np.asarray(v) for k, v in out.items()}
     return FitResult(free=free, against=against, **vals)

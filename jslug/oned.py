@@ -40,10 +40,10 @@ from jax.scipy.special import gammaln
 
 G_ACC = 9.81  # m/s^2, as geometry.gravity_vector's callers use
 
-# log Gamma(a, z): continued fraction from z = _Z_CF on, lower-function series below
+# log Gamma(a, z): continued fraction from z = _Z_CF on, lower-function series below,
+# both with _TERMS terms (at z = 2 the fraction has converged to 1e-16 after about 45)
 _Z_CF = 2.0
-_CF_TERMS = 60
-_SERIES_TERMS = 40
+_TERMS = 60
 
 
 def tanh_velocity(t, *, P, L0, f, D, rho=1000.0):
@@ -113,31 +113,35 @@ def used_up_distance(*, L0, beta):
 
 
 def _log_upper_gamma(a, z):
+    """log Gamma(a, z), the upper incomplete gamma function (see :func:`_log_upper_gamma_parts`)."""
     return _log_upper_gamma_parts(a, z)[0]
 
 
 def _log_upper_gamma_parts(a, z):
-    """log Gamma(a, z), the upper incomplete gamma function, for 0 < a <= 2 and z > 0.
+    """log Gamma(a, z) for 0 < a <= 2 and z > 0; returns (value, uses_cf, log h).
 
-    z >= _Z_CF: the continued fraction (Legendre; modified Lentz, _CF_TERMS fixed
-    terms) Gamma(a, z) = z^a e^-z / (z + 1 - a - 1 (1 - a) / (z + 3 - a - ...)),
+    z >= _Z_CF: the continued fraction (Legendre; modified Lentz, _TERMS fixed terms)
+    Gamma(a, z) = z^a e^-z h, h = 1 / (z + 1 - a - 1 (1 - a) / (z + 3 - a - ...)),
     taken in log space, so it never underflows (jax's gammaincc is 0 from z of about
     745, and log of it has NaN gradients long before: TOOLCHAIN.md). z < _Z_CF: the
-    series of the lower function, Gamma(a) - gamma(a, z). Both are plain arithmetic
-    with fixed trip counts: cheap to compile, differentiable in a and z (the
-    library's gammaincc is not twice differentiable in a). Relative accuracy about
-    1e-15 against jax.scipy.special.gammaincc (tests/test_oned.py).
+    series of the lower function, Gamma(a) - gamma(a, z). Both run in one scan with a
+    fixed trip count: cheap to compile (also under jacfwd and inside a solver),
+    differentiable in a and z (the library's gammaincc is not twice differentiable
+    in a). Relative accuracy about 1e-14 against jax.scipy.special.gammaincc
+    (tests/test_oned.py).
     """
+    a, z = jnp.broadcast_arrays(jnp.asarray(a, dtype=float), jnp.asarray(z, dtype=float))
     big = z >= _Z_CF
     zc = jnp.where(big, z, _Z_CF)
     zs = jnp.where(big, 1.0, z)
-    # continued fraction, modified Lentz (scan: a rolled loop keeps reverse mode cheap to compile)
     tiny = 1e-300
     b0 = zc + 1.0 - a
     d0 = 1.0 / b0
+    t0 = 1.0 / a
 
-    def lentz(carry, i):
-        b, c, d, h = carry
+    def body(carry, i):
+        b, c, d, h, term, total = carry
+        # continued fraction, modified Lentz
         an = -i * (i - a)
         b = b + 2.0
         d = an * d + b
@@ -145,38 +149,32 @@ def _log_upper_gamma_parts(a, z):
         c = b + an / c
         c = jnp.where(jnp.abs(c) < tiny, tiny, c)
         d = 1.0 / d
-        return (b, c, d, h * d * c), None
+        # series: gamma(a, z) = z^a e^-z sum_n z^n / (a (a+1) ... (a+n))
+        term = term * zs / (a + i)
+        return (b, c, d, h * d * c, term, total + term), None
 
-    init = (b0, jnp.full_like(b0, 1.0 / tiny), d0, d0)
-    (_, _, _, h), _ = jax.lax.scan(lentz, init, jnp.arange(1, _CF_TERMS + 1, dtype=b0.dtype))
-    log_cf = -zc + a * jnp.log(zc) + jnp.log(h)
-    # series: gamma(a, z) = z^a e^-z sum_n z^n / (a (a+1) ... (a+n))
-    t0 = jnp.broadcast_to(1.0 / a, jnp.broadcast_shapes(jnp.shape(a), jnp.shape(zs)))
-
-    def series(carry, n):
-        term, total = carry
-        term = term * zs / (a + n)
-        return (term, total + term), None
-
-    (_, total), _ = jax.lax.scan(series, (t0, t0), jnp.arange(1, _SERIES_TERMS, dtype=t0.dtype))
+    init = (b0, jnp.full_like(b0, 1.0 / tiny), d0, d0, t0, t0)
+    (_, _, _, h, _, total), _ = jax.lax.scan(body, init, jnp.arange(1, _TERMS + 1, dtype=b0.dtype))
+    log_h = jnp.log(h)
+    log_cf = -zc + a * jnp.log(zc) + log_h
     lower = jnp.exp(a * jnp.log(zs) - zs) * total
     log_series = jnp.log(jnp.exp(gammaln(a)) - lower)
-    return jnp.where(big, log_cf, log_series), big, jnp.log(h)
+    return jnp.where(big, log_cf, log_series), big, log_h
 
 
-def _log_upper_gamma_ratio(a, z1, dz):
-    """log Gamma(a, z1 + dz) - log Gamma(a, z1), dz >= 0, keeping its digits for small dz.
+def _log_upper_gamma_pair(a, z1, dz):
+    """(log Gamma(a, z1), log Gamma(a, z1 + dz) - log Gamma(a, z1)), dz >= 0, in one scan.
 
     Where both arguments take the continued fraction, the difference is formed as
     -dz + a log1p(dz / z1) + log h(z1 + dz) - log h(z1) instead of subtracting two
-    numbers of size z1.
+    numbers of size z1, so it keeps its digits for small dz (x -> 0 in B2).
     """
-    z0 = z1 + dz
-    l1, big1, lh1 = _log_upper_gamma_parts(a, z1)
-    l0, big0, lh0 = _log_upper_gamma_parts(a, z0)
-    z1s = jnp.where(big1, z1, 1.0)
-    fine = -dz + a * jnp.log1p(dz / z1s) + lh0 - lh1
-    return jnp.where(big1 & big0, fine, l0 - l1)
+    a, z1, dz = jnp.broadcast_arrays(jnp.asarray(a, dtype=float), jnp.asarray(z1, dtype=float),
+                                     jnp.asarray(dz, dtype=float))
+    lg, big, lh = _log_upper_gamma_parts(jnp.stack([a, a]), jnp.stack([z1, z1 + dz]))
+    z1s = jnp.where(big[0], z1, 1.0)
+    fine = -dz + a * jnp.log1p(dz / z1s) + lh[1] - lh[0]
+    return lg[0], jnp.where(big[0] & big[1], fine, lg[1] - lg[0])
 
 
 def holdup_velocity_squared_ratio(x_front, *, L0, f, D, beta):
@@ -194,9 +192,9 @@ def holdup_velocity_squared_ratio(x_front, *, L0, f, D, beta):
     Ls = jnp.where(ok, L, L0)
     z1 = 2.0 * fstar * Ls
     dz = 2.0 * fstar * (beta / (1.0 - beta)) * jnp.where(ok, jnp.asarray(x_front), 0.0)  # 2 f* (L0 - L)
-    lg1 = _log_upper_gamma(alpha, z1)
+    lg1, log_ratio = _log_upper_gamma_pair(alpha, z1, dz)
     pre = z1 - alpha * jnp.log(z1) + lg1
-    one_minus_r = -jnp.expm1(_log_upper_gamma_ratio(alpha, z1, dz))
+    one_minus_r = -jnp.expm1(log_ratio)
     return jnp.where(ok, jnp.exp(pre) * one_minus_r, jnp.nan), L
 
 

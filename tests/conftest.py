@@ -1,7 +1,23 @@
-"""Shared test setup: float64 (via ``import jslug``), a fixed numpy seed, permissive rank promotion."""
+"""Shared test setup: float64 (via ``import jslug``), a fixed numpy seed, permissive rank promotion.
+
+A fresh persistent XLA compilation cache for the session (also handed to the
+notebook kernels through the environment), so that a notebook does not compile
+again what the tests already compiled: it saves minutes of the suite, and
+changes no result.
+"""
+import os
+import tempfile
+
 import jax
 import numpy as np
 import pytest
+
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="jslug-test-xla-cache-")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1.0")
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                  float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
 
 import jslug  # noqa: F401  (enables jax_enable_x64)
 
@@ -19,3 +35,20 @@ def rng():
 def _fixed_seed():
     np.random.seed(2024)
     yield
+
+
+P1E6_SCENE = dict(variant="coarse", P=1e6, dt=2.5e-5, t_end=0.085, output_interval=0.0025)
+
+
+@pytest.fixture(scope="session")
+def p1e6_run(tmp_path_factory):
+    """The coarse 1 m slug at P = 1e6 Pa to t = 0.085 s (about 2 m of front travel), run once.
+
+    Shared by tests/test_slug.py (front velocity against B1), tests/test_holdup.py
+    (beta from a real run) and notebooks/02_holdup.ipynb (through JSLUG_HOLDUP_RESULT).
+    Returns (Result, path of its HDF5 file).
+    """
+    kw = dict(P1E6_SCENE)
+    sc = jslug.scenes.horizontal_slug(kw.pop("variant"), **kw)
+    path = tmp_path_factory.mktemp("p1e6") / "result.h5"
+    return jslug.simulate(sc, out=path), path

@@ -146,3 +146,39 @@ def test_bad_input_gets_clear_errors(rng):
         holdup.beta_from_length(x, x[:-1])
     with pytest.raises(HoldupError, match="at least 3"):
         holdup.beta_from_length(x[:2], x[:2])
+
+
+def test_beta_from_a_real_sph_run(p1e6_run):
+    """The coarse P = 1e6 Pa run (conftest): about 2 m of travel, holdup forming behind the tail."""
+    r, _ = p1e6_run
+    assert r.status == "completed"
+    h = holdup.front_history(r)
+    window = (0.5, float(h["x"].max()))
+    assert window[1] > 1.8
+    # beta alone, and beta with an effective P (the run's slug is slightly faster than B1 early on)
+    one = holdup.fit_beta(r, window=window)
+    two = holdup.fit_beta(r, window=window, free=("beta", "P"))
+    for fit in (one, two):
+        assert fit.converged
+        assert 0.005 < fit.beta < 0.2
+    assert abs(two.P / 1e6 - 1.0) < 0.03
+    sel = (h["x"] >= window[0]) & (h["x"] <= window[1])
+    # the 1D model with the fitted parameters explains the SPH front velocity to 0.2 %
+    assert two.residual_rms < 2e-3 * np.mean(h["u"][sel])
+    assert two.residual_rms <= one.residual_rms
+    # the Result route and the array route are the same fit
+    prm = holdup.model_parameters(r)
+    arr = holdup.fit_beta(h["x"], h["u"], P=prm["P"], L0=prm["L0"], f=prm["f"], D=prm["D"], rho=prm["rho"],
+                          window=window)
+    assert arr.beta == pytest.approx(one.beta, rel=1e-9)
+    # Eq. (13): the inner length shrinks at a slope of the same order
+    length = holdup.beta_from_length(r, window=window)
+    assert 0.005 < length.beta < 0.2
+    assert abs(length.beta - one.beta) < 0.01
+    # Sec. 4.3: the tail-depth estimate settles once a tail has formed
+    tail = holdup.beta_from_tail(r)
+    late = tail.beta[tail.x > 1.5]
+    assert late.size >= 3 and np.all(np.isfinite(late))
+    assert np.all((late > 0.005) & (late < 0.2))
+    assert np.ptp(late) < 0.01
+    assert np.all(np.diff(tail.tail_length[tail.x > 0.5]) > 0)  # the tail lengthens as holdup is laid down

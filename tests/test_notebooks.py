@@ -1,4 +1,9 @@
-"""The notebooks execute end to end (coarse settings, as shipped)."""
+"""The notebooks execute end to end (coarse settings, as shipped).
+
+02_holdup.ipynb analyses the session's coarse P = 1e6 Pa run (conftest.p1e6_run),
+handed over through JSLUG_HOLDUP_RESULT, instead of running it a second time.
+"""
+import os
 from pathlib import Path
 
 import nbformat
@@ -9,7 +14,10 @@ NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
-def test_notebook_runs(path, tmp_path):
+def test_notebook_runs(path, tmp_path, request, monkeypatch):
+    if path.name.startswith("02_holdup"):
+        _, h5 = request.getfixturevalue("p1e6_run")
+        monkeypatch.setenv("JSLUG_HOLDUP_RESULT", str(h5))
     nb = nbformat.read(path, as_version=4)
     NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]

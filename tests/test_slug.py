@@ -12,8 +12,8 @@ import jslug
 from jslug.oned import tanh_velocity
 
 
-def _check(sc, t_min=0.002):
-    r = jslug.simulate(sc)
+def _check(sc, t_min=0.002, result=None):
+    r = jslug.simulate(sc) if result is None else result
     assert r.status == "completed", r.fault
     d = r.diagnostics
     travel = d["front_position"] - d["front_position"][0]
@@ -36,16 +36,17 @@ def _check(sc, t_min=0.002):
 
 
 def test_slug_p1e5_follows_b1_over_one_length():
-    sc = jslug.scenes.horizontal_slug("coarse", t_end=0.17, output_interval=0.005)
+    # dt = 1/12000 s: CFL 0.48 at the scene's velocity scale sqrt(2P/rho) (validation limit 0.5)
+    sc = jslug.scenes.horizontal_slug("coarse", t_end=0.17, output_interval=0.005, dt=0.005 / 60)
     r, err = _check(sc)
     # holdup: the inner slug shortens as the front advances (Eq. 13 slope -beta/(1-beta))
     d = r.diagnostics
     assert d["inner_length"][-1] < d["inner_length"][0] - 0.01
 
 
-def test_slug_p1e6_follows_b1_over_one_length():
-    sc = jslug.scenes.horizontal_slug("coarse", P=1e6, dt=2.5e-5, t_end=0.055, output_interval=0.0025)
-    _check(sc, t_min=0.001)
+def test_slug_p1e6_follows_b1_over_one_length(p1e6_run):
+    r, _ = p1e6_run  # conftest: the same scene to t = 0.085 s, shared with the holdup tests
+    _check(r.scene, t_min=0.001, result=r)
 
 
 def test_inviscid_scheme_without_pressure_corrections_fails_on_the_tail():
