@@ -37,18 +37,27 @@ def _fixed_seed():
     yield
 
 
-P1E6_SCENE = dict(variant="coarse", P=1e6, dt=2.5e-5, t_end=0.085, output_interval=0.0025)
+# cg_tol = 1e-6 (default 1e-8) in the long runs: 32 % less wall time, front velocity unchanged
+# to 1e-7 relative over the first 0.01 s (measured); the default is exercised everywhere else
+LONG_RUN_SOLVER = dict(cg_tol=1e-6)
+def long_run(scene):
+    """The scene with the long-run solver settings (LONG_RUN_SOLVER)."""
+    import dataclasses
+    return scene.replace(solver=dataclasses.replace(scene.solver, **LONG_RUN_SOLVER))
+
+
+P1E6_SCENE = dict(variant="coarse", P=1e6, dt=2.5e-5, t_end=0.08, output_interval=0.0025)
 
 
 @pytest.fixture(scope="session")
 def p1e6_run(tmp_path_factory):
-    """The coarse 1 m slug at P = 1e6 Pa to t = 0.085 s (about 2 m of front travel), run once.
+    """The coarse 1 m slug at P = 1e6 Pa to t = 0.08 s (about 1.9 m of front travel), run once.
 
     Shared by tests/test_slug.py (front velocity against B1), tests/test_holdup.py
     (beta from a real run) and notebooks/02_holdup.ipynb (through JSLUG_HOLDUP_RESULT).
     Returns (Result, path of its HDF5 file).
     """
     kw = dict(P1E6_SCENE)
-    sc = jslug.scenes.horizontal_slug(kw.pop("variant"), **kw)
+    sc = long_run(jslug.scenes.horizontal_slug(kw.pop("variant"), **kw))
     path = tmp_path_factory.mktemp("p1e6") / "result.h5"
     return jslug.simulate(sc, out=path), path

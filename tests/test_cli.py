@@ -140,3 +140,25 @@ def test_slug_figure_without_snapshots(tmp_path):
     r.snapshots = {}
     jslug.plot.slug_figure(r, str(tmp_path / "g.png"))
     assert (tmp_path / "g.png").is_file()
+
+
+def test_fit_beta_prints_beta_and_draws_figs_4_and_6(p1e6_run, tmp_path, capsys):
+    _, h5 = p1e6_run
+    png = tmp_path / "holdup.png"
+    code = jslug.cli.main(["fit-beta", str(h5), "--window", "0.5", "2.5", "--free", "beta,P", "--plot", str(png)])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    line = next(ln for ln in out.splitlines() if ln.startswith("beta = "))
+    beta, err = float(line.split()[2]), float(line.split()[4])
+    assert 0.005 < beta < 0.2 and 0 < err < 0.01
+    assert "Eq. 13" in out and "tail depth" in out and "P    =" in out
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_fit_beta_bad_input(tmp_path, capsys):
+    assert jslug.cli.main(["fit-beta", str(tmp_path / "missing.h5")]) == 2
+    assert "not found" in capsys.readouterr().err
+    junk = tmp_path / "junk.h5"
+    junk.write_text("not hdf5")
+    assert jslug.cli.main(["fit-beta", str(junk)]) == 2
+    assert "cannot read" in capsys.readouterr().err

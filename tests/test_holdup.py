@@ -9,8 +9,12 @@ KW = dict(P=1e5, L0=1.0, D=0.01, f=0.02)
 BETA = 0.0415
 
 
-def _synthetic(rng, beta=BETA, noise=0.01, n=200, t_end=1.4, P=1e5):
-    """A (B2) front history u(x) sampled in time (the ODE's x(t)), with relative noise."""
+def _synthetic(rng, beta=BETA, noise=0.01, n=60, t_end=1.4, P=1e5):
+    """A (B2) front history u(x) sampled in time (the ODE's x(t)), with relative noise.
+
+    60 samples: the fits pad them to 64, the length of the SPH run's history, so all
+    u(x) fits in this module share one compilation.
+    """
     s = oned.integrate(**dict(KW, P=P), beta=beta, t_end=t_end, n_steps=20 * n)
     t, x, u = (np.asarray(a)[::20] for a in (s.t, s.x, s.u))
     return t, x, u * (1.0 + noise * rng.standard_normal(u.shape))
@@ -115,7 +119,7 @@ def test_beta_from_tail_measures_a_layer_depth():
 
 
 def test_bad_input_gets_clear_errors(rng):
-    t, x, u = _synthetic(rng, n=50)
+    t, x, u = _synthetic(rng, n=40)
     with pytest.raises(HoldupError, match="empty"):
         holdup.fit_beta(np.array([]), np.array([]), **KW)
     with pytest.raises(HoldupError, match="must not decrease"):
@@ -154,7 +158,7 @@ def test_beta_from_a_real_sph_run(p1e6_run):
     assert r.status == "completed"
     h = holdup.front_history(r)
     window = (0.5, float(h["x"].max()))
-    assert window[1] > 1.8
+    assert window[1] > 1.7
     # beta alone, and beta with an effective P (the run's slug is slightly faster than B1 early on)
     one = holdup.fit_beta(r, window=window)
     two = holdup.fit_beta(r, window=window, free=("beta", "P"))

@@ -212,3 +212,17 @@ def test_models_jit_and_vmap_over_parameters():
     sols = jax.jit(jax.vmap(lambda P: oned.integrate(P=P, **SEC4, beta=0.04, t_end=0.1, n_steps=200).u[-1]))(
         jnp.array([1e5, 1e6]))
     assert sols.shape == (2,) and float(sols[1]) > float(sols[0])
+
+
+def test_b2_finite_with_finite_gradients_over_the_contract_range():
+    # 0 < beta < 0.5 and 0 <= x < the used-up distance, Sec. 4 parameters
+    grad = jax.jit(jax.grad(lambda x, b, P, f: oned.holdup_velocity(x, P=P, L0=1.0, f=f, D=0.01, beta=b),
+                            argnums=(1, 2, 3)))
+    for beta in (1e-3, 0.0415, 0.25, 0.499):
+        x_end = float(oned.used_up_distance(L0=1.0, beta=beta))
+        for frac in (0.0, 1e-6, 0.3, 0.99, 0.999999):
+            x = frac * x_end
+            u = float(oned.holdup_velocity(x, P=1e6, L0=1.0, f=0.02, D=0.01, beta=beta))
+            g = grad(x, beta, 1e6, 0.02)
+            assert np.isfinite(u) and u >= 0.0, (beta, frac, u)
+            assert all(np.isfinite(float(v)) for v in g), (beta, frac, g)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import jslug
+from conftest import long_run
 from jslug.oned import tanh_velocity
 
 
@@ -37,7 +38,7 @@ def _check(sc, t_min=0.002, result=None):
 
 def test_slug_p1e5_follows_b1_over_one_length():
     # dt = 1/12000 s: CFL 0.48 at the scene's velocity scale sqrt(2P/rho) (validation limit 0.5)
-    sc = jslug.scenes.horizontal_slug("coarse", t_end=0.17, output_interval=0.005, dt=0.005 / 60)
+    sc = long_run(jslug.scenes.horizontal_slug("coarse", t_end=0.17, output_interval=0.005, dt=0.005 / 60))
     r, err = _check(sc)
     # holdup: the inner slug shortens as the front advances (Eq. 13 slope -beta/(1-beta))
     d = r.diagnostics
@@ -45,7 +46,7 @@ def test_slug_p1e5_follows_b1_over_one_length():
 
 
 def test_slug_p1e6_follows_b1_over_one_length(p1e6_run):
-    r, _ = p1e6_run  # conftest: the same scene to t = 0.085 s, shared with the holdup tests
+    r, _ = p1e6_run  # conftest: the same scene to t = 0.08 s, shared with the holdup tests
     _check(r.scene, t_min=0.001, result=r)
 
 
