@@ -15,8 +15,9 @@ jax.config.update("jax_enable_x64", True)
 from .scene import Block, Scene, SceneError, Solver, load_scene  # noqa: E402
 from .simulate import Result, SimulationError, load, simulate  # noqa: E402
 from . import scenes  # noqa: E402
+from . import holdup, oned  # noqa: E402
 
 
 __all__ = ["Block", "Scene", "SceneError", "Solver", "load_scene", "scenes", "simulate", "Result",
-           "SimulationError", "load"]
+           "SimulationError", "load", "oned", "holdup"]
 __version__ = "0.1.0"

@@ -32,7 +32,7 @@ Every function is pure JAX: jit, vmap and grad work in all physical arguments.
 """
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp

@@ -344,6 +344,14 @@ def slug_figure(result, path, *, dpi=130, cmap="viridis"):
 
 
 # ----------------------------------------------------------------------------- holdup (Sec. 4)
+def _finish(ax, xlabel, ylabel):
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    return ax
+
+
 def plot_velocity_vs_travel(ax, x, u, *, P, L0, f, D, rho=1000.0, betas=(0.03, 0.045, 0.06), fit=None,
                             label="SPH front velocity"):
     """Fig. 4 style: front velocity (m/s) against front travel (m), with the 1D models.
@@ -365,11 +373,7 @@ def plot_velocity_vs_travel(ax, x, u, *, P, L0, f, D, rho=1000.0, betas=(0.03, 0
         ub = holdup_velocity(xx, P=float(fit.P), L0=L0, f=float(fit.f), D=D, beta=float(fit.beta), rho=rho)
         ax.plot(xx, np.asarray(ub), "r-", lw=2.0,
                 label=f"fitted: beta = {float(fit.beta):.4f} +- {float(fit.beta_stderr):.1g}")
-    ax.set_xlabel("front travel x (m)")
-    ax.set_ylabel("front velocity (m/s)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize="small")
-    return ax
+    return _finish(ax, "front travel x (m)", "front velocity (m/s)")
 
 
 def plot_inner_length(ax, x, inner_length, estimate=None):
@@ -381,11 +385,7 @@ def plot_inner_length(ax, x, inner_length, estimate=None):
         xx = np.linspace(lo, hi, 50)
         ax.plot(xx, estimate.intercept + estimate.slope * xx, "r-", lw=1.8,
                 label=f"linear fit: slope {estimate.slope:.4f}, beta = {estimate.beta:.4f}")
-    ax.set_xlabel("front travel x (m)")
-    ax.set_ylabel("inner length (m)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize="small")
-    return ax
+    return _finish(ax, "front travel x (m)", "inner length (m)")
 
 
 def plot_beta_estimates(ax, length_estimate=None, tail_estimate=None, fit=None):
@@ -400,11 +400,7 @@ def plot_beta_estimates(ax, length_estimate=None, tail_estimate=None, fit=None):
     if fit is not None:
         ax.axhline(float(fit.beta), color="r", lw=1.5, ls="--", label=f"fit to u(x): {float(fit.beta):.4f}")
     ax.set_ylim(-0.05, 0.2)
-    ax.set_xlabel("front travel x (m)")
-    ax.set_ylabel("holdup coefficient beta")
-    ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize="small")
-    return ax
+    return _finish(ax, "front travel x (m)", "holdup coefficient beta")
 
 
 def holdup_figure(path, *, x, u, params, fit=None, inner_length=None, length_estimate=None,

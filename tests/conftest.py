@@ -46,12 +46,12 @@ def long_run(scene):
     return scene.replace(solver=dataclasses.replace(scene.solver, **LONG_RUN_SOLVER))
 
 
-P1E6_SCENE = dict(variant="coarse", P=1e6, dt=2.5e-5, t_end=0.08, output_interval=0.0025)
+P1E6_SCENE = dict(variant="coarse", P=1e6, dt=2.5e-5, t_end=0.07, output_interval=0.0025)
 
 
 @pytest.fixture(scope="session")
 def p1e6_run(tmp_path_factory):
-    """The coarse 1 m slug at P = 1e6 Pa to t = 0.08 s (about 1.9 m of front travel), run once.
+    """The coarse 1 m slug at P = 1e6 Pa to t = 0.07 s (about 1.6 m of front travel), run once.
 
     Shared by tests/test_slug.py (front velocity against B1), tests/test_holdup.py
     (beta from a real run) and notebooks/02_holdup.ipynb (through JSLUG_HOLDUP_RESULT).

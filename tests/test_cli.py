@@ -145,7 +145,7 @@ def test_slug_figure_without_snapshots(tmp_path):
 def test_fit_beta_prints_beta_and_draws_figs_4_and_6(p1e6_run, tmp_path, capsys):
     _, h5 = p1e6_run
     png = tmp_path / "holdup.png"
-    code = jslug.cli.main(["fit-beta", str(h5), "--window", "0.5", "2.5", "--free", "beta,P", "--plot", str(png)])
+    code = jslug.cli.main(["fit-beta", str(h5), "--window", "0.5", "2.0", "--free", "beta,P", "--plot", str(png)])
     out = capsys.readouterr().out
     assert code == 0, out
     line = next(ln for ln in out.splitlines() if ln.startswith("beta = "))

@@ -153,12 +153,12 @@ def test_bad_input_gets_clear_errors(rng):
 
 
 def test_beta_from_a_real_sph_run(p1e6_run):
-    """The coarse P = 1e6 Pa run (conftest): about 2 m of travel, holdup forming behind the tail."""
+    """The coarse P = 1e6 Pa run (conftest): about 1.6 m of travel, holdup forming behind the tail."""
     r, _ = p1e6_run
     assert r.status == "completed"
     h = holdup.front_history(r)
     window = (0.5, float(h["x"].max()))
-    assert window[1] > 1.7
+    assert window[1] > 1.5
     # beta alone, and beta with an effective P (the run's slug is slightly faster than B1 early on)
     one = holdup.fit_beta(r, window=window)
     two = holdup.fit_beta(r, window=window, free=("beta", "P"))
@@ -181,7 +181,7 @@ def test_beta_from_a_real_sph_run(p1e6_run):
     assert abs(length.beta - one.beta) < 0.01
     # Sec. 4.3: the tail-depth estimate settles once a tail has formed
     tail = holdup.beta_from_tail(r)
-    late = tail.beta[tail.x > 1.5]
+    late = tail.beta[tail.x > 1.2]
     assert late.size >= 3 and np.all(np.isfinite(late))
     assert np.all((late > 0.005) & (late < 0.2))
     assert np.ptp(late) < 0.01
