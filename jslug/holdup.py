@@ -369,10 +369,11 @@ def _fit_core(x, u, t, w, nominal, consts, beta0, mask, *, use_ode, n_steps, max
     s2 = jnp.sum(w * r * r) / jnp.maximum(wsum - n_free, 1.0)
     cov = s2 * jnp.linalg.inv(JTJ)
     se = jnp.where(mask, jnp.sqrt(jnp.maximum(jnp.diag(cov), 0.0)), 0.0)
+    final_loss = loss(phi)
     return {"beta": nat[0], "P": nat[1], "f": nat[2], "beta_stderr": se[0], "P_stderr": se[1], "f_stderr": se[2],
             "residual_rms": jnp.sqrt(jnp.sum(w * r * r) / wsum), "noise_rms": velocity_noise(u, w > 0),
-            "loss": loss(phi), "iterations": state.iter_num,
-            "converged": (state.iter_num < maxiter) & jnp.isfinite(loss(phi)) & jnp.all(jnp.isfinite(phi)),
+            "loss": final_loss, "iterations": state.iter_num,
+            "converged": (state.iter_num < maxiter) & jnp.isfinite(final_loss) & jnp.all(jnp.isfinite(phi)),
             "n_points": jnp.sum(w > 0)}
 
 
@@ -403,6 +404,15 @@ def _padded(x, u, t, w):
     return rep(x), rep(u), rep(t), np.concatenate([w, np.zeros(w.shape[:-1] + (m - n,))], axis=-1)
 
 
+def _run_fit(x, u, t, w, nominal, consts, beta0, free, *, use_ode, n_steps, maxiter, tol, xtol):
+    """Pad (..., n) histories to their bucket and run the jitted fit (batched when x is 2D)."""
+    x, u, t, w = _padded(x, u, t, w)
+    return _fit_jit(jnp.asarray(x), jnp.asarray(u), jnp.asarray(t), jnp.asarray(w), jnp.asarray(nominal, float),
+                    jnp.asarray(consts, float), jnp.asarray(beta0, float),
+                    jnp.asarray([n in free for n in FREE_NAMES]), use_ode=use_ode, n_steps=int(n_steps),
+                    maxiter=int(maxiter), tol=float(tol), xtol=float(xtol), batched=np.ndim(x) == 2)
+
+
 def _check_free(free):
     if isinstance(free, str):
         free = (free,)
@@ -422,7 +432,7 @@ def _check_positive(name, v, allow_zero=False):
     return v
 
 
-def _prepare(x, u, t, window, against, name_sfx=""):
+def _prepare(x, u, t, window, name_sfx=""):
     x = _vector("front_position" + name_sfx, x)
     u = _vector("front_velocity" + name_sfx, u, n=x.size)
     _monotone("front_position" + name_sfx, x)
@@ -432,8 +442,6 @@ def _prepare(x, u, t, window, against, name_sfx=""):
             raise HoldupError(f"time{name_sfx} must increase strictly")
         if t[0] < 0:
             raise HoldupError(f"time{name_sfx} starts at {t[0]:.6g} s < 0: the slug starts from rest at t = 0")
-    elif against == "t":
-        raise HoldupError("against='t' needs the times t= of the samples")
     w = _window_mask(x, window).astype(float)
     return x, u, (np.zeros_like(x) if t is None else t), w
 
@@ -498,15 +506,10 @@ def fit_beta(data, u=None, *, t=None, P=None, L0=None, f=None, D=None, rho=None,
     b0 = float(beta0)
     if not (0.0 < b0 < 1.0):
         raise HoldupError(f"beta0 = {beta0!r} must lie in (0, 1)")
-    x, u, tt, w = _prepare(x, u, t, window, against)
+    x, u, tt, w = _prepare(x, u, t, window)
     _enough(w, free, window)
-    x, u, tt, w = _padded(x, u, tt, w)
-    out = _fit_jit(jnp.asarray(x), jnp.asarray(u), jnp.asarray(tt), jnp.asarray(w),
-                   jnp.asarray([prm["P"], prm["f"]], float),
-                   jnp.asarray([prm["L0"], prm["D"], prm["rho"], prm["theta"]], float), jnp.asarray(b0),
-                   jnp.asarray([n in free for n in FREE_NAMES]), use_ode=use_ode, n_steps=int(n_steps),
-                   maxiter=int(maxiter),
-                   tol=float(tol), xtol=float(xtol), batched=False)
+    out = _run_fit(x, u, tt, w, [prm["P"], prm["f"]], [prm["L0"], prm["D"], prm["rho"], prm["theta"]], b0,
+                   free, use_ode=use_ode, n_steps=n_steps, maxiter=maxiter, tol=tol, xtol=xtol)
     vals = {k: (bool(v) if k == "converged" else int(v) if k in ("iterations", "n_points") else float(v))
             for k, v in out.items()}
     return FitResult(free=free, against=against, **vals)
@@ -533,8 +536,7 @@ def _enough(w, free, window):
 
 
 def fit_beta_batch(x, u, *, t=None, P, L0, f, D, rho=1000.0, theta=0.0, window=None, free=("beta",),
-                   beta0=0.05, against=None, n_steps=2000, maxiter=100, tol=1e-10,
-             xtol=1e-8) -> FitResult:
+                   beta0=0.05, against=None, n_steps=2000, maxiter=100, tol=1e-10, xtol=1e-8) -> FitResult:
     """Fit many front histories at once (vmap; one compilation per route and padded length).
 
     Args:
@@ -563,16 +565,12 @@ def fit_beta_batch(x, u, *, t=None, P, L0, f, D, rho=1000.0, theta=0.0, window=N
     tb = None if t is None else np.asarray(t, float)
     if tb is not None and tb.shape != x.shape:
         raise HoldupError(f"t must have the shape of x {x.shape}, got {tb.shape}")
-    rows = [_prepare(x[b], u[b], None if tb is None else tb[b], window, against, name_sfx=f"[{b}]")
+    rows = [_prepare(x[b], u[b], None if tb is None else tb[b], window, name_sfx=f"[{b}]")
             for b in range(B)]
     for r_ in rows:
         _enough(r_[3], free, window)
-    X, U, T, W = _padded(*(np.stack([r_[k] for r_ in rows]) for k in range(4)))
-    out = _fit_jit(jnp.asarray(X), jnp.asarray(U), jnp.asarray(T), jnp.asarray(W),
-                   jnp.asarray(np.stack([Pv, fv], axis=1)),
-                   jnp.asarray([L0, D, rho, theta], float), jnp.asarray(b0),
-                   jnp.asarray([n in free for n in FREE_NAMES]), use_ode=use_ode, n_steps=int(n_steps),
-                   maxiter=int(maxiter),
-                   tol=float(tol), xtol=float(xtol), batched=True)
+    out = _run_fit(*(np.stack([r_[k] for r_ in rows]) for k in range(4)), np.stack([Pv, fv], axis=1),
+                   [L0, D, rho, theta], b0, free, use_ode=use_ode, n_steps=n_steps, maxiter=maxiter, tol=tol,
+                   xtol=xtol)
     vals = {k: np.asarray(v) for k, v in out.items()}
     return FitResult(free=free, against=against, **vals)

@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.special import gammaln
 
-G_ACC = 9.81  # m/s^2, as geometry.gravity_vector's callers use
+G_ACC = 9.81  # m/s^2, the default of Scene.g
 
 # log Gamma(a, z): continued fraction from z = _Z_CF on, lower-function series below,
 # both with _TERMS terms (at z = 2 the fraction has converged to 1e-16 after about 45)
@@ -222,7 +222,7 @@ def holdup_velocity(x_front, *, P, L0, f, D, beta, rho=1000.0):
     fric = f > 0
     q, L = holdup_velocity_squared_ratio(x_front, L0=L0, f=jnp.where(fric, f, 1.0), D=D, beta=bs)
     # f = 0: u^2 (a/Q) = ((L0/L)^alpha - 1) / alpha, the same ODE without friction
-    alpha = 2.0 * (1.0 - bs) / (1.0 - 0.5 * bs)
+    alpha, _ = holdup_parameters(bs, f=1.0, D=1.0)
     Ls = jnp.where(L > 0, L, L0)
     q0 = jnp.where(L > 0, jnp.expm1(alpha * jnp.log(L0 / Ls)) / alpha, jnp.nan)
     q = jnp.where(fric, q, q0)

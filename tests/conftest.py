@@ -42,8 +42,7 @@ def _fixed_seed():
 LONG_RUN_SOLVER = dict(cg_tol=1e-6)
 def long_run(scene):
     """The scene with the long-run solver settings (LONG_RUN_SOLVER)."""
-    import dataclasses
-    return scene.replace(solver=dataclasses.replace(scene.solver, **LONG_RUN_SOLVER))
+    return scene.replace(solver=dict(LONG_RUN_SOLVER))
 
 
 P1E6_SCENE = dict(variant="coarse", P=1e6, dt=2.5e-5, t_end=0.07, output_interval=0.0025)
