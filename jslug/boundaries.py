@@ -31,9 +31,14 @@ def split_position(s, active, surface):
     return jnp.sum(w * s) / jnp.maximum(jnp.sum(w), 1.0)
 
 
-def surface_pressure(s, active, surface, P):
-    """Dirichlet values (N,): P on the upstream surface, 0 elsewhere; and the upstream mask."""
-    upstream = surface & active & (s < split_position(s, active, surface))
+def surface_pressure(s, active, surface, P, split=None):
+    """Dirichlet values (N,): P on the upstream surface, 0 elsewhere; and the upstream mask.
+
+    ``split``: axial position separating the two gases (default :func:`split_position`).
+    """
+    if split is None:
+        split = split_position(s, active, surface)
+    upstream = surface & active & (s < split)
     return jnp.where(upstream, P, 0.0).astype(s.dtype), upstream
 
 

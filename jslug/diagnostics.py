@@ -14,6 +14,11 @@ Definitions (s is the axial coordinate of the conduit):
   sigma_ref its initial median: it measures compression, which N V alone cannot.
 - max_div_v: largest |div v| over interior particles, 1/s.
 - kinetic_energy: rho V sum |v|^2 / 2 per unit depth, J/m.
+- n_active, n_parked: particles in the 2D solve and parked in the hybrid model's inner
+  part; hybrid_engaged (0/1), delta_s (length of the parked inner part, m) and
+  inner_volume_error (D int (u_Bf - u_Bt) dt, m^2: see :mod:`jslug.hybrid`).
+  Parked particles count in fluid_volume (as V each), kinetic_energy and
+  mean_axial_velocity; the other quantities are those of the active particles.
 """
 from __future__ import annotations
 
@@ -28,7 +33,8 @@ UNITS = {
     "x_t": "m", "x_f": "m", "inner_length": "m", "n_interior": "1", "n_surface": "1",
     "n_detached": "1", "cg_iters": "1", "cg_residual": "1", "cg_iters_max": "1",
     "max_div_v": "1/s", "fluid_volume": "m^2", "kinetic_energy": "J/m", "mean_axial_velocity": "m/s",
-    "cfl_max": "1", "rebuilds": "1", "steps": "1",
+    "cfl_max": "1", "rebuilds": "1", "steps": "1", "n_active": "1", "n_parked": "1", "hybrid_engaged": "1",
+    "delta_s": "m", "inner_volume_error": "m^2",
 }
 
 
@@ -61,9 +67,26 @@ def make_diagnostics(cfg: StepConfig, sigma_ref: float):
         # only particles whose whole support is fluid or mirror measure compression; next
         # to a free surface the kernel sum is truncated and they count as V
         deep = interior & ~near_free_surface(geo, surface)
+        hs = state.hyb
+        if hs is not None:
+            # the cut faces of the hybrid model have one-sided supports too
+            dw = cfg.hybrid.delta_omega
+            deep = deep & ~(hs.engaged & (s > hs.x_t + dw) & (s < hs.x_f - dw))
         vol = (jnp.sum(jnp.where(deep, cfg.V * sigma_ref / jnp.maximum(sigma, 1e-12), 0.0))
                + cfg.V * jnp.sum(active & ~deep))
-        n_act = jnp.maximum(jnp.sum(active), 1)
+        ke = 0.5 * prm.rho * cfg.V * jnp.sum(jnp.where(active[:, None], v * v, 0.0))
+        u_sum = jnp.sum(jnp.where(active, u, 0.0))
+        n_act = jnp.sum(active)
+        if hs is not None:
+            n_park = jnp.sum(hs.parked)
+            vol = vol + cfg.V * n_park
+            ke = ke + 0.5 * prm.rho * cfg.V * jnp.sum(jnp.where(hs.parked[:, None], hs.vp * hs.vp, 0.0))
+            u_sum = u_sum + jnp.sum(jnp.where(hs.parked, jnp.sum(hs.vp * cfg.conduit.tangent(hs.xp), axis=-1), 0.0))
+            extra = {"n_parked": n_park, "hybrid_engaged": hs.engaged.astype(x.dtype), "delta_s": hs.delta_s,
+                     "inner_volume_error": hs.volume_error}
+        else:
+            n_park = jnp.int32(0)
+            extra = {"n_parked": n_park}
         return {
             "time": state.t,
             "front_position": jnp.max(jnp.where(attached, s, -big)),
@@ -77,8 +100,10 @@ def make_diagnostics(cfg: StepConfig, sigma_ref: float):
             "n_detached": jnp.sum(detached),
             "max_div_v": jnp.max(jnp.where(interior, jnp.abs(div), 0.0)),
             "fluid_volume": vol,
-            "kinetic_energy": 0.5 * prm.rho * cfg.V * jnp.sum(jnp.where(active[:, None], v * v, 0.0)),
-            "mean_axial_velocity": jnp.sum(jnp.where(active, u, 0.0)) / n_act,
+            "kinetic_energy": ke,
+            "mean_axial_velocity": u_sum / jnp.maximum(n_act + n_park, 1),
+            "n_active": n_act,
+            **extra,
         }
 
     return diag

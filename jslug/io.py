@@ -14,7 +14,7 @@ import json
 import h5py
 import numpy as np
 
-SNAPSHOT_FIELDS = ("x", "v", "p", "surface", "upstream", "active")
+SNAPSHOT_FIELDS = ("x", "v", "p", "surface", "upstream", "active", "parked")
 
 
 def _append(group, name, value, units=None):

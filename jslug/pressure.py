@@ -47,7 +47,7 @@ class PoissonSystem(NamedTuple):
     unknown: jax.Array     # (N,) bool
 
 
-def assemble(coef, nb_src, nb_offset, unknown, p_known, source):
+def assemble(coef, nb_src, nb_offset, unknown, p_known, source, unknown_cols=None):
     """Build the operator and right-hand side.
 
     Args:
@@ -57,6 +57,9 @@ def assemble(coef, nb_src, nb_offset, unknown, p_known, source):
         unknown: (N,) bool rows solved for.
         p_known: (N,) Dirichlet values (free surface P or 0; 0 for empty slots), Pa.
         source: (N,) right-hand side -(rho/dt) div v*, Pa/m^2.
+        unknown_cols: (N,) bool pressures that stay in the operator as columns (default:
+            ``unknown``). The hybrid model's boundary particles are unknown columns whose
+            rows are not Poisson rows (they get Eq. (A6) rows, see :func:`solve_coupled`).
     Returns:
         (PoissonSystem, rhs (N,)).
     """
@@ -65,7 +68,8 @@ def assemble(coef, nb_src, nb_offset, unknown, p_known, source):
     c_eff = jnp.where(self_img, 0.0, coef)
     diag = jnp.sum(c_eff, axis=1)
     unknown = unknown & (diag > 0)
-    unk_pad = jnp.concatenate([unknown, jnp.zeros((1,), bool)])
+    cols = unknown if unknown_cols is None else (unknown | unknown_cols)
+    unk_pad = jnp.concatenate([cols, jnp.zeros((1,), bool)])
     pk_pad = jnp.concatenate([p_known, jnp.zeros((1,), p_known.dtype)])
     known_nb = ~unk_pad[nb_src]
     rhs_unknown = (source + jnp.sum(jnp.where(known_nb, c_eff * pk_pad[nb_src], 0.0), axis=1)
@@ -203,4 +207,117 @@ def solve(sys: PoissonSystem, rhs, p_guess, tol, max_iter, s=None, coarse_nodes:
     res = rhs - A(p)
     rel = jnp.sqrt(jnp.sum(res * res)) / jnp.maximum(jnp.sqrt(jnp.sum(rhs * rhs)),
                                                       jnp.finfo(rhs.dtype).tiny)
+    return p, iters, jax.lax.stop_gradient(rel)
+
+
+class CouplingRows(NamedTuple):
+    """Extra rows that replace the identity rows of some particles (the hybrid model, Eq. A6).
+
+    Row r belongs to particle ``rows[r]`` (N: unused) and reads
+    scale (p_rows[r] - sum_k w[r, k] p[src[r, k]]) = scale rhs[r].
+    """
+
+    rows: jax.Array    # (R,) int32 particle of each row, N for an unused row
+    src: jax.Array     # (R, K) int32 particle each weight reads, N for pad
+    w: jax.Array       # (R, K) weights
+    rhs: jax.Array     # (R,) right-hand side (ghost-offset terms), Pa
+    scale: jax.Array   # () row scale, about the Poisson diagonal
+
+
+def coupled_matvec(sys: PoissonSystem, cpl: CouplingRows, p):
+    """A p for the Poisson rows plus the coupling rows."""
+    base = matvec(sys, p)
+    p_pad = jnp.concatenate([p, jnp.zeros((1,), p.dtype)])
+    rows_val = cpl.scale * (p_pad[jnp.minimum(cpl.rows, p.shape[0])] - jnp.sum(cpl.w * p_pad[cpl.src], axis=1))
+    # a coupling row replaces the identity row of its particle (rows are distinct, so the
+    # scatter-add is a set whose transpose JAX knows)
+    n = p.shape[0]
+    is_row = jnp.zeros((n,), bool).at[cpl.rows].set(True, mode="drop")
+    return jnp.where(is_row, jnp.zeros_like(p).at[cpl.rows].add(rows_val, mode="drop"), base)
+
+
+def bicgstab(A, b, x0, precond, tol, max_iter):
+    """Right-preconditioned BiCGStab (van der Vorst 1992) as a while loop.
+
+    For the non-symmetric systems of the hybrid model. Stops when
+    ||b - A x|| <= tol ||b|| (recurrence residual) or after max_iter; a breakdown
+    (rho or omega at zero) stops the loop and the caller sees the true residual.
+    Returns (x, iterations); one iteration is two matvecs.
+    """
+    dot = lambda u, v: jnp.sum(u * v)
+    bnorm = jnp.sqrt(dot(b, b))
+    thresh = tol * jnp.maximum(bnorm, jnp.finfo(b.dtype).tiny)
+    r0 = b - A(x0)
+    one = jnp.ones((), b.dtype)
+    zero = jnp.zeros_like(b)
+    init = (x0, r0, zero, zero, one, one, one, jnp.int32(0), jnp.array(False))
+    r_hat = r0
+
+    def cond(c):
+        _, r, _, _, _, _, _, k, broke = c
+        return (jnp.sqrt(dot(r, r)) > thresh) & (k < max_iter) & ~broke
+
+    def safe_div(a, d):
+        ok = jnp.abs(d) > 0
+        return jnp.where(ok, a / jnp.where(ok, d, 1.0), 0.0), ok
+
+    def body(c):
+        x, r, p, v, rho, alpha, omega, k, _ = c
+        rho_new = dot(r_hat, r)
+        ratio, ok1 = safe_div(rho_new, rho)
+        beta = ratio * safe_div(alpha, omega)[0]
+        p = r + beta * (p - omega * v)
+        y = precond(p)
+        v = A(y)
+        alpha, ok2 = safe_div(rho_new, dot(r_hat, v))
+        h = x + alpha * y
+        s = r - alpha * v
+        z = precond(s)
+        t = A(z)
+        omega, ok3 = safe_div(dot(t, s), dot(t, t))
+        x_new = h + omega * z
+        r_new = s - omega * t
+        # s already small: take h (omega would be 0/0)
+        s_done = jnp.sqrt(dot(s, s)) <= thresh
+        x_new = jnp.where(s_done, h, x_new)
+        r_new = jnp.where(s_done, s, r_new)
+        broke = ~(ok1 & ok2 & (ok3 | s_done)) | (rho_new == 0)
+        return x_new, r_new, p, v, rho_new, alpha, jnp.where(s_done, one, omega), k + 1, broke & ~s_done
+
+    x, _, _, _, _, _, _, k, _ = jax.lax.while_loop(cond, body, init)
+    return x, k
+
+
+def solve_coupled(sys: PoissonSystem, cpl: CouplingRows, rhs, p_guess, tol, max_iter, s=None,
+                  coarse_nodes: int = 0, coarse_min_width=0.0):
+    """Solve the Poisson system with coupling rows (hybrid model), differentiable implicitly.
+
+    The coupling rows make the operator non-symmetric, so the Krylov method is
+    BiCGStab with the same two-level preconditioner as :func:`solve` (built on
+    the symmetric Poisson block; coupling rows get their diagonal, ``scale``).
+    The adjoint solve runs BiCGStab on the transposed operator, which JAX
+    derives from the matvec; the preconditioner is symmetric.
+
+    Returns:
+        (p (N,), iterations, true relative residual).
+    """
+    n = rhs.shape[0]
+    base = make_preconditioner(jax.lax.stop_gradient(sys), None if s is None else jax.lax.stop_gradient(s),
+                               coarse_nodes, coarse_min_width)
+    is_row = jnp.zeros((n,), bool).at[cpl.rows].set(True, mode="drop")
+    inv_scale = 1.0 / jax.lax.stop_gradient(cpl.scale)
+    precond = lambda r: jnp.where(is_row, inv_scale * r, base(jnp.where(is_row, 0.0, r)))
+    rhs = rhs.at[cpl.rows].set(cpl.scale * cpl.rhs, mode="drop")
+    x0 = jax.lax.stop_gradient(jnp.where(sys.unknown | is_row, p_guess, rhs))
+    A = lambda q: coupled_matvec(sys, cpl, q)
+
+    def _solve(Aop, b):
+        return bicgstab(Aop, b, x0, precond, tol, max_iter)
+
+    def _tsolve(Aop, b):
+        return bicgstab(Aop, b, jnp.zeros_like(b), precond, tol, max_iter)
+
+    p, iters = jax.lax.custom_linear_solve(A, rhs, _solve, _tsolve, symmetric=False, has_aux=True)
+    res = rhs - A(p)
+    rel = jnp.sqrt(jnp.sum(res * res)) / jnp.maximum(jnp.sqrt(jnp.sum(rhs * rhs)), jnp.finfo(rhs.dtype).tiny)
     return p, iters, jax.lax.stop_gradient(rel)

@@ -79,6 +79,11 @@ class Solver:
     cfl_max: fixed-dt runs stop above this CFL number dt max|v| / h.
     skin: Verlet skin in units of d.  shift_A: shifting coefficient A.
     dtype: 'float64' (default) or 'float32'.
+    hybrid_delta_omega, hybrid_delta_b: the hybrid model's Dw and Db (Appendix A) in units
+        of h (paper: 20 and 2). Db must cover the kernel support (>= sqrt(18/5)).
+    hybrid_margin: inner length beyond 2 (Dw + Db), in units of h, before the model engages.
+    hybrid_capacity: active-buffer slots (0: the front and tail parts plus 30%); it grows
+        on overflow. hybrid_velocity_fit: 'extremes' (paper, A7) or 'least_squares'.
     """
 
     cg_tol: float = 1e-8
@@ -96,6 +101,11 @@ class Solver:
     max_neighbors: int = 0
     column_capacity: int = 0
     ghost_capacity: int = 0
+    hybrid_delta_omega: float = 20.0
+    hybrid_delta_b: float = 2.0
+    hybrid_margin: float = 4.0
+    hybrid_capacity: int = 0
+    hybrid_velocity_fit: str = "extremes"
 
 
 DEFAULT_EFFECTS = ("gravity", "friction", "free_surface", "shifting", "drive")
@@ -282,6 +292,8 @@ class Scene:
             raise SceneError(f"solver.pressure_corrections must be an integer from 0 to 5, got {s.pressure_corrections!r}")
         if not (isinstance(s.max_cg_iter, int) and s.max_cg_iter >= 1):
             raise SceneError(f"solver.max_cg_iter must be a positive integer, got {s.max_cg_iter!r}")
+        if "hybrid" in effects:
+            self._validate_hybrid(effects)
         if self.output_interval < self.dt * (1 - 1e-9):
             raise SceneError(f"output_interval = {self.output_interval} s is shorter than dt = {self.dt} s: "
                              "make it at least one time step")
@@ -312,6 +324,60 @@ class Scene:
                 f"use dt <= {self.max_stable_dt():.3g} s or solver.adaptive_dt = true")
         return self
 
+    def _validate_hybrid(self, effects):
+        s = self.solver
+        for need in ("drive", "free_surface"):
+            if need not in effects:
+                raise SceneError(f"effect 'hybrid' needs {need!r}: the separation points come from the "
+                                 "upstream and downstream free surfaces")
+        conduit = self.get_conduit()
+        if len(conduit.walls) < 2:
+            raise SceneError("effect 'hybrid' needs a conduit with walls (the inner part spans the pipe)")
+        from .kernels import SUPPORT_PER_H
+        for name in ("hybrid_delta_omega", "hybrid_delta_b", "hybrid_margin"):
+            val = getattr(s, name)
+            if not (isinstance(val, (int, float)) and math.isfinite(val) and val >= 0):
+                raise SceneError(f"solver.{name} must be a non-negative number (units of h), got {val!r}")
+        if s.hybrid_delta_b < SUPPORT_PER_H:
+            raise SceneError(f"solver.hybrid_delta_b = {s.hybrid_delta_b} h is narrower than the kernel support "
+                             f"({SUPPORT_PER_H:.3f} h): particles next to the boundary layer would miss "
+                             "neighbours; use at least 2 (the paper's value)")
+        if s.hybrid_delta_omega < 4 * s.hybrid_delta_b + SUPPORT_PER_H + 1:
+            raise SceneError(f"solver.hybrid_delta_omega = {s.hybrid_delta_omega} h leaves no room for the (A5) "
+                             f"probe 4 Db inside the part: use at least {4 * s.hybrid_delta_b + SUPPORT_PER_H + 1:.3g} "
+                             "(the paper uses 20)")
+        if s.hybrid_velocity_fit not in ("extremes", "least_squares"):
+            raise SceneError(f"solver.hybrid_velocity_fit must be 'extremes' or 'least_squares', "
+                             f"got {s.hybrid_velocity_fit!r}")
+        if not (isinstance(s.hybrid_capacity, int) and s.hybrid_capacity >= 0):
+            raise SceneError(f"solver.hybrid_capacity must be a non-negative integer (0: automatic), "
+                             f"got {s.hybrid_capacity!r}")
+
+    def hybrid_spec(self, n_total: int, x=None, grow: dict | None = None):
+        """(HybridSpec, active capacity) for this scene's particles ``x`` (n_total of them)."""
+        from .hybrid import HybridSpec
+        s, grow = self.solver, grow or {}
+        h, d = self.h, self.d
+        dw, db = s.hybrid_delta_omega * h, s.hybrid_delta_b * h
+        V = self.volume_per_particle
+        if x is None:
+            x, _ = self.particles()
+        conduit = self.get_conduit()
+        sx = np.asarray(conduit.axial(jnp.asarray(x)))
+        width = self.D if self.D else float(np.ptp(np.asarray(jnp.asarray(x) @ jnp.asarray(conduit.axis)[::-1])))
+        per_strip = (db + 2 * self.H) * width / V
+        b_cap = grow.get("hybrid_b_capacity", int(math.ceil(1.4 * db * width / V)) + 16)
+        strip_cap = grow.get("hybrid_strip_capacity", int(math.ceil(1.4 * per_strip)) + 16)
+        reach = dw + db
+        if len(sx) and np.ptp(sx) > 2 * reach + s.hybrid_margin * h:
+            outer = int(np.sum((sx <= sx.min() + reach + 2 * d) | (sx >= sx.max() - reach - 2 * d)))
+            auto = min(n_total, int(math.ceil(1.3 * outer)) + 32)
+        else:
+            auto = n_total
+        na = grow.get("hybrid_capacity", s.hybrid_capacity or auto)
+        return HybridSpec(total=n_total, delta_omega=dw, delta_b=db, b_capacity=b_cap, strip_capacity=strip_cap,
+                          velocity_fit=s.hybrid_velocity_fit), int(na)
+
     # ------------------------------------------------------------------- build
     def build(self, n_capacity: int | None = None, grow: dict | None = None, validate: bool = True):
         """Static config, traced params and initial arrays for :func:`jslug.step.make_step`.
@@ -328,6 +394,9 @@ class Scene:
         x, v = self.particles()
         n = len(x) if n_capacity is None else n_capacity
         s = self.solver
+        hspec = None
+        if "hybrid" in self.effects:
+            hspec, n_active = self.hybrid_spec(n, x, grow)
         dtype = jnp.float64 if s.dtype == "float64" else jnp.float32
         V = self.volume_per_particle
         radius = self.H + s.skin * self.d
@@ -339,9 +408,14 @@ class Scene:
         for wall in conduit.walls:
             n_near += int(np.sum(np.asarray(wall.signed_distance(jnp.asarray(x))) < 2 * radius))
         g_auto = max(16, int(math.ceil(1.5 * n_near)) + 16) if conduit.walls else 1
+        if hspec is not None:
+            # the active buffer holds front and tail only; the first split sees every particle
+            from dataclasses import replace as _replace
+            hspec = _replace(hspec, full_ghost_capacity=g_auto)
+            g_auto = max(16, int(math.ceil(1.5 * n_near * min(1.0, n_active / max(n, 1)))) + 16) if conduit.walls else 1
         grow = grow or {}
         spec = neighbors.NeighborSpec(
-            capacity=n,
+            capacity=n if hspec is None else n_active,
             max_neighbors=grow.get("max_neighbors", s.max_neighbors or k_auto),
             column_capacity=grow.get("column_capacity", s.column_capacity or col_auto),
             ghost_capacity=grow.get("ghost_capacity", s.ghost_capacity or g_auto),
@@ -351,7 +425,7 @@ class Scene:
                          coarse_nodes=s.coarse_nodes, pressure_corrections=s.pressure_corrections,
                          density_relaxation=float(s.density_relaxation), sigma_ref=self.lattice_kernel_sum(),
                          adaptive_dt=s.adaptive_dt, cfl_max=s.cfl_max, cfl_target=s.cfl_target,
-                         shift_max_fraction=s.shift_max_fraction)
+                         shift_max_fraction=s.shift_max_fraction, hybrid=hspec)
         prm = self.params(dtype)
         xa = np.zeros((n, 2)); va = np.zeros((n, 2)); act = np.zeros(n, bool)
         xa[: len(x)] = x; va[: len(x)] = v; act[: len(x)] = True
@@ -364,7 +438,8 @@ class Scene:
         a = lambda val: jnp.asarray(val, dtype)
         return Params(P=a(self.P), rho=a(self.rho), f=a(self.f), D=a(self.D if self.D else 1.0),
                       g=jnp.asarray(self.gravity(), dtype), dt=a(self.dt), shift_A=a(self.solver.shift_A),
-                      cg_tol=a(self.solver.cg_tol), nu=a(self.nu))
+                      cg_tol=a(self.solver.cg_tol), nu=a(self.nu),
+                      hybrid_margin=a(self.solver.hybrid_margin * self.h))
 
     # -------------------------------------------------------------------- TOML
     def to_dict(self) -> dict:

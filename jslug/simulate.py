@@ -145,19 +145,59 @@ def _runner(cfg) -> _Runner:
     return _CACHE[cfg]
 
 
-def _grow(cfg: StepConfig, needed) -> dict:
+def _grow(cfg: StepConfig, state) -> dict:
+    """Capacities for a reallocation after an overflow (what was needed plus headroom)."""
     spec = cfg.neighbors
-    nb, col, gh = (int(c) for c in needed)
+    nb, col, gh = (int(c) for c in state.nbr.needed)
     grow = lambda old, need: max(int(math.ceil(old * 1.25)), int(math.ceil(need * 1.2)) + 2)
-    return {"max_neighbors": grow(spec.max_neighbors, nb) if nb > spec.max_neighbors else spec.max_neighbors,
-            "column_capacity": grow(spec.column_capacity, col) if col > spec.column_capacity else spec.column_capacity,
-            "ghost_capacity": grow(spec.ghost_capacity, gh) if gh > spec.ghost_capacity else spec.ghost_capacity}
+    out = {"max_neighbors": grow(spec.max_neighbors, nb) if nb > spec.max_neighbors else spec.max_neighbors,
+           "column_capacity": grow(spec.column_capacity, col) if col > spec.column_capacity else spec.column_capacity,
+           "ghost_capacity": grow(spec.ghost_capacity, gh) if gh > spec.ghost_capacity else spec.ghost_capacity}
+    hs = cfg.hybrid
+    if hs is not None:
+        na, nb_layer, n_strip = (int(c) for c in state.hyb.needed)
+        cap = spec.capacity
+        out["hybrid_capacity"] = min(hs.total, grow(cap, na)) if na > cap else cap
+        out["hybrid_b_capacity"] = grow(hs.b_capacity, nb_layer) if nb_layer > hs.b_capacity else hs.b_capacity
+        out["hybrid_strip_capacity"] = (grow(hs.strip_capacity, n_strip) if n_strip > hs.strip_capacity
+                                        else hs.strip_capacity)
+        if out["hybrid_capacity"] > cap:
+            # mirror slots scale with the active buffer
+            out["ghost_capacity"] = max(out["ghost_capacity"],
+                                        int(math.ceil(spec.ghost_capacity * out["hybrid_capacity"] / cap)))
+    return out
 
 
-def _snapshot(state):
-    return {"x": np.asarray(state.x), "v": np.asarray(state.v), "p": np.asarray(state.p),
-            "surface": np.asarray(state.surface), "upstream": np.asarray(state.upstream),
-            "active": np.asarray(state.active)}
+def full_state(cfg: StepConfig, state) -> dict:
+    """Particle arrays of a state in scene order (numpy): x, v, p, surface, upstream, active, parked.
+
+    Without the hybrid model these are the state's own arrays (``parked`` all false);
+    with it, the active and parked buffers merged by scene index.
+    """
+    if cfg.hybrid is None:
+        return {"x": np.asarray(state.x), "v": np.asarray(state.v), "p": np.asarray(state.p),
+                "surface": np.asarray(state.surface), "upstream": np.asarray(state.upstream),
+                "active": np.asarray(state.active), "parked": np.zeros(state.active.shape, bool)}
+    from .hybrid import merge
+    return merge(state.hyb, state.x, state.v, state.p, state.active, state.surface, state.upstream,
+                 cfg.hybrid.total)
+
+
+def _snapshot(cfg, state):
+    return full_state(cfg, state)
+
+
+def _reinit(runner, cfg, old_cfg, state, prm):
+    """Start ``runner`` (new capacities) from a running state, keeping time and counters."""
+    if cfg.hybrid is None:
+        fresh = runner.init(state.x, state.v, state.active, prm)
+        return fresh._replace(p=state.p, t=state.t, step=state.step, rebuilds=state.rebuilds)
+    full = full_state(old_cfg, state)
+    dtype = state.x.dtype
+    fresh = runner.init(jnp.asarray(full["x"], dtype), jnp.asarray(full["v"], dtype), jnp.asarray(full["active"]),
+                        prm, jnp.asarray(full["parked"]), (state.hyb.x_t, state.hyb.x_f))
+    hyb = fresh.hyb._replace(volume_error=state.hyb.volume_error, moves=state.hyb.moves)
+    return fresh._replace(t=state.t, step=state.step, rebuilds=state.rebuilds, hyb=hyb)
 
 
 class _Progress:
@@ -203,13 +243,12 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
     runner = _runner(cfg)
     state = runner.init(x0, v0, act, prm)
     reallocations = []
-    while int(state.nbr.overflow) & OVERFLOW_MASK:
-        grow = _grow(cfg, state.nbr.needed)
+    while int(state.status) & OVERFLOW_MASK:
+        grow = _grow(cfg, state)
         reallocations.append({"time": 0.0, **grow})
         cfg, prm, x0, v0, act = scene.build(grow=grow, validate=False)
         runner = _runner(cfg)
         state = runner.init(x0, v0, act, prm)
-    grow = {k: getattr(cfg.neighbors, k) for k in ("max_neighbors", "column_capacity", "ghost_capacity")}
     sigma_ref = diag_mod.reference_kernel_sum(cfg, state)
     diag_fn = jax.jit(diag_mod.make_diagnostics(cfg, sigma_ref))
 
@@ -226,7 +265,7 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
         d.update(extra)
         for k, v in d.items():
             diags.setdefault(k, []).append(v)
-        snap = _snapshot(st) if snapshots else None
+        snap = _snapshot(cfg, st) if snapshots else None
         if snap is not None:
             for k, v in snap.items():
                 snaps[k].append(v)
@@ -273,12 +312,12 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
             else:
                 run_s += wall
             if code & OVERFLOW_MASK:
-                grow = _grow(cfg, new.nbr.needed)
+                grow = _grow(cfg, new)
                 reallocations.append({"time": float(state.t), **grow})
+                old_cfg = cfg
                 cfg, prm, _, _, _ = scene.build(grow=grow, validate=False)
                 runner = _runner(cfg)
-                fresh = runner.init(state.x, state.v, state.active, prm)
-                state = fresh._replace(p=state.p, t=state.t, step=state.step, rebuilds=state.rebuilds)
+                state = _reinit(runner, cfg, old_cfg, state, prm)
                 diag_fn = jax.jit(diag_mod.make_diagnostics(cfg, sigma_ref))
                 continue  # redo the chunk with room
             if per_step is not None:

@@ -39,7 +39,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import boundaries, free_surface, neighbors, operators, pressure
+from . import boundaries, free_surface, hybrid, neighbors, operators, pressure
 from .friction import friction_acceleration
 from .geometry import Conduit
 from .shifting import shift_displacement
@@ -50,6 +50,8 @@ NAN = 16
 CG_NOT_CONVERGED = 32
 WALL_CROSSED = 64
 CFL_EXCEEDED = 128
+HYBRID_OVERFLOW = hybrid.HYBRID_OVERFLOW  # 256: active buffer, boundary layer or probe strip full
+OVERFLOW_MASK = OVERFLOW_MASK | HYBRID_OVERFLOW
 
 FAULT_NAMES = {
     neighbors.OVERFLOW_NEIGHBORS: "neighbour list overflow (max_neighbors)",
@@ -60,6 +62,7 @@ FAULT_NAMES = {
     CG_NOT_CONVERGED: "pressure CG did not converge",
     WALL_CROSSED: "particle crossed a wall",
     CFL_EXCEEDED: "time step past the CFL limit",
+    HYBRID_OVERFLOW: "hybrid buffer overflow (hybrid_capacity)",
 }
 QUANTITIES = {0: "", 1: "position", 2: "velocity", 3: "pressure"}
 
@@ -67,8 +70,8 @@ TRACES = {"step": 0}
 
 
 
-KNOWN_EFFECTS = ("gravity", "friction", "free_surface", "shifting", "drive", "viscosity")
-FUTURE_EFFECTS = {"hybrid": "issue 4 (hybrid 1D-2D model)", "bends": "issue 5 (curved walls)",
+KNOWN_EFFECTS = ("gravity", "friction", "free_surface", "shifting", "drive", "viscosity", "hybrid")
+FUTURE_EFFECTS = {"bends": "issue 5 (curved walls)",
                   "monitors": "issue 5 (monitor points)"}
 
 
@@ -94,6 +97,8 @@ class StepConfig:
         shift_max_fraction: largest shift per step, in units of h.
         wall_gap: distance (units of d) below which a particle moving towards a wall collides with it.
         detached_min_neighbors: fewer neighbours than this: "detached" particle.
+        hybrid: settings of the hybrid model (:class:`jslug.hybrid.HybridSpec`) when the
+            'hybrid' effect is declared; ``neighbors.capacity`` is then the active buffer.
     """
 
     neighbors: neighbors.NeighborSpec
@@ -114,6 +119,7 @@ class StepConfig:
     shift_max_fraction: float = 0.1
     wall_gap: float = 0.25
     detached_min_neighbors: int = 6
+    hybrid: hybrid.HybridSpec | None = None
 
     def has(self, effect: str) -> bool:
         return effect in self.effects
@@ -131,6 +137,7 @@ class Params(NamedTuple):
     shift_A: jax.Array  # shifting coefficient A
     cg_tol: jax.Array   # relative residual tolerance of the PPE
     nu: jax.Array       # kinematic (artificial) viscosity, m^2/s
+    hybrid_margin: jax.Array  # extra inner length before the hybrid model engages, m
 
 
 class State(NamedTuple):
@@ -148,6 +155,7 @@ class State(NamedTuple):
     status: jax.Array    # int32 bitmask (see module docstring)
     fault: jax.Array     # (3,) int32: step, particle, status bit of the first fault (-1: none)
     rebuilds: jax.Array  # int32 neighbour rebuilds so far
+    hyb: object = None   # jslug.hybrid.HybridState when the 'hybrid' effect is declared
 
 
 class StepInfo(NamedTuple):
@@ -185,19 +193,30 @@ def _geometry(cfg: StepConfig, nl, x):
     return Geometry(pairs, nb_src, src_all, x_all, G, Ginv)
 
 
-def classify(cfg: StepConfig, geo: Geometry, x, active, P):
-    """Free surface and Dirichlet values. Returns (surface, upstream, p_known, lam, normal)."""
+def classify(cfg: StepConfig, geo: Geometry, x, active, P, exclude=None, split=None):
+    """Free surface and Dirichlet values. Returns (surface, upstream, p_known, lam, normal).
+
+    ``exclude`` (N,) clears the flag of particles that only look like surface (the
+    hybrid model's cut faces); ``split = (use, position)`` overrides the
+    upstream/downstream split position where ``use`` is true (the middle of the gap).
+    """
     if cfg.has("free_surface"):
         surface, lam, normal = free_surface.detect(geo.pairs, x, geo.x_all, geo.G, geo.Ginv,
                                                    cfg.V, 0.5 * cfg.H)
         surface = surface & active
+        if exclude is not None:
+            surface = surface & ~exclude
     else:
         surface = jnp.zeros_like(active)
         lam = jnp.ones(active.shape, x.dtype)
         normal = jnp.zeros_like(x)
     if cfg.has("drive"):
         s = cfg.conduit.axial(x)
-        p_known, upstream = boundaries.surface_pressure(s, active, surface, P)
+        where = None
+        if split is not None:
+            use, mid = split
+            where = jnp.where(use, mid, boundaries.split_position(s, active, surface))
+        p_known, upstream = boundaries.surface_pressure(s, active, surface, P, where)
     else:
         p_known, upstream = jnp.zeros(active.shape, x.dtype), jnp.zeros_like(active)
     return surface, upstream, p_known, lam, normal
@@ -240,27 +259,111 @@ def make_step(cfg: StepConfig):
     """Build ``init(x, v, active, prm) -> State`` and ``step(state, prm, t_stop) -> (State, StepInfo)``.
 
     ``t_stop`` (s) limits an adaptive step so that output times are hit exactly;
-    a fixed-dt step ignores it.
+    a fixed-dt step ignores it. With the hybrid model, ``init`` takes the scene's
+    particles (``cfg.hybrid.total`` of them) and splits them into the active and
+    parked buffers itself.
     """
     spec = cfg.neighbors
     n = spec.capacity
+    hspec = cfg.hybrid
+    if hspec is not None and not cfg.has("hybrid"):
+        raise ValueError("StepConfig.hybrid is set but 'hybrid' is not among the effects")
+    if cfg.has("hybrid") and hspec is None:
+        raise ValueError("the 'hybrid' effect needs StepConfig.hybrid (build the config with Scene.build)")
 
-    def init(x, v, active, prm: Params) -> State:
+    def _layers_and_split(x, active, x_t, x_f, engaged, lo, hi):
+        s = cfg.conduit.axial(x)
+        bt, bf = hybrid.layers(hspec, s, active, x_t, x_f, engaged)
+        return bt, bf, (engaged, 0.5 * (lo + hi))
+
+    def init(x, v, active, prm: Params, inner=None, x_sep=None) -> State:
         x = jnp.where(active[:, None], x, 0.0)
-        nl = neighbors.build(spec, x, active)
-        geo = _geometry(cfg, nl, x)
-        surface, upstream, p_known, _, _ = classify(cfg, geo, x, active, prm.P)
+        v = jnp.where(active[:, None], v, 0.0)
         z = jnp.int32(0)
-        return State(x, jnp.where(active[:, None], v, 0.0), p_known, active, surface, upstream,
-                     jnp.zeros((), x.dtype), z, nl, nl.overflow, jnp.full((3,), -1, jnp.int32), z)
+        if hspec is None:
+            nl = neighbors.build(spec, x, active)
+            geo = _geometry(cfg, nl, x)
+            surface, upstream, p_known, _, _ = classify(cfg, geo, x, active, prm.P)
+            return State(x, v, p_known, active, surface, upstream,
+                         jnp.zeros((), x.dtype), z, nl, nl.overflow, jnp.full((3,), -1, jnp.int32), z)
+        # hybrid: find the separation points on the whole slug, then split the buffers
+        # (or, given ``inner`` and ``x_sep``, repack an existing split into these buffers)
+        total = hspec.total
+        s_full = cfg.conduit.axial(x)
+        full_status = jnp.int32(0)
+        full_needed = jnp.zeros(3, jnp.int32)
+        if inner is None:
+            from dataclasses import replace
+            spec_full = replace(spec, capacity=total, ghost_capacity=hspec.full_ghost_capacity)
+            cfg_full = replace(cfg, neighbors=spec_full)
+            nl_full = neighbors.build(spec_full, x, active)
+            geo_full = _geometry(cfg_full, nl_full, x)
+            surf_full, up_full, _, _, _ = classify(cfg_full, geo_full, x, active, prm.P)
+            x_t, x_f = hybrid.separation_points(s_full, active, surf_full, up_full)
+            engaged, lo, hi = hybrid.inner_window(hspec, x_t, x_f, prm.hybrid_margin)
+            inner = active & (s_full > lo) & (s_full < hi)
+            # the first search's ghosts are sized from these very positions; its other
+            # capacities are the active buffer's, which grow on overflow as usual
+            full_status = nl_full.overflow & ~neighbors.OVERFLOW_GHOSTS
+            full_needed = nl_full.needed.at[2].set(0)
+        else:
+            x_t, x_f = x_sep
+            engaged, lo, hi = hybrid.inner_window(hspec, x_t, x_f, prm.hybrid_margin)
+            engaged = engaged | jnp.any(inner)
+            inner = inner & active
+        outer = active & ~inner
+        (ia,) = jnp.nonzero(outer, size=n, fill_value=total)
+        (ip,) = jnp.nonzero(inner, size=total, fill_value=total)
+        va_ok, vp_ok = ia < total, ip < total
+        pick = lambda arr, idx, ok: jnp.where(ok.reshape(ok.shape + (1,) * (arr.ndim - 1)),
+                                              arr[jnp.minimum(idx, total - 1)], 0)
+        xa, vaa = pick(x, ia, va_ok), pick(v, ia, va_ok)
+        act = va_ok
+        nl = neighbors.build(spec, xa, act)
+        geo = _geometry(cfg, nl, xa)
+        bt, bf, split = _layers_and_split(xa, act, x_t, x_f, engaged, lo, hi)
+        surface, upstream, p_known, _, _ = classify(cfg, geo, xa, act, prm.P, exclude=bt | bf, split=split)
+        n_out = jnp.sum(outer).astype(jnp.int32)
+        hs = hybrid.HybridState(
+            pid=jnp.where(va_ok, ia, -1).astype(jnp.int32), xp=pick(x, ip, vp_ok), vp=pick(v, ip, vp_ok),
+            pp=jnp.zeros((total,), x.dtype), parked=vp_ok, pidp=jnp.where(vp_ok, ip, -1).astype(jnp.int32),
+            x_t=x_t, x_f=x_f, engaged=engaged, delta_s=jnp.where(engaged, hi - lo, 0.0),
+            volume_error=jnp.zeros((), x.dtype), moves=z, needed=jnp.stack([n_out, z, z]))
+        status = (nl.overflow | full_status | jnp.where(n_out > n, HYBRID_OVERFLOW, 0)).astype(jnp.int32)
+        nl = nl._replace(needed=jnp.maximum(nl.needed, full_needed), overflow=status & 15)
+        return State(xa, vaa, p_known, act, surface, upstream, jnp.zeros((), x.dtype), z, nl, status,
+                     jnp.full((3,), -1, jnp.int32), z, hs)
 
     def step(state: State, prm: Params, t_stop=None):
         TRACES["step"] += 1  # runs only while tracing: counts compilations in tests
         x, v, active = state.x, state.v, state.active
-        rebuild = neighbors.needs_rebuild(spec, state.nbr, x, active)
+        p_prev = state.p
+        hs = state.hyb
+        h_status = jnp.int32(0)
+        force = jnp.array(False)
+        if hspec is not None:
+            # Appendix A: remove the inner set S (A1) before the auxiliary velocities
+            s0 = cfg.conduit.axial(x)
+            x_t, x_f = hybrid.separation_points(s0, active, state.surface, state.upstream)
+            engaged, lo, hi = hybrid.inner_window(hspec, x_t, x_f, prm.hybrid_margin)
+            sp = cfg.conduit.axial(hs.xp)
+            to_park = active & (s0 > lo) & (s0 < hi)
+            to_act = hs.parked & ~((sp > lo) & (sp < hi))
+            need_active = (jnp.sum(active & ~to_park) + jnp.sum(to_act)).astype(jnp.int32)
+            x, v, p_prev, active, hs, moved, over = hybrid.repartition(x, v, p_prev, active, hs, to_park, to_act)
+            hs = hs._replace(moves=hs.moves + moved)
+            force = moved > 0
+            h_status = jnp.where(over, HYBRID_OVERFLOW, 0)
+        rebuild = neighbors.needs_rebuild(spec, state.nbr, x, active) | force
         nl = jax.lax.cond(rebuild, lambda: neighbors.build(spec, x, active), lambda: state.nbr)
         geo = _geometry(cfg, nl, x)
-        surface, upstream, p_known, lam, normal = classify(cfg, geo, x, active, prm.P)
+        if hspec is not None:
+            bt, bf, split = _layers_and_split(x, active, x_t, x_f, engaged, lo, hi)
+            cut = bt | bf
+            surface, upstream, p_known, lam, normal = classify(cfg, geo, x, active, prm.P, exclude=cut,
+                                                               split=split)
+        else:
+            surface, upstream, p_known, lam, normal = classify(cfg, geo, x, active, prm.P)
 
         if cfg.adaptive_dt:
             vmax = jnp.sqrt(jnp.max(jnp.sum(v * v, axis=-1)))
@@ -275,7 +378,18 @@ def make_step(cfg: StepConfig):
         if cfg.has("gravity"):
             acc = acc + prm.g
         if cfg.has("friction"):
-            acc = acc + friction_acceleration(v, cfg.conduit.tangent(x), prm.f, prm.D)
+            tang = cfg.conduit.tangent(x)
+            a_fric = friction_acceleration(v, tang, prm.f, prm.D)
+            if hspec is not None:
+                # Eqs. (10)-(11): the parked particles' mean speed decelerates every particle
+                n_park = jnp.sum(hs.parked)
+                speed = jnp.sqrt(jnp.sum(hs.vp * hs.vp, axis=-1))
+                u_avg = jnp.sum(jnp.where(hs.parked, speed, 0.0)) / jnp.maximum(n_park, 1)
+                u_i = jnp.sum(v * tang, axis=-1)
+                share = jnp.clip(u_i / jnp.maximum(u_avg, 1e-30), 0.0, 1.0)
+                a_h = (-(prm.f / (2.0 * prm.D)) * u_avg * u_avg * share)[:, None] * tang
+                a_fric = jnp.where(engaged & (n_park > 0), a_h, a_fric)
+            acc = acc + a_fric
         coef = operators.laplacian_coefficients(geo.pairs, cfg.V, cfg.h)
         if cfg.has("viscosity"):
             # laminar viscosity (Morris et al. 1997) with the PPE's Laplacian coefficients;
@@ -305,11 +419,34 @@ def make_step(cfg: StepConfig):
             deep = unknown & ~near_free_surface(geo, surface)
             source = source + jnp.where(deep, cfg.density_relaxation * prm.rho * (sigma - cfg.sigma_ref)
                                         / (cfg.sigma_ref * dt * dt), 0.0)
-        solve = lambda src, pk, guess: pressure.solve(
+        s_ax = cfg.conduit.axial(x)
+        plain = lambda src, pk, guess: pressure.solve(
             *pressure.assemble(coef, geo.nb_src, nb_off, unknown, pk, src), guess, prm.cg_tol,
-            cfg.max_cg_iter, s=cfg.conduit.axial(x), coarse_nodes=cfg.coarse_nodes,
-            coarse_min_width=4.0 * cfg.H)
-        p, iters, res = solve(source, p_known, state.p)
+            cfg.max_cg_iter, s=s_ax, coarse_nodes=cfg.coarse_nodes, coarse_min_width=4.0 * cfg.H)
+        if hspec is None:
+            solve = plain
+        else:
+            # boundary layers get the rows of Eq. (A6) instead of Poisson rows
+            probes, strip_n = hybrid.strips(hspec, cfg.conduit, x, s_ax, active & ~surface, x_t, x_f, cfg.H,
+                                            prm.rho, prm.g, cfg.has("gravity"))
+            c_rows, c_src, c_w, c_rhs, layer_n, probe_n = hybrid.coupling_rows(
+                hspec, cfg.conduit, x, bt, bf, probes, x_t, x_f, cfg.H, cfg.V, spec.max_neighbors)
+
+            def coupled(src, pk, guess):
+                sys, rhs = pressure.assemble(coef, geo.nb_src, nb_off, unknown & ~cut, pk, src, unknown_cols=cut)
+                scale = jnp.sum(jnp.where(sys.unknown, sys.diag, 0.0)) / jnp.maximum(jnp.sum(sys.unknown), 1)
+                cpl = pressure.CouplingRows(c_rows, c_src, c_w, c_rhs, scale)
+                return pressure.solve_coupled(sys, cpl, rhs, guess, prm.cg_tol, cfg.max_cg_iter, s=s_ax,
+                                              coarse_nodes=cfg.coarse_nodes, coarse_min_width=4.0 * cfg.H)
+
+            solve = lambda src, pk, guess: jax.lax.cond(engaged, coupled, plain, src, pk, guess)
+            # a probe support fuller than a neighbour list would lose weights: grow the lists
+            over_b = (layer_n > hspec.b_capacity) | (strip_n > hspec.strip_capacity)
+            nl = nl._replace(overflow=nl.overflow | jnp.where(engaged & (probe_n > spec.max_neighbors),
+                                                               neighbors.OVERFLOW_NEIGHBORS, 0).astype(jnp.int32),
+                             needed=nl.needed.at[0].max(jnp.where(engaged, probe_n, 0)))
+            h_status = h_status | jnp.where(engaged & over_b, HYBRID_OVERFLOW, 0)
+        p, iters, res = solve(source, p_known, p_prev)
         hit_cap = iters >= cfg.max_cg_iter
         if cfg.pressure_corrections:
             depth = _surface_depth(cfg, geo, x, surface, normal)
@@ -340,6 +477,9 @@ def make_step(cfg: StepConfig):
             dr, limited = shift_displacement(geo.pairs, v_new, lam, normal, cfg.V, cfg.h, cfg.d,
                                              dt, prm.shift_A, max_fraction=cfg.shift_max_fraction)
             dr = jnp.where(active[:, None], dr, 0.0)
+            if hspec is not None:
+                # a cut face is not a surface: its one-sided support would shift it into the gap
+                dr = jnp.where(cut[:, None], 0.0, dr)
             _, vgn = neighbors.ghost_positions(spec, nl, x, v_new)
             gv = operators.corrected_vector_gradient(geo.pairs, v_new, jnp.concatenate([v_new, vgn]),
                                                      geo.Ginv, cfg.V)
@@ -349,17 +489,50 @@ def make_step(cfg: StepConfig):
         x_new, v_new, collisions = boundaries.wall_collisions(cfg.conduit.walls, x_new, v_new, active,
                                                               cfg.wall_gap * cfg.d)
 
+        extra_bad = jnp.array(False)
+        if hspec is not None:
+            hs = _advance_parked(hs, x_new, v_new, p, s_ax, bt, bf, engaged, x_t, x_f, lo, hi, prm, dt)
+            extra_bad = jnp.any(hs.parked & ~jnp.all(jnp.isfinite(hs.xp) & jnp.isfinite(hs.vp), axis=-1))
+            hs = hs._replace(needed=jnp.maximum(state.hyb.needed, jnp.stack([need_active, layer_n, strip_n])))
+            h_status = h_status | jnp.where(need_active > n, HYBRID_OVERFLOW, 0)
+
         cfl = dt * jnp.sqrt(jnp.max(jnp.sum(v_new * v_new, axis=-1))) / cfg.h
-        status, fault = _check(cfg, state, nl, x_new, v_new, p, active, cg_failed, cfl)
+        status, fault = _check(cfg, state, nl, x_new, v_new, p, active, cg_failed, cfl, h_status, extra_bad)
         fatal = status != 0
         new = State(x_new, v_new, p, active, surface, upstream, state.t + dt, state.step + 1, nl,
-                    status, fault, state.rebuilds + rebuild.astype(jnp.int32))
+                    status, fault, state.rebuilds + rebuild.astype(jnp.int32), hs)
         keep = state._replace(status=status, fault=fault)
         out = jax.tree_util.tree_map(lambda a_, b_: jnp.where(fatal, a_, b_), keep, new)
         # what a failed build needed survives the freeze, so the host can size the reallocation
         out = out._replace(nbr=out.nbr._replace(needed=jnp.maximum(state.nbr.needed, nl.needed)))
+        if hspec is not None:
+            out = out._replace(hyb=out.hyb._replace(needed=hs.needed))
         info = StepInfo(out.t, dt, iters, res, cfl, rebuild, limited, collisions)
         return out, info
+
+    def _advance_parked(hs, x_new, v_new, p, s_ax, bt, bf, engaged, x_t, x_f, lo, hi, prm, dt):
+        """(A7)-(A9) and Eq. (8) for the parked particles; output pressure; volume bookkeeping."""
+        axis = jnp.asarray(cfg.conduit.axis, x_new.dtype)
+        y_new = hybrid.transverse(cfg.conduit, x_new)
+        u_new = jnp.sum(v_new * axis, axis=-1)
+        eta_t, zeta_t, ok_t = hybrid.layer_fit(y_new, u_new, bt, hspec.velocity_fit)
+        eta_f, zeta_f, ok_f = hybrid.layer_fit(y_new, u_new, bf, hspec.velocity_fit)
+        both = ok_t & ok_f
+        eta = jnp.where(both, 0.5 * (eta_t + eta_f), jnp.where(ok_t, eta_t, eta_f))
+        zeta = jnp.where(both, 0.5 * (zeta_t + zeta_f), jnp.where(ok_t, zeta_t, zeta_f))
+        yp = hybrid.transverse(cfg.conduit, hs.xp)
+        vp_new = jnp.where(hs.parked[:, None], (eta * yp + zeta)[:, None] * axis, 0.0)
+        xp_new = jnp.where(hs.parked[:, None], hs.xp + 0.5 * (hs.vp + vp_new) * dt, hs.xp)
+        mean = lambda f, m: jnp.sum(jnp.where(m, f, 0.0)) / jnp.maximum(jnp.sum(m), 1)
+        pt, pf = mean(p, bt), mean(p, bf)
+        st, sf = mean(s_ax, bt), mean(s_ax, bf)
+        sp = cfg.conduit.axial(hs.xp)
+        lam_s = jnp.clip((sp - st) / jnp.where(sf > st, sf - st, 1.0), 0.0, 1.0)
+        pp = jnp.where(hs.parked, pt + (pf - pt) * lam_s, 0.0)
+        dvol = jnp.where(engaged & both, prm.D * dt * (mean(u_new, bf) - mean(u_new, bt)), 0.0)
+        return hs._replace(xp=xp_new, vp=vp_new, pp=pp, x_t=x_t, x_f=x_f, engaged=engaged,
+                           delta_s=jnp.where(engaged, hi - lo, 0.0), volume_error=hs.volume_error + dvol,
+                           )
 
     return init, step
 
@@ -378,16 +551,21 @@ def _pressure_gradient(geo: Geometry, p, p_all, nb_off, V):
     return jnp.einsum("nab,nb->na", geo.Ginv, s)
 
 
-def _check(cfg: StepConfig, state: State, nl, x_new, v_new, p, active, cg_failed, cfl):
-    """Status bits and first-fault record for the step just taken."""
+def _check(cfg: StepConfig, state: State, nl, x_new, v_new, p, active, cg_failed, cfl,
+           extra_status=0, extra_nan=False):
+    """Status bits and first-fault record for the step just taken.
+
+    ``extra_status``: bits raised elsewhere (hybrid overflow); ``extra_nan``: a non-finite
+    value outside the active buffer (parked particles).
+    """
     bad_x = active & ~jnp.all(jnp.isfinite(x_new), axis=-1)
     bad_v = active & ~jnp.all(jnp.isfinite(v_new), axis=-1)
     bad_p = active & ~jnp.isfinite(p)
     outside = jnp.zeros_like(active)
     for wall in cfg.conduit.walls:
         outside = outside | (active & (wall.signed_distance(x_new) < 0))
-    nan = jnp.any(bad_x | bad_v | bad_p)
-    status = nl.overflow
+    nan = jnp.any(bad_x | bad_v | bad_p) | extra_nan
+    status = nl.overflow | extra_status
     status = status | jnp.where(nan, NAN, 0)
     status = status | jnp.where(cg_failed, CG_NOT_CONVERGED, 0)
     status = status | jnp.where(jnp.any(outside), WALL_CROSSED, 0)

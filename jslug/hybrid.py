@@ -1,0 +1,317 @@
+"""The hybrid 1D-2D model of Appendix A, in fixed-size masked buffers.
+
+In a straight pipe the inner part of a slug flows unidirectionally; the paper
+takes it out of the 2D solve and couples front and tail through a pressure
+that is linear along the axis. Here:
+
+- **Separation points** (Appendix A): x_t is the largest axial position of the
+  upstream free-surface particles, x_f the smallest of the downstream ones
+  (taken from the previous step's flags, at the start of the step).
+- **Inner set S** (A1): particles with x_t + (Dw + Db) < s < x_f - (Dw + Db). It is
+  removed at the start of the step, before the auxiliary velocities, and only
+  while the model is *engaged*: the inner length x_f - x_t exceeds
+  2 (Dw + Db) + margin and the conduit is straight between the two cuts.
+- **Boundary layers** (A2): B_t with x_t + Dw < s <= x_t + Dw + Db and B_f with
+  x_f - Dw - Db <= s < x_f - Dw. Their Poisson rows are replaced by Eq. (A6):
+  p_b = <p>(x_b,near) + (<p>(x_b,far) - <p>(x_b,near)) 4 Db / (Ds + 9 Db), with
+  x_b,near 4 Db into its own part and x_b,far Ds + 5 Db across the gap
+  (Ds = x_f - x_t - 2 (Dw + Db)). The kernel averages (A4)-(A5) include the
+  mirror images of the wall particles and are Shepard-normalised
+  (sum_j K_j V_j = 1): the printed (A5) is not, which biases p_b by the kernel
+  sum's deviation from 1 (about 1% in the bulk, 50% at a wall).
+  All the probe points lie in two thin strips, one in the tail part and one
+  in the front part, so the averages are taken over two short compact lists.
+- **Parked particles** (A7)-(A9): after the 2D step, u = eta y + zeta with
+  (eta, zeta) the mean of the fits through B_t and B_f (``velocity_fit``:
+  'extremes', the paper's two particles with the smallest and largest y, or
+  'least_squares' over the whole layer), v = 0 across, positions by Eq. (8).
+- **Friction** (Eqs. 10-11): with the model engaged every particle is
+  decelerated along the axis by (f / 2D) u_avg^2, u_avg the mean speed of the
+  parked particles. A particle slower than u_avg gets the share u/u_avg of it
+  (none when u <= 0): the printed rule would push the stationary holdup film
+  backwards at (f / 2D) u_avg^2, hundreds of m/s^2, where the full model's
+  Eq. (3) exerts no force at all.
+
+Buffers. The 2D solve runs over the *active* buffer, whose capacity (the
+``NeighborSpec.capacity``) is fixed when the step is built; the *parked*
+buffer holds up to every particle of the scene. A particle entering or
+leaving S moves between the buffers through free slots (ranks by cumsum, a
+fixed-size ``nonzero``): masks and indices change, shapes never do, so the
+step compiles once whether the model is off, on or switching. More particles
+than the active buffer holds (the model released, a growing holdup film)
+raise ``HYBRID_OVERFLOW`` and freeze the step like a neighbour overflow; the
+host grows the buffer and redoes the chunk. Each particle keeps its scene
+index (``pid``), so outputs are in scene order.
+
+Volume of the inner part. The parked particles move as one quasi-1D block,
+while the two cut faces move with their layers' mean velocities; the gap
+between the cuts then changes at D (u_Bf - u_Bt). ``HybridState.volume_error``
+accumulates D int (u_Bf - u_Bt) dt (m^2): positive means the gap the inner
+block must fill grew (the parked volume fell short), negative that front and
+tail crowd into it, the crowding the paper notes at the front interface.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .kernels import wendland
+
+HYBRID_OVERFLOW = 256
+
+
+@dataclass(frozen=True)
+class HybridSpec:
+    """Static settings of the hybrid model.
+
+    Args:
+        total: particles in the scene (parked buffer capacity).
+        delta_omega: distance Dw from a separation point to its boundary layer, m.
+        delta_b: boundary-layer width Db, m (at least the kernel support).
+        b_capacity: slots for the particles of one boundary layer.
+        strip_capacity: slots for the particles of one probe strip.
+        velocity_fit: 'extremes' (paper) or 'least_squares'.
+        full_ghost_capacity: mirror slots of the one neighbour search over all particles
+            that finds the first split.
+    """
+
+    total: int
+    delta_omega: float
+    delta_b: float
+    b_capacity: int
+    strip_capacity: int
+    velocity_fit: str = "extremes"
+    full_ghost_capacity: int = 16
+
+
+class HybridState(NamedTuple):
+    """Parked buffer and bookkeeping of the hybrid model (a pytree)."""
+
+    pid: jax.Array        # (Na,) int32 scene index of each active slot (-1: empty)
+    xp: jax.Array         # (Np, 2) parked positions, m
+    vp: jax.Array         # (Np, 2) parked velocities, m/s
+    pp: jax.Array         # (Np,) parked pressures (linear model, for output), Pa
+    parked: jax.Array     # (Np,) bool slot holds a parked particle
+    pidp: jax.Array       # (Np,) int32 scene index of each parked slot (-1: empty)
+    x_t: jax.Array        # tail separation point used this step, m
+    x_f: jax.Array        # front separation point used this step, m
+    engaged: jax.Array    # bool: inner part removed this step
+    delta_s: jax.Array    # length of the inner part Ds, m (0 when not engaged)
+    volume_error: jax.Array  # D int (u_Bf - u_Bt) dt, m^2
+    moves: jax.Array      # int32 particles moved between buffers so far
+    needed: jax.Array     # (3,) int32 largest active count, layer count, strip count seen
+
+
+def transverse(conduit, x):
+    """Coordinate across the axis (y of the pipe frame), m."""
+    a = jnp.asarray(conduit.axis, x.dtype)
+    o = jnp.asarray(conduit.origin, x.dtype)
+    nrm = jnp.stack([-a[1], a[0]])
+    return jnp.sum((x - o) * nrm, axis=-1)
+
+
+def separation_points(s, active, surface, upstream):
+    """(x_t, x_f): largest s of the upstream surface, smallest s of the downstream one."""
+    big = jnp.asarray(jnp.inf, s.dtype)
+    x_t = jnp.max(jnp.where(active & surface & upstream, s, -big))
+    x_f = jnp.min(jnp.where(active & surface & ~upstream, s, big))
+    return x_t, x_f
+
+
+def inner_window(spec: HybridSpec, x_t, x_f, margin, straight=True):
+    """(engaged, lo, hi): the open interval (lo, hi) of Eq. (A1) and whether it is used."""
+    reach = spec.delta_omega + spec.delta_b
+    lo, hi = x_t + reach, x_f - reach
+    ok = jnp.isfinite(x_t) & jnp.isfinite(x_f)
+    engaged = ok & (x_f - x_t > 2.0 * reach + margin) & straight
+    big = jnp.asarray(jnp.inf, lo.dtype)
+    return engaged, jnp.where(engaged, lo, big), jnp.where(engaged, hi, -big)
+
+
+def layers(spec: HybridSpec, s, active, x_t, x_f, engaged):
+    """Boundary layers (A2): (B_t, B_f) masks over the active buffer."""
+    reach = spec.delta_omega + spec.delta_b
+    bt = active & engaged & (s > x_t + spec.delta_omega) & (s <= x_t + reach)
+    bf = active & engaged & (s >= x_f - reach) & (s < x_f - spec.delta_omega)
+    return bt, bf
+
+
+def _move(mover, dst_free, cap):
+    """Destination slot of each mover (cap: none) and the overflow flag."""
+    (free_idx,) = jnp.nonzero(dst_free, size=cap, fill_value=cap)
+    rank = jnp.cumsum(mover.astype(jnp.int32)) - 1
+    dest = jnp.where(mover, free_idx[jnp.clip(rank, 0, cap - 1)], cap)
+    dest = jnp.where(mover & (rank < cap), dest, cap)
+    over = jnp.sum(mover) > jnp.sum(dst_free)
+    return dest.astype(jnp.int32), over
+
+
+def repartition(x, v, p, active, hs: HybridState, to_park, to_active):
+    """Move particles between the active and parked buffers (fixed shapes).
+
+    Returns (x, v, p, active, hs, n_moved, overflow).
+    """
+    na, npk = x.shape[0], hs.xp.shape[0]
+    keep_a = active & ~to_park
+    keep_p = hs.parked & ~to_active
+    d_a, over_a = _move(to_active, ~keep_a, na)     # parked -> active slots
+    d_p, over_p = _move(to_park, ~keep_p, npk)       # active -> parked slots
+    x_n = x.at[d_a].set(hs.xp, mode="drop")
+    v_n = v.at[d_a].set(hs.vp, mode="drop")
+    p_n = p.at[d_a].set(hs.pp, mode="drop")
+    pid_n = jnp.where(keep_a, hs.pid, -1).at[d_a].set(hs.pidp, mode="drop")
+    act_n = keep_a.at[d_a].set(True, mode="drop")
+    xp_n = hs.xp.at[d_p].set(x, mode="drop")
+    vp_n = hs.vp.at[d_p].set(v, mode="drop")
+    pp_n = hs.pp.at[d_p].set(p, mode="drop")
+    pidp_n = jnp.where(keep_p, hs.pidp, -1).at[d_p].set(hs.pid, mode="drop")
+    park_n = keep_p.at[d_p].set(True, mode="drop")
+    x_n = jnp.where(act_n[:, None], x_n, 0.0)
+    v_n = jnp.where(act_n[:, None], v_n, 0.0)
+    xp_n = jnp.where(park_n[:, None], xp_n, 0.0)
+    vp_n = jnp.where(park_n[:, None], vp_n, 0.0)
+    moved = jnp.sum(to_park) + jnp.sum(to_active)
+    hs = hs._replace(pid=pid_n, xp=xp_n, vp=vp_n, pp=pp_n, parked=park_n, pidp=pidp_n)
+    return x_n, v_n, p_n, act_n, hs, moved.astype(jnp.int32), over_a | over_p
+
+
+class Probes(NamedTuple):
+    """Compact particle lists of the two probe strips (with wall images)."""
+
+    src: jax.Array     # (E,) active slot of each entry (N: empty)
+    x: jax.Array       # (E, 2) entry positions (images mirrored), m
+    off: jax.Array     # (E,) pressure offset of the entry (wall Neumann term), Pa
+
+
+def strips(spec: HybridSpec, conduit, x, s, active, x_t, x_f, H, rho, g, gravity: bool):
+    """Particles (and their wall images) within H of the two probe strips.
+
+    Tail strip: s in [x_t + Dw - 4 Db, x_t + Dw - 3 Db]; front strip:
+    s in [x_f - Dw + 3 Db, x_f - Dw + 4 Db]. Returns ((tail Probes, front Probes),
+    largest strip count).
+    """
+    n = x.shape[0]
+    cap = spec.strip_capacity
+    dw, db = spec.delta_omega, spec.delta_b
+    t_lo, t_hi = x_t + dw - 4 * db - H, x_t + dw - 3 * db + H
+    f_lo, f_hi = x_f - dw + 3 * db - H, x_f - dw + 4 * db + H
+    out, counts = [], []
+    for lo, hi in ((t_lo, t_hi), (f_lo, f_hi)):
+        srcs, xs, offs = [], [], []
+        m = active & (s >= lo) & (s <= hi)
+        (idx,) = jnp.nonzero(m, size=cap, fill_value=n)
+        counts.append(jnp.sum(m))
+        valid = idx < n
+        xi = x[jnp.minimum(idx, n - 1)]
+        srcs.append(jnp.where(valid, idx, n))
+        xs.append(xi)
+        offs.append(jnp.zeros((cap,), x.dtype))
+        for wall in conduit.walls:
+            xm = wall.mirror(xi)
+            near = valid & (wall.signed_distance(xi) < H)
+            srcs.append(jnp.where(near, idx, n))
+            xs.append(xm)
+            offs.append(rho * jnp.sum((xm - xi) * g, axis=-1) if gravity else jnp.zeros((cap,), x.dtype))
+        out.append(Probes(jnp.concatenate(srcs).astype(jnp.int32), jnp.concatenate(xs), jnp.concatenate(offs)))
+    return tuple(out), jnp.maximum(counts[0], counts[1]).astype(jnp.int32)
+
+
+def coupling_rows(spec: HybridSpec, conduit, x, bt, bf, probes, x_t, x_f, H, V, k_max):
+    """Rows of Eq. (A6) for the boundary particles.
+
+    Returns (rows (R,), src (R, K), w (R, K), rhs (R,), largest layer count, largest
+    probe support count); R = 2 b_capacity, K = 2 k_max (near and far probe).
+    """
+    n = x.shape[0]
+    cap = spec.b_capacity
+    db = spec.delta_b
+    delta_s = (x_f - x_t) - 2.0 * (spec.delta_omega + db)
+    theta = 4.0 * db / (delta_s + 9.0 * db)
+    a = jnp.asarray(conduit.axis, x.dtype)
+    tail, front = probes
+
+    def average(q, pr: Probes):
+        """Shepard-normalised kernel weights of probe points q (R, 2) -> compact (R, k_max)."""
+        d = q[:, None, :] - pr.x[None, :, :]
+        r = jnp.sqrt(jnp.sum(d * d, axis=-1))
+        w = jnp.where((pr.src < n)[None, :] & (r < H), wendland(r, H) * V, 0.0)
+        w = w / jnp.maximum(jnp.sum(w, axis=1, keepdims=True), jnp.finfo(x.dtype).tiny)
+        # compact the nonzero weights into k_max slots (the support holds a few dozen entries
+        # of the strip); more than k_max is reported as an overflow by the caller
+        keep = w > 0
+        rank = jnp.cumsum(keep, axis=1, dtype=jnp.int32) - 1
+        slot = jnp.where(keep & (rank < k_max), rank, k_max)
+        rows_i = jnp.broadcast_to(jnp.arange(w.shape[0], dtype=jnp.int32)[:, None], w.shape)
+        wk = jnp.zeros((w.shape[0], k_max + 1), w.dtype).at[rows_i, slot].set(w, mode="drop")[:, :k_max]
+        src_e = jnp.broadcast_to(pr.src[None, :], w.shape)
+        sk = jnp.full((w.shape[0], k_max + 1), n, jnp.int32).at[rows_i, slot].set(src_e, mode="drop")[:, :k_max]
+        off_e = jnp.broadcast_to(pr.off[None, :], w.shape)
+        return sk, wk, jnp.sum(jnp.where(keep, w * off_e, 0.0), axis=1), jnp.max(jnp.sum(keep, axis=1))
+
+    rows, srcs, ws, rhss, counts, support = [], [], [], [], [], []
+    for mask, sign, own, other in ((bt, 1.0, tail, front), (bf, -1.0, front, tail)):
+        (idx,) = jnp.nonzero(mask, size=cap, fill_value=n)
+        valid = idx < n
+        xb = x[jnp.minimum(idx, n - 1)]
+        near = xb - sign * 4.0 * db * a
+        far = xb + sign * (delta_s + 5.0 * db) * a
+        s_n, w_n, o_n, k_n = average(near, own)
+        s_f, w_f, o_f, k_f = average(far, other)
+        rows.append(jnp.where(valid, idx, n))
+        srcs.append(jnp.concatenate([s_n, s_f], axis=1))
+        ws.append(jnp.where(valid[:, None], jnp.concatenate([(1 - theta) * w_n, theta * w_f], axis=1), 0.0))
+        rhss.append(jnp.where(valid, (1 - theta) * o_n + theta * o_f, 0.0))
+        counts.append(jnp.sum(mask))
+        support.append(jnp.maximum(k_n, k_f))
+    return (jnp.concatenate(rows).astype(jnp.int32), jnp.concatenate(srcs), jnp.concatenate(ws),
+            jnp.concatenate(rhss), jnp.maximum(counts[0], counts[1]).astype(jnp.int32),
+            jnp.maximum(support[0], support[1]).astype(jnp.int32))
+
+
+def layer_fit(y, u, mask, method: str):
+    """(eta, zeta, ok) of u = eta y + zeta over the masked layer (A7)."""
+    n = jnp.sum(mask)
+    big = jnp.asarray(jnp.inf, y.dtype)
+    if method == "extremes":
+        i_lo = jnp.argmin(jnp.where(mask, y, big))
+        i_hi = jnp.argmax(jnp.where(mask, y, -big))
+        dy = y[i_hi] - y[i_lo]
+        ok = (n >= 2) & (dy > 0)
+        eta = jnp.where(ok, (u[i_hi] - u[i_lo]) / jnp.where(ok, dy, 1.0), 0.0)
+        zeta = jnp.where(ok, u[i_lo] - eta * y[i_lo], jnp.sum(jnp.where(mask, u, 0.0)) / jnp.maximum(n, 1))
+        return eta, zeta, n >= 1
+    w = mask.astype(y.dtype)
+    nw = jnp.maximum(jnp.sum(w), 1.0)
+    ym = jnp.sum(w * y) / nw
+    um = jnp.sum(w * u) / nw
+    var = jnp.sum(w * (y - ym) ** 2)
+    ok = var > 0
+    eta = jnp.where(ok, jnp.sum(w * (y - ym) * (u - um)) / jnp.where(ok, var, 1.0), 0.0)
+    return eta, um - eta * ym, n >= 1
+
+
+def merge(hs: HybridState, x, v, p, active, surface, upstream, total):
+    """Full arrays in scene order from the two buffers (numpy, host side).
+
+    Returns a dict of x, v, p, surface, upstream, active (present in either buffer), parked.
+    """
+    import numpy as np
+    pid, pidp = np.asarray(hs.pid), np.asarray(hs.pidp)
+    act, park = np.asarray(active), np.asarray(hs.parked)
+    x, v, p = np.asarray(x), np.asarray(v), np.asarray(p)
+    out = {"x": np.zeros((total, 2), x.dtype), "v": np.zeros((total, 2), v.dtype), "p": np.zeros(total, p.dtype),
+           "surface": np.zeros(total, bool), "upstream": np.zeros(total, bool), "active": np.zeros(total, bool),
+           "parked": np.zeros(total, bool)}
+    ia = pid[act]
+    out["x"][ia], out["v"][ia], out["p"][ia] = x[act], v[act], p[act]
+    out["surface"][ia] = np.asarray(surface)[act]
+    out["upstream"][ia] = np.asarray(upstream)[act]
+    out["active"][ia] = True
+    ip = pidp[park]
+    out["x"][ip], out["v"][ip], out["p"][ip] = np.asarray(hs.xp)[park], np.asarray(hs.vp)[park], np.asarray(hs.pp)[park]
+    out["active"][ip] = True
+    out["parked"][ip] = True
+    return out

@@ -1,0 +1,231 @@
+"""The hybrid 1D-2D model (Appendix A): solver pieces, buffers, one compilation, and
+hybrid against full on the Sec. 3.2 slug and a frictional Sec. 4 slug at coarse d."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jslug
+from jslug import hybrid, pressure
+from jslug import step as step_mod
+from jslug.scene import SceneError
+from jslug.simulate import _runner
+
+
+# ---------------------------------------------------------------- coupled solve
+def _coupled_problem(rng, n=40, k=6, n_rows=5):
+    """A small SPD 'Poisson' block plus coupling rows that read far-away unknowns."""
+    nb = np.full((n, k), n, np.int32)
+    coef = np.zeros((n, k))
+    for i in range(n):
+        for m, j in enumerate((i - 1, i + 1, i - 2, i + 2)):
+            if 0 <= j < n:
+                nb[i, m] = j
+                coef[i, m] = 1.0 if abs(j - i) == 1 else 0.3
+    unknown = np.ones(n, bool)
+    unknown[0] = unknown[n - 1] = False         # Dirichlet rows (a free surface on each side)
+    rows = np.arange(10, 10 + n_rows, dtype=np.int32)
+    unknown[rows] = False
+    src = np.stack([(rows + 15 + m) % n for m in range(3)], axis=1).astype(np.int32)
+    src[src == 0] = 1
+    w = rng.uniform(0.1, 0.4, src.shape)
+    w /= w.sum(axis=1, keepdims=True)
+    return nb, coef, unknown, rows, src, w
+
+
+def test_coupled_solve_matches_dense_and_its_gradient(rng):
+    nb, coef, unknown, rows, src, w = _coupled_problem(rng)
+    n = len(unknown)
+    cols = np.zeros(n, bool)
+    cols[rows] = True
+    p_known = np.zeros(n)
+    p_known[0], p_known[-1] = 2.0, -1.0
+    source = rng.normal(size=n)
+    sys, rhs = pressure.assemble(jnp.asarray(coef), jnp.asarray(nb), jnp.zeros((n, nb.shape[1])),
+                                 jnp.asarray(unknown), jnp.asarray(p_known), jnp.asarray(source),
+                                 unknown_cols=jnp.asarray(cols))
+    c_rhs = jnp.asarray(rng.normal(size=len(rows)))
+    cpl = pressure.CouplingRows(jnp.asarray(rows), jnp.asarray(src), jnp.asarray(w), c_rhs, jnp.asarray(3.0))
+    p, iters, res = pressure.solve_coupled(sys, cpl, rhs, jnp.zeros(n), 1e-12, 500)
+    # dense reference of the same equations
+    A = np.zeros((n, n))
+    b = np.zeros(n)
+    for i in range(n):
+        if unknown[i]:
+            A[i, i] = coef[i].sum()
+            for m in range(nb.shape[1]):
+                j = nb[i, m]
+                if j < n and (unknown[j] or cols[j]):
+                    A[i, j] -= coef[i, m]
+                elif j < n:
+                    b[i] += coef[i, m] * p_known[j]
+            b[i] += source[i]
+        else:
+            A[i, i] = 1.0
+            b[i] = p_known[i]
+    for r, i in enumerate(rows):
+        A[i, :] = 0.0
+        A[i, i] = 1.0
+        for m in range(src.shape[1]):
+            A[i, src[r, m]] -= w[r, m]
+        b[i] = float(c_rhs[r])
+    assert np.max(np.abs(A - A.T)) > 0.1          # the system really is non-symmetric
+    p_ref = np.linalg.solve(A, b)
+    np.testing.assert_allclose(np.asarray(p), p_ref, rtol=1e-9, atol=1e-9)
+    assert float(res) < 1e-11 and 0 < int(iters) < 100
+
+    # implicit differentiation (the adjoint BiCGStab) against central differences
+    def loss(src_vec):
+        q, _, _ = pressure.solve_coupled(sys, cpl, rhs.at[3].add(src_vec[0]) * (1 + src_vec[1]), jnp.zeros(n),
+                                         1e-12, 500)
+        return jnp.sum(q * q * jnp.arange(n))
+    z = jnp.array([0.1, 0.05])
+    g = jax.grad(loss)(z)
+    eps = 1e-6
+    for a in range(2):
+        e = jnp.zeros(2).at[a].set(eps)
+        fd = (loss(z + e) - loss(z - e)) / (2 * eps)
+        np.testing.assert_allclose(float(g[a]), float(fd), rtol=1e-6)
+
+
+# ---------------------------------------------------------------- buffers
+def _state_with(n_act, n_park, cap_a, cap_p):
+    x = jnp.zeros((cap_a, 2)).at[:n_act, 0].set(jnp.arange(n_act, dtype=float))
+    active = jnp.arange(cap_a) < n_act
+    xp = jnp.zeros((cap_p, 2)).at[:n_park, 0].set(100.0 + jnp.arange(n_park, dtype=float))
+    parked = jnp.arange(cap_p) < n_park
+    hs = hybrid.HybridState(
+        pid=jnp.where(active, jnp.arange(cap_a), -1).astype(jnp.int32), xp=xp, vp=jnp.ones((cap_p, 2)),
+        pp=jnp.zeros(cap_p), parked=parked,
+        pidp=jnp.where(parked, 1000 + jnp.arange(cap_p), -1).astype(jnp.int32),
+        x_t=jnp.zeros(()), x_f=jnp.zeros(()), engaged=jnp.array(True), delta_s=jnp.zeros(()),
+        volume_error=jnp.zeros(()), moves=jnp.int32(0), needed=jnp.zeros(3, jnp.int32))
+    return x, jnp.zeros((cap_a, 2)), jnp.zeros(cap_a), active, hs
+
+
+def test_repartition_keeps_every_particle_and_flags_overflow():
+    x, v, p, active, hs = _state_with(6, 5, cap_a=8, cap_p=10)
+    to_park = active & (x[:, 0] >= 4)             # two leave the active buffer
+    to_act = hs.parked & (hs.xp[:, 0] >= 103)     # two come back
+    x2, v2, p2, act2, hs2, moved, over = hybrid.repartition(x, v, p, active, hs, to_park, to_act)
+    assert x2.shape == x.shape and hs2.xp.shape == hs.xp.shape
+    assert int(moved) == 4 and not bool(over)
+    ids_before = set(np.asarray(hs.pid)[np.asarray(active)]) | set(np.asarray(hs.pidp)[np.asarray(hs.parked)])
+    ids_after = set(np.asarray(hs2.pid)[np.asarray(act2)]) | set(np.asarray(hs2.pidp)[np.asarray(hs2.parked)])
+    assert ids_before == ids_after and len(ids_after) == 11
+    # positions travel with their particles
+    pos_a = {int(i): float(xx) for i, xx, a in zip(hs2.pid, x2[:, 0], act2) if a}
+    pos_p = {int(i): float(xx) for i, xx, a in zip(hs2.pidp, hs2.xp[:, 0], hs2.parked) if a}
+    assert pos_p[4] == 4.0 and pos_p[5] == 5.0 and pos_a[1003] == 103.0 and pos_a[1004] == 104.0
+    # four parked particles wanting back into an active buffer with two free slots: overflow
+    to_act = hs.parked & (hs.xp[:, 0] >= 101)
+    *_, over = hybrid.repartition(x, v, p, active, hs, jnp.zeros_like(active), to_act)
+    assert bool(over)
+
+
+def test_layer_fit_recovers_a_linear_profile():
+    y = jnp.linspace(0.0, 0.1, 12)
+    u = 3.0 * y + 2.0
+    mask = jnp.ones(12, bool).at[0].set(False)
+    for method in ("extremes", "least_squares"):
+        eta, zeta, ok = hybrid.layer_fit(y, u, mask, method)
+        assert bool(ok)
+        np.testing.assert_allclose([float(eta), float(zeta)], [3.0, 2.0], rtol=1e-12)
+
+
+# ---------------------------------------------------------------- scenes
+def _sec32(d=0.01, **kw):
+    kw.setdefault("dt", 2e-4)
+    kw.setdefault("t_end", 0.06)
+    kw.setdefault("output_interval", 0.02)
+    return jslug.scenes.horizontal_slug("sec3.2", d=d, **kw).replace(solver=dict(cg_tol=1e-6))
+
+
+def _hybrid(scene, **solver):
+    sc = scene.replace(effects=tuple(scene.effects) + ("hybrid",))
+    return sc.replace(solver=solver) if solver else sc
+
+
+def test_hybrid_settings_are_validated():
+    sc = _hybrid(_sec32())
+    with pytest.raises(SceneError, match="hybrid_delta_b"):
+        sc.replace(solver=dict(hybrid_delta_b=1.0)).validate()
+    with pytest.raises(SceneError, match="hybrid_delta_omega"):
+        sc.replace(solver=dict(hybrid_delta_omega=5.0)).validate()
+    with pytest.raises(SceneError, match="hybrid_velocity_fit"):
+        sc.replace(solver=dict(hybrid_velocity_fit="median")).validate()
+    with pytest.raises(SceneError, match="hybrid_capacity"):
+        sc.replace(solver=dict(hybrid_capacity=-3)).validate()
+    with pytest.raises(SceneError, match="'drive'"):
+        sc.replace(P=0.0, nu=0.0, effects=("gravity", "free_surface", "hybrid")).validate()
+
+
+def test_step_compiles_once_whether_hybrid_is_on_off_or_switching():
+    """Engage, release (margin raised past the slug) and engage again: one trace of the step."""
+    sc = _hybrid(jslug.scenes.horizontal_slug("sec3.2", L0=1.0, d=0.01, dt=1e-4, t_end=0.01,
+                                              output_interval=0.01))
+    total = sc.build()[0].hybrid.total
+    cfg, prm, x, v, act = sc.build(grow={"hybrid_capacity": total})   # room for every particle
+    runner = _runner(cfg)
+    state = runner.init(x, v, act, prm)
+    assert bool(state.hyb.engaged) and int(jnp.sum(state.hyb.parked)) > 0
+    chunk = runner.fixed(3)
+    n0 = step_mod.TRACES["step"]
+    counts = []
+    for margin in (0.0, 10.0, 0.0):
+        state, info = chunk(state, prm._replace(hybrid_margin=jnp.asarray(margin)))
+        assert int(state.status) == 0, step_mod.describe_fault(state.fault)
+        counts.append((int(jnp.sum(state.active)), int(jnp.sum(state.hyb.parked))))
+    assert step_mod.TRACES["step"] - n0 <= 1
+    (a1, p1), (a2, p2), (a3, p3) = counts
+    assert p1 > 0 and p2 == 0 and a2 == total and p3 > 0        # on, off, on again
+    assert a1 + p1 == a3 + p3 == total
+
+
+@pytest.fixture(scope="module")
+def sec32_pair():
+    """Coarse Sec. 3.2 (L0 = 2 m, D = 0.1 m, P = 5e5 Pa, no friction, d = 0.01 m) to 0.06 s."""
+    full = jslug.simulate(_sec32())
+    hyb = jslug.simulate(_hybrid(_sec32()))
+    return full, hyb
+
+
+def _hausdorff(a, b):
+    d = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=-1)
+    return max(d.min(axis=1).max(), d.min(axis=0).max())
+
+
+def test_hybrid_matches_full_on_sec32(sec32_pair):
+    full, hyb = sec32_pair
+    d = full.scene.d
+    assert hyb["n_parked"][-1] > 0.5 * hyb["n_active"][-1]     # the inner part really left the solve
+    assert hyb["n_active"][0] < 0.5 * full["n_active"][0]
+    for key in ("front_position", "tail_position", "x_t", "x_f"):
+        np.testing.assert_allclose(hyb[key], full[key], atol=2 * d, err_msg=key)
+    # the front moved: the comparison is not between two resting slugs
+    assert full["front_position"][-1] - full["front_position"][0] > 0.3
+    for k in range(len(full.times)):
+        sf, sh = full.snapshots, hyb.snapshots
+        a = sf["x"][k][sf["surface"][k] & sf["active"][k]]
+        b = sh["x"][k][sh["surface"][k] & sh["active"][k]]
+        assert _hausdorff(a, b) < 2 * d
+    # every particle is in the output, in scene order
+    assert hyb.snapshots["x"].shape == full.snapshots["x"].shape
+    assert np.all(hyb.snapshots["active"])
+    vol = hyb["fluid_volume"]
+    assert abs(vol[-1] / vol[0] - 1) < 0.005
+    # the gap bookkeeping is small against the parked volume
+    v_parked = hyb["n_parked"][-1] * hyb.scene.volume_per_particle
+    assert abs(hyb["inner_volume_error"][-1]) < 0.005 * v_parked
+
+
+def test_hybrid_friction_front_velocity_within_two_percent():
+    """Sec. 4 parameters (D = 0.01 m, f = 0.02, P = 1e5 Pa, gravity) at coarse d, L0 = 0.5 m."""
+    kw = dict(L0=0.5, t_end=0.03, output_interval=0.005)
+    full = jslug.simulate(jslug.scenes.horizontal_slug("coarse", **kw).replace(solver=dict(cg_tol=1e-6)))
+    hyb = jslug.simulate(_hybrid(jslug.scenes.horizontal_slug("coarse", **kw).replace(solver=dict(cg_tol=1e-6))))
+    assert np.all(hyb["hybrid_engaged"][1:] == 1)
+    uf, uh = full["front_velocity"][1:], hyb["front_velocity"][1:]
+    np.testing.assert_array_less(np.abs(uh / uf - 1), 0.02)
+    # friction did act: the frictionless velocity P t / (rho L0) is clearly higher
+    assert uf[-1] < 0.97 * 1e5 * full.times[-1] / (1000 * 0.5)
