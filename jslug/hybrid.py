@@ -74,6 +74,7 @@ class HybridSpec:
         b_capacity: slots for the particles of one boundary layer.
         strip_capacity: slots for the particles of one probe strip.
         velocity_fit: 'extremes' (paper) or 'least_squares'.
+        band_capacity: strip entries within H (across the axis) of one probe.
         full_ghost_capacity: mirror slots of the one neighbour search over all particles
             that finds the first split.
     """
@@ -85,6 +86,7 @@ class HybridSpec:
     strip_capacity: int
     velocity_fit: str = "extremes"
     full_ghost_capacity: int = 16
+    band_capacity: int = 64
 
 
 class HybridState(NamedTuple):
@@ -102,7 +104,7 @@ class HybridState(NamedTuple):
     delta_s: jax.Array    # length of the inner part Ds, m (0 when not engaged)
     volume_error: jax.Array  # D int (u_Bf - u_Bt) dt, m^2
     moves: jax.Array      # int32 particles moved between buffers so far
-    needed: jax.Array     # (3,) int32 largest active count, layer count, strip count seen
+    needed: jax.Array     # (4,) int32 largest active count, layer count, strip count, band count seen
 
 
 def transverse(conduit, x):
@@ -219,11 +221,11 @@ def strips(spec: HybridSpec, conduit, x, s, active, x_t, x_f, H, rho, g, gravity
     return tuple(out), jnp.maximum(counts[0], counts[1]).astype(jnp.int32)
 
 
-def coupling_rows(spec: HybridSpec, conduit, x, bt, bf, probes, x_t, x_f, H, V, k_max):
+def coupling_rows(spec: HybridSpec, conduit, x, bt, bf, probes, x_t, x_f, H, V):
     """Rows of Eq. (A6) for the boundary particles.
 
     Returns (rows (R,), src (R, K), w (R, K), rhs (R,), largest layer count, largest
-    probe support count); R = 2 b_capacity, K = 2 k_max (near and far probe).
+    band count); R = 2 b_capacity, K = 2 band_capacity (near and far probe).
     """
     n = x.shape[0]
     cap = spec.b_capacity
@@ -233,23 +235,32 @@ def coupling_rows(spec: HybridSpec, conduit, x, bt, bf, probes, x_t, x_f, H, V, 
     a = jnp.asarray(conduit.axis, x.dtype)
     tail, front = probes
 
+    y_of = lambda z: transverse(conduit, z)
+    cap_band = spec.band_capacity
+
     def average(q, pr: Probes):
-        """Shepard-normalised kernel weights of probe points q (R, 2) -> compact (R, k_max)."""
-        d = q[:, None, :] - pr.x[None, :, :]
+        """Shepard-normalised kernel weights of probe points q (R, 2) -> (R, band_capacity).
+
+        Entries sorted by their transverse coordinate y: the candidates of a probe are
+        the contiguous run with |y - y_q| < H (a band of the strip), at most
+        ``band_capacity`` of them (more is reported to the caller as an overflow).
+        """
+        e = pr.src.shape[0]
+        y_e = jnp.where(pr.src < n, y_of(pr.x), jnp.inf)
+        order = jnp.argsort(y_e)
+        ys = y_e[order]
+        yq = y_of(q)
+        lo = jnp.searchsorted(ys, yq - H, side="left")
+        hi = jnp.searchsorted(ys, yq + H, side="right")
+        pos = lo[:, None] + jnp.arange(cap_band, dtype=lo.dtype)[None, :]
+        in_band = pos < hi[:, None]
+        cand = order[jnp.minimum(pos, e - 1)]
+        d = q[:, None, :] - pr.x[cand]
         r = jnp.sqrt(jnp.sum(d * d, axis=-1))
-        w = jnp.where((pr.src < n)[None, :] & (r < H), wendland(r, H) * V, 0.0)
+        w = jnp.where(in_band & (r < H), wendland(r, H) * V, 0.0)
         w = w / jnp.maximum(jnp.sum(w, axis=1, keepdims=True), jnp.finfo(x.dtype).tiny)
-        # compact the nonzero weights into k_max slots (the support holds a few dozen entries
-        # of the strip); more than k_max is reported as an overflow by the caller
-        keep = w > 0
-        rank = jnp.cumsum(keep, axis=1, dtype=jnp.int32) - 1
-        slot = jnp.where(keep & (rank < k_max), rank, k_max)
-        rows_i = jnp.broadcast_to(jnp.arange(w.shape[0], dtype=jnp.int32)[:, None], w.shape)
-        wk = jnp.zeros((w.shape[0], k_max + 1), w.dtype).at[rows_i, slot].set(w, mode="drop")[:, :k_max]
-        src_e = jnp.broadcast_to(pr.src[None, :], w.shape)
-        sk = jnp.full((w.shape[0], k_max + 1), n, jnp.int32).at[rows_i, slot].set(src_e, mode="drop")[:, :k_max]
-        off_e = jnp.broadcast_to(pr.off[None, :], w.shape)
-        return sk, wk, jnp.sum(jnp.where(keep, w * off_e, 0.0), axis=1), jnp.max(jnp.sum(keep, axis=1))
+        src = jnp.where(w > 0, pr.src[cand], n)
+        return src, w, jnp.sum(w * pr.off[cand], axis=1), jnp.max(hi - lo)
 
     rows, srcs, ws, rhss, counts, support = [], [], [], [], [], []
     for mask, sign, own, other in ((bt, 1.0, tail, front), (bf, -1.0, front, tail)):

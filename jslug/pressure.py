@@ -228,12 +228,15 @@ def coupled_matvec(sys: PoissonSystem, cpl: CouplingRows, p):
     """A p for the Poisson rows plus the coupling rows."""
     base = matvec(sys, p)
     p_pad = jnp.concatenate([p, jnp.zeros((1,), p.dtype)])
-    rows_val = cpl.scale * (p_pad[jnp.minimum(cpl.rows, p.shape[0])] - jnp.sum(cpl.w * p_pad[cpl.src], axis=1))
-    # a coupling row replaces the identity row of its particle (rows are distinct, so the
-    # scatter-add is a set whose transpose JAX knows)
-    n = p.shape[0]
-    is_row = jnp.zeros((n,), bool).at[cpl.rows].set(True, mode="drop")
-    return jnp.where(is_row, jnp.zeros_like(p).at[cpl.rows].add(rows_val, mode="drop"), base)
+    rows_val = -cpl.scale * jnp.sum(cpl.w * p_pad[cpl.src], axis=1)
+    # a coupling row replaces the identity row of its particle: base holds p_b there, so
+    # scale (p_b - sum w p) = scale base + scattered; rows are distinct (scatter-add = set)
+    scaled = jnp.where(_is_row(cpl, p.shape[0]), cpl.scale * base, base)
+    return scaled + jnp.zeros_like(p).at[cpl.rows].add(rows_val, mode="drop")
+
+
+def _is_row(cpl: CouplingRows, n):
+    return jnp.zeros((n,), bool).at[cpl.rows].set(True, mode="drop")
 
 
 def bicgstab(A, b, x0, precond, tol, max_iter):
@@ -304,9 +307,10 @@ def solve_coupled(sys: PoissonSystem, cpl: CouplingRows, rhs, p_guess, tol, max_
     n = rhs.shape[0]
     base = make_preconditioner(jax.lax.stop_gradient(sys), None if s is None else jax.lax.stop_gradient(s),
                                coarse_nodes, coarse_min_width)
-    is_row = jnp.zeros((n,), bool).at[cpl.rows].set(True, mode="drop")
+    is_row = _is_row(cpl, n)
     inv_scale = 1.0 / jax.lax.stop_gradient(cpl.scale)
-    precond = lambda r: jnp.where(is_row, inv_scale * r, base(jnp.where(is_row, 0.0, r)))
+    # the base preconditioner is the identity on non-Poisson rows (its coarse space is zero there)
+    precond = lambda r: jnp.where(is_row, inv_scale * r, base(r))
     rhs = rhs.at[cpl.rows].set(cpl.scale * cpl.rhs, mode="drop")
     x0 = jax.lax.stop_gradient(jnp.where(sys.unknown | is_row, p_guess, rhs))
     A = lambda q: coupled_matvec(sys, cpl, q)

@@ -82,7 +82,7 @@ class Solver:
     hybrid_delta_omega, hybrid_delta_b: the hybrid model's Dw and Db (Appendix A) in units
         of h (paper: 20 and 2). Db must cover the kernel support (>= sqrt(18/5)).
     hybrid_margin: inner length beyond 2 (Dw + Db), in units of h, before the model engages.
-    hybrid_capacity: active-buffer slots (0: the front and tail parts plus 30%); it grows
+    hybrid_capacity: active-buffer slots (0: the front and tail parts plus 15%); it grows
         on overflow. hybrid_velocity_fit: 'extremes' (paper, A7) or 'least_squares'.
     """
 
@@ -368,14 +368,17 @@ class Scene:
         per_strip = (db + 2 * self.H) * width / V
         b_cap = grow.get("hybrid_b_capacity", int(math.ceil(1.4 * db * width / V)) + 16)
         strip_cap = grow.get("hybrid_strip_capacity", int(math.ceil(1.4 * per_strip)) + 16)
+        # a probe's band |y - y_q| < H of a strip, doubled where wall images fall in it
+        band_cap = grow.get("hybrid_band_capacity", int(math.ceil(2.0 * 2 * self.H * (db + 2 * self.H) / V)) + 16)
         reach = dw + db
         if len(sx) and np.ptp(sx) > 2 * reach + s.hybrid_margin * h:
             outer = int(np.sum((sx <= sx.min() + reach + 2 * d) | (sx >= sx.max() - reach - 2 * d)))
-            auto = min(n_total, int(math.ceil(1.3 * outer)) + 32)
+            auto = min(n_total, int(math.ceil(1.15 * outer)) + 32)
         else:
             auto = n_total
         na = grow.get("hybrid_capacity", s.hybrid_capacity or auto)
         return HybridSpec(total=n_total, delta_omega=dw, delta_b=db, b_capacity=b_cap, strip_capacity=strip_cap,
+                          band_capacity=band_cap,
                           velocity_fit=s.hybrid_velocity_fit), int(na)
 
     # ------------------------------------------------------------------- build

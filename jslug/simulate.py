@@ -155,12 +155,13 @@ def _grow(cfg: StepConfig, state) -> dict:
            "ghost_capacity": grow(spec.ghost_capacity, gh) if gh > spec.ghost_capacity else spec.ghost_capacity}
     hs = cfg.hybrid
     if hs is not None:
-        na, nb_layer, n_strip = (int(c) for c in state.hyb.needed)
+        na, nb_layer, n_strip, n_band = (int(c) for c in state.hyb.needed)
         cap = spec.capacity
         out["hybrid_capacity"] = min(hs.total, grow(cap, na)) if na > cap else cap
         out["hybrid_b_capacity"] = grow(hs.b_capacity, nb_layer) if nb_layer > hs.b_capacity else hs.b_capacity
         out["hybrid_strip_capacity"] = (grow(hs.strip_capacity, n_strip) if n_strip > hs.strip_capacity
                                         else hs.strip_capacity)
+        out["hybrid_band_capacity"] = grow(hs.band_capacity, n_band) if n_band > hs.band_capacity else hs.band_capacity
         if out["hybrid_capacity"] > cap:
             # mirror slots scale with the active buffer
             out["ghost_capacity"] = max(out["ghost_capacity"],

@@ -328,7 +328,7 @@ def make_step(cfg: StepConfig):
             pid=jnp.where(va_ok, ia, -1).astype(jnp.int32), xp=pick(x, ip, vp_ok), vp=pick(v, ip, vp_ok),
             pp=jnp.zeros((total,), x.dtype), parked=vp_ok, pidp=jnp.where(vp_ok, ip, -1).astype(jnp.int32),
             x_t=x_t, x_f=x_f, engaged=engaged, delta_s=jnp.where(engaged, hi - lo, 0.0),
-            volume_error=jnp.zeros((), x.dtype), moves=z, needed=jnp.stack([n_out, z, z]))
+            volume_error=jnp.zeros((), x.dtype), moves=z, needed=jnp.stack([n_out, z, z, z]))
         status = (nl.overflow | full_status | jnp.where(n_out > n, HYBRID_OVERFLOW, 0)).astype(jnp.int32)
         nl = nl._replace(needed=jnp.maximum(nl.needed, full_needed), overflow=status & 15)
         return State(xa, vaa, p_known, act, surface, upstream, jnp.zeros((), x.dtype), z, nl, status,
@@ -429,8 +429,8 @@ def make_step(cfg: StepConfig):
             # boundary layers get the rows of Eq. (A6) instead of Poisson rows
             probes, strip_n = hybrid.strips(hspec, cfg.conduit, x, s_ax, active & ~surface, x_t, x_f, cfg.H,
                                             prm.rho, prm.g, cfg.has("gravity"))
-            c_rows, c_src, c_w, c_rhs, layer_n, probe_n = hybrid.coupling_rows(
-                hspec, cfg.conduit, x, bt, bf, probes, x_t, x_f, cfg.H, cfg.V, spec.max_neighbors)
+            c_rows, c_src, c_w, c_rhs, layer_n, band_n = hybrid.coupling_rows(
+                hspec, cfg.conduit, x, bt, bf, probes, x_t, x_f, cfg.H, cfg.V)
 
             def coupled(src, pk, guess):
                 sys, rhs = pressure.assemble(coef, geo.nb_src, nb_off, unknown & ~cut, pk, src, unknown_cols=cut)
@@ -440,11 +440,8 @@ def make_step(cfg: StepConfig):
                                               coarse_nodes=cfg.coarse_nodes, coarse_min_width=4.0 * cfg.H)
 
             solve = lambda src, pk, guess: jax.lax.cond(engaged, coupled, plain, src, pk, guess)
-            # a probe support fuller than a neighbour list would lose weights: grow the lists
-            over_b = (layer_n > hspec.b_capacity) | (strip_n > hspec.strip_capacity)
-            nl = nl._replace(overflow=nl.overflow | jnp.where(engaged & (probe_n > spec.max_neighbors),
-                                                               neighbors.OVERFLOW_NEIGHBORS, 0).astype(jnp.int32),
-                             needed=nl.needed.at[0].max(jnp.where(engaged, probe_n, 0)))
+            over_b = ((layer_n > hspec.b_capacity) | (strip_n > hspec.strip_capacity)
+                      | (band_n > hspec.band_capacity))
             h_status = h_status | jnp.where(engaged & over_b, HYBRID_OVERFLOW, 0)
         p, iters, res = solve(source, p_known, p_prev)
         hit_cap = iters >= cfg.max_cg_iter
@@ -493,7 +490,7 @@ def make_step(cfg: StepConfig):
         if hspec is not None:
             hs = _advance_parked(hs, x_new, v_new, p, s_ax, bt, bf, engaged, x_t, x_f, lo, hi, prm, dt)
             extra_bad = jnp.any(hs.parked & ~jnp.all(jnp.isfinite(hs.xp) & jnp.isfinite(hs.vp), axis=-1))
-            hs = hs._replace(needed=jnp.maximum(state.hyb.needed, jnp.stack([need_active, layer_n, strip_n])))
+            hs = hs._replace(needed=jnp.maximum(state.hyb.needed, jnp.stack([need_active, layer_n, strip_n, band_n])))
             h_status = h_status | jnp.where(need_active > n, HYBRID_OVERFLOW, 0)
 
         cfl = dt * jnp.sqrt(jnp.max(jnp.sum(v_new * v_new, axis=-1))) / cfg.h
