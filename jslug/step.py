@@ -350,7 +350,11 @@ def make_step(cfg: StepConfig):
             to_park = active & (s0 > lo) & (s0 < hi)
             to_act = hs.parked & ~((sp > lo) & (sp < hi))
             need_active = (jnp.sum(active & ~to_park) + jnp.sum(to_act)).astype(jnp.int32)
-            x, v, p_prev, active, hs, moved, over = hybrid.repartition(x, v, p_prev, active, hs, to_park, to_act)
+            # most steps move nobody: skip the buffer-sized scatters then
+            x, v, p_prev, active, hs, moved, over = jax.lax.cond(
+                jnp.any(to_park) | jnp.any(to_act),
+                lambda: hybrid.repartition(x, v, p_prev, active, hs, to_park, to_act),
+                lambda: (x, v, p_prev, active, hs, jnp.int32(0), jnp.array(False)))
             hs = hs._replace(moves=hs.moves + moved)
             force = moved > 0
             h_status = jnp.where(over, HYBRID_OVERFLOW, 0)
