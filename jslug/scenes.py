@@ -39,7 +39,8 @@ def horizontal_slug(variant: str = "coarse", **overrides) -> Scene:
 
     Args:
         variant: one of ``HORIZONTAL_VARIANTS`` (module docstring).
-        overrides: L0, D, P, f, d, dt, t_end, output_interval, theta, effects, solver, name, ...
+        overrides: L0, D, P, f, d, dt, t_end, output_interval, theta, effects, solver, name, ...;
+            ``hybrid=True`` adds the 'hybrid' effect (Appendix A) to the effects.
     """
     if variant not in HORIZONTAL_VARIANTS:
         raise ValueError(f"unknown variant {variant!r} of horizontal_slug; known: {', '.join(HORIZONTAL_VARIANTS)}")
@@ -49,6 +50,7 @@ def horizontal_slug(variant: str = "coarse", **overrides) -> Scene:
     if not (isinstance(L0, (int, float)) and math.isfinite(L0) and L0 > 0):
         raise ValueError(f"L0 (initial slug length, m) must be positive, got {L0!r}")
     effects = p.pop("effects", None)
+    use_hybrid = bool(p.pop("hybrid", False))
     if "nu" not in p and (effects is None or "viscosity" in effects):
         h = 1.5 * p["d"]
         rho = p.get("rho", 1000.0)
@@ -58,6 +60,8 @@ def horizontal_slug(variant: str = "coarse", **overrides) -> Scene:
     if effects is None:
         effects = (("gravity", "free_surface", "shifting", "drive") + (("friction",) if p["f"] > 0 else ())
                    + (("viscosity",) if p.get("nu", 0.0) > 0 else ()))
+    if use_hybrid and "hybrid" not in effects:
+        effects = tuple(effects) + ("hybrid",)
     solver = p.pop("solver", None)
     if solver is None:
         # density relaxation only where the hexagonal rows fit the pipe (wall rows dy/2 from the walls)

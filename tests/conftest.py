@@ -60,3 +60,24 @@ def p1e6_run(tmp_path_factory):
     sc = long_run(jslug.scenes.horizontal_slug(kw.pop("variant"), **kw))
     path = tmp_path_factory.mktemp("p1e6") / "result.h5"
     return jslug.simulate(sc, out=path), path
+
+
+def sec32_scene(hybrid: bool, d=0.01, **kw):
+    """Coarse Sec. 3.2 slug (L0 = 2 m, D = 0.1 m, P = 5e5 Pa, no friction), d = 0.01 m, to 0.06 s."""
+    kw.setdefault("dt", 2e-4)
+    kw.setdefault("t_end", 0.06)
+    kw.setdefault("output_interval", 0.02)
+    sc = jslug.scenes.horizontal_slug("sec3.2", d=d, hybrid=hybrid, **kw)
+    return sc.replace(solver=dict(LONG_RUN_SOLVER))
+
+
+@pytest.fixture(scope="session")
+def sec32_pair(tmp_path_factory):
+    """Full and hybrid runs of the coarse Sec. 3.2 slug, run once.
+
+    Shared by tests/test_hybrid.py and notebooks/03_hybrid.ipynb (through
+    JSLUG_HYBRID_RESULTS). Returns (full Result, hybrid Result, full path, hybrid path).
+    """
+    out = tmp_path_factory.mktemp("sec32")
+    pf, ph = out / "full.h5", out / "hybrid.h5"
+    return jslug.simulate(sec32_scene(False), out=pf), jslug.simulate(sec32_scene(True), out=ph), pf, ph

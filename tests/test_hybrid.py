@@ -11,6 +11,8 @@ from jslug import step as step_mod
 from jslug.scene import SceneError
 from jslug.simulate import _runner
 
+from conftest import sec32_scene
+
 
 # ---------------------------------------------------------------- coupled solve
 def _coupled_problem(rng, n=40, k=6, n_rows=5):
@@ -134,20 +136,13 @@ def test_layer_fit_recovers_a_linear_profile():
 
 
 # ---------------------------------------------------------------- scenes
-def _sec32(d=0.01, **kw):
-    kw.setdefault("dt", 2e-4)
-    kw.setdefault("t_end", 0.06)
-    kw.setdefault("output_interval", 0.02)
-    return jslug.scenes.horizontal_slug("sec3.2", d=d, **kw).replace(solver=dict(cg_tol=1e-6))
-
-
 def _hybrid(scene, **solver):
     sc = scene.replace(effects=tuple(scene.effects) + ("hybrid",))
     return sc.replace(solver=solver) if solver else sc
 
 
 def test_hybrid_settings_are_validated():
-    sc = _hybrid(_sec32())
+    sc = sec32_scene(True)
     with pytest.raises(SceneError, match="hybrid_delta_b"):
         sc.replace(solver=dict(hybrid_delta_b=1.0)).validate()
     with pytest.raises(SceneError, match="hybrid_delta_omega"):
@@ -182,21 +177,13 @@ def test_step_compiles_once_whether_hybrid_is_on_off_or_switching():
     assert a1 + p1 == a3 + p3 == total
 
 
-@pytest.fixture(scope="module")
-def sec32_pair():
-    """Coarse Sec. 3.2 (L0 = 2 m, D = 0.1 m, P = 5e5 Pa, no friction, d = 0.01 m) to 0.06 s."""
-    full = jslug.simulate(_sec32())
-    hyb = jslug.simulate(_hybrid(_sec32()))
-    return full, hyb
-
-
 def _hausdorff(a, b):
     d = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=-1)
     return max(d.min(axis=1).max(), d.min(axis=0).max())
 
 
 def test_hybrid_matches_full_on_sec32(sec32_pair):
-    full, hyb = sec32_pair
+    full, hyb, _, _ = sec32_pair
     d = full.scene.d
     assert hyb["n_parked"][-1] > 0.5 * hyb["n_active"][-1]     # the inner part really left the solve
     assert hyb["n_active"][0] < 0.5 * full["n_active"][0]
@@ -220,12 +207,12 @@ def test_hybrid_matches_full_on_sec32(sec32_pair):
 
 
 def test_hybrid_friction_front_velocity_within_two_percent():
-    """Sec. 4 parameters (D = 0.01 m, f = 0.02, P = 1e5 Pa, gravity) at coarse d, L0 = 0.5 m."""
-    kw = dict(L0=0.5, t_end=0.03, output_interval=0.005)
+    """Sec. 4 parameters (D = 0.01 m, f = 0.02, P = 1e5 Pa, gravity) at coarse d, L0 = 0.3 m."""
+    kw = dict(L0=0.3, t_end=0.03, output_interval=0.005)
     full = jslug.simulate(jslug.scenes.horizontal_slug("coarse", **kw).replace(solver=dict(cg_tol=1e-6)))
     hyb = jslug.simulate(_hybrid(jslug.scenes.horizontal_slug("coarse", **kw).replace(solver=dict(cg_tol=1e-6))))
     assert np.all(hyb["hybrid_engaged"][1:] == 1)
     uf, uh = full["front_velocity"][1:], hyb["front_velocity"][1:]
     np.testing.assert_array_less(np.abs(uh / uf - 1), 0.02)
     # friction did act: the frictionless velocity P t / (rho L0) is clearly higher
-    assert uf[-1] < 0.97 * 1e5 * full.times[-1] / (1000 * 0.5)
+    assert uf[-1] < 0.97 * 1e5 * full.times[-1] / (1000 * 0.3)

@@ -1,7 +1,9 @@
 """The notebooks execute end to end (coarse settings, as shipped).
 
 02_holdup.ipynb analyses the session's coarse P = 1e6 Pa run (conftest.p1e6_run),
-handed over through JSLUG_HOLDUP_RESULT, instead of running it a second time.
+handed over through JSLUG_HOLDUP_RESULT, instead of running it a second time;
+03_hybrid.ipynb likewise gets the full and hybrid Sec. 3.2 runs (conftest.sec32_pair)
+through JSLUG_HYBRID_RESULTS.
 """
 import os
 from pathlib import Path
@@ -18,6 +20,9 @@ def test_notebook_runs(path, tmp_path, request, monkeypatch):
     if path.name.startswith("02_holdup"):
         _, h5 = request.getfixturevalue("p1e6_run")
         monkeypatch.setenv("JSLUG_HOLDUP_RESULT", str(h5))
+    if path.name.startswith("03_hybrid"):
+        *_, pf, ph = request.getfixturevalue("sec32_pair")
+        monkeypatch.setenv("JSLUG_HYBRID_RESULTS", f"{pf}:{ph}")
     nb = nbformat.read(path, as_version=4)
     NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
