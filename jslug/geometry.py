@@ -100,6 +100,15 @@ class Conduit:
         o = jnp.asarray(self.origin, dtype=x.dtype)
         return jnp.sum((x - o) * a, axis=-1)
 
+    def straight_between(self, s_lo, s_hi):
+        """Whether the conduit is straight for axial positions in [s_lo, s_hi] (traced bool).
+
+        The hybrid model (Appendix A) only parks an inner part that lies wholly in a
+        straight section. This conduit is straight everywhere; one with bends answers
+        from its sections.
+        """
+        return jnp.asarray(True)
+
     def tangent(self, x):
         """Unit axial tangent at x, (..., 2)."""
         a = jnp.asarray(self.axis, dtype=x.dtype)

@@ -123,11 +123,16 @@ def separation_points(s, active, surface, upstream):
     return x_t, x_f
 
 
-def inner_window(spec: HybridSpec, x_t, x_f, margin, straight=True):
-    """(engaged, lo, hi): the open interval (lo, hi) of Eq. (A1) and whether it is used."""
+def inner_window(spec: HybridSpec, x_t, x_f, margin, conduit=None):
+    """(engaged, lo, hi): the open interval (lo, hi) of Eq. (A1) and whether it is used.
+
+    Engaged when the inner length x_f - x_t exceeds 2 (Dw + Db) + margin and the conduit
+    is straight from x_t to x_f.
+    """
     reach = spec.delta_omega + spec.delta_b
     lo, hi = x_t + reach, x_f - reach
     ok = jnp.isfinite(x_t) & jnp.isfinite(x_f)
+    straight = True if conduit is None else conduit.straight_between(x_t, x_f)
     engaged = ok & (x_f - x_t > 2.0 * reach + margin) & straight
     big = jnp.asarray(jnp.inf, lo.dtype)
     return engaged, jnp.where(engaged, lo, big), jnp.where(engaged, hi, -big)

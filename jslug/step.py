@@ -300,7 +300,7 @@ def make_step(cfg: StepConfig):
             geo_full = _geometry(cfg_full, nl_full, x)
             surf_full, up_full, _, _, _ = classify(cfg_full, geo_full, x, active, prm.P)
             x_t, x_f = hybrid.separation_points(s_full, active, surf_full, up_full)
-            engaged, lo, hi = hybrid.inner_window(hspec, x_t, x_f, prm.hybrid_margin)
+            engaged, lo, hi = hybrid.inner_window(hspec, x_t, x_f, prm.hybrid_margin, cfg.conduit)
             inner = active & (s_full > lo) & (s_full < hi)
             # the first search's ghosts are sized from these very positions; its other
             # capacities are the active buffer's, which grow on overflow as usual
@@ -308,7 +308,7 @@ def make_step(cfg: StepConfig):
             full_needed = nl_full.needed.at[2].set(0)
         else:
             x_t, x_f = x_sep
-            engaged, lo, hi = hybrid.inner_window(hspec, x_t, x_f, prm.hybrid_margin)
+            engaged, lo, hi = hybrid.inner_window(hspec, x_t, x_f, prm.hybrid_margin, cfg.conduit)
             engaged = engaged | jnp.any(inner)
             inner = inner & active
         outer = active & ~inner
@@ -345,7 +345,7 @@ def make_step(cfg: StepConfig):
             # Appendix A: remove the inner set S (A1) before the auxiliary velocities
             s0 = cfg.conduit.axial(x)
             x_t, x_f = hybrid.separation_points(s0, active, state.surface, state.upstream)
-            engaged, lo, hi = hybrid.inner_window(hspec, x_t, x_f, prm.hybrid_margin)
+            engaged, lo, hi = hybrid.inner_window(hspec, x_t, x_f, prm.hybrid_margin, cfg.conduit)
             sp = cfg.conduit.axial(hs.xp)
             to_park = active & (s0 > lo) & (s0 < hi)
             to_act = hs.parked & ~((sp > lo) & (sp < hi))

@@ -216,3 +216,35 @@ def test_hybrid_friction_front_velocity_within_two_percent():
     np.testing.assert_array_less(np.abs(uh / uf - 1), 0.02)
     # friction did act: the frictionless velocity P t / (rho L0) is clearly higher
     assert uf[-1] < 0.97 * 1e5 * full.times[-1] / (1000 * 0.3)
+
+
+def test_active_buffer_overflow_grows_never_drops():
+    """Too small an active buffer: at the start (grown before the first step) and when the
+    model releases its parked particles mid-run (frozen step, grown buffer, same particles)."""
+    from jslug.simulate import _grow, _reinit, full_state
+    sc = _hybrid(jslug.scenes.horizontal_slug("sec3.2", L0=1.0, d=0.01, dt=1e-4, t_end=0.002,
+                                              output_interval=0.001), hybrid_capacity=50)
+    r = jslug.simulate(sc)
+    assert r.status == "completed"
+    assert r.reallocations and r.reallocations[0]["hybrid_capacity"] > 50
+    assert np.all(r.snapshots["active"]) and r["n_parked"][-1] > 0
+    # mid-run: the margin is raised past the slug, every parked particle wants back in
+    cfg, prm, x, v, act = sc.build(grow=r.reallocations[-1])
+    runner = _runner(cfg)
+    state, _ = runner.fixed(2)(runner.init(x, v, act, prm), prm)
+    before = full_state(cfg, state)
+    off = prm._replace(hybrid_margin=jnp.asarray(10.0))
+    frozen, _ = runner.fixed(2)(state, off)
+    assert int(frozen.status) & step_mod.HYBRID_OVERFLOW
+    assert "hybrid buffer overflow" in step_mod.describe_fault(frozen.fault)
+    kept = full_state(cfg, frozen)
+    np.testing.assert_array_equal(kept["x"], before["x"])          # the last good state, whole
+    grow = _grow(cfg, frozen)
+    assert grow["hybrid_capacity"] == cfg.hybrid.total
+    cfg2, prm2, *_ = sc.build(grow=grow)
+    runner2 = _runner(cfg2)
+    resumed = _reinit(runner2, cfg2, cfg, state, prm2._replace(hybrid_margin=jnp.asarray(10.0)))
+    after, _ = runner2.fixed(2)(resumed, prm2._replace(hybrid_margin=jnp.asarray(10.0)))
+    assert int(after.status) == 0
+    assert int(jnp.sum(after.active)) == cfg.hybrid.total and int(jnp.sum(after.hyb.parked)) == 0
+    assert float(after.t) > float(state.t)
