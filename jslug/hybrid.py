@@ -226,11 +226,12 @@ def strips(spec: HybridSpec, conduit, x, s, active, x_t, x_f, H, rho, g, gravity
     return tuple(out), jnp.maximum(counts[0], counts[1]).astype(jnp.int32)
 
 
-def coupling_rows(spec: HybridSpec, conduit, x, bt, bf, probes, x_t, x_f, H, V):
+def coupling_rows(spec: HybridSpec, conduit, x, bt, bf, probes, x_t, x_f, H, V, k_max):
     """Rows of Eq. (A6) for the boundary particles.
 
     Returns (rows (R,), src (R, K), w (R, K), rhs (R,), largest layer count, largest
-    band count); R = 2 b_capacity, K = 2 band_capacity (near and far probe).
+    band count, largest support count); R = 2 b_capacity, K = 2 k_max (near and far
+    probe; k_max is the neighbour-list width, more support entries are an overflow).
     """
     n = x.shape[0]
     cap = spec.b_capacity
@@ -264,27 +265,37 @@ def coupling_rows(spec: HybridSpec, conduit, x, bt, bf, probes, x_t, x_f, H, V):
         r = jnp.sqrt(jnp.sum(d * d, axis=-1))
         w = jnp.where(in_band & (r < H), wendland(r, H) * V, 0.0)
         w = w / jnp.maximum(jnp.sum(w, axis=1, keepdims=True), jnp.finfo(x.dtype).tiny)
-        src = jnp.where(w > 0, pr.src[cand], n)
-        return src, w, jnp.sum(w * pr.off[cand], axis=1), jnp.max(hi - lo)
+        rhs = jnp.sum(w * pr.off[cand], axis=1)
+        # compact the band's nonzero weights (the support) into k_max slots: every Krylov
+        # iteration reads them twice
+        keep = w > 0
+        rank = jnp.cumsum(keep, axis=1, dtype=jnp.int32) - 1
+        slot = jnp.where(keep & (rank < k_max), rank, k_max)
+        rows_i = jnp.broadcast_to(jnp.arange(w.shape[0], dtype=jnp.int32)[:, None], w.shape)
+        wk = jnp.zeros((w.shape[0], k_max + 1), w.dtype).at[rows_i, slot].set(w, mode="drop")[:, :k_max]
+        sk = jnp.full((w.shape[0], k_max + 1), n, jnp.int32).at[rows_i, slot].set(pr.src[cand], mode="drop")[:, :k_max]
+        return sk, wk, rhs, jnp.max(hi - lo), jnp.max(jnp.sum(keep, axis=1))
 
-    rows, srcs, ws, rhss, counts, support = [], [], [], [], [], []
+    rows, srcs, ws, rhss, counts, support, kernel = [], [], [], [], [], [], []
     for mask, sign, own, other in ((bt, 1.0, tail, front), (bf, -1.0, front, tail)):
         (idx,) = jnp.nonzero(mask, size=cap, fill_value=n)
         valid = idx < n
         xb = x[jnp.minimum(idx, n - 1)]
         near = xb - sign * 4.0 * db * a
         far = xb + sign * (delta_s + 5.0 * db) * a
-        s_n, w_n, o_n, k_n = average(near, own)
-        s_f, w_f, o_f, k_f = average(far, other)
+        s_n, w_n, o_n, k_n, c_n = average(near, own)
+        s_f, w_f, o_f, k_f, c_f = average(far, other)
         rows.append(jnp.where(valid, idx, n))
         srcs.append(jnp.concatenate([s_n, s_f], axis=1))
         ws.append(jnp.where(valid[:, None], jnp.concatenate([(1 - theta) * w_n, theta * w_f], axis=1), 0.0))
         rhss.append(jnp.where(valid, (1 - theta) * o_n + theta * o_f, 0.0))
         counts.append(jnp.sum(mask))
         support.append(jnp.maximum(k_n, k_f))
+        kernel.append(jnp.maximum(c_n, c_f))
     return (jnp.concatenate(rows).astype(jnp.int32), jnp.concatenate(srcs), jnp.concatenate(ws),
             jnp.concatenate(rhss), jnp.maximum(counts[0], counts[1]).astype(jnp.int32),
-            jnp.maximum(support[0], support[1]).astype(jnp.int32))
+            jnp.maximum(support[0], support[1]).astype(jnp.int32),
+            jnp.maximum(kernel[0], kernel[1]).astype(jnp.int32))
 
 
 def layer_fit(y, u, mask, method: str):

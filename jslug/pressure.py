@@ -224,19 +224,28 @@ class CouplingRows(NamedTuple):
     scale: jax.Array   # () row scale, about the Poisson diagonal
 
 
-def coupled_matvec(sys: PoissonSystem, cpl: CouplingRows, p):
-    """A p for the Poisson rows plus the coupling rows."""
+def coupled_matvec(sys: PoissonSystem, cpl: CouplingRows, p, row_of=None):
+    """A p for the Poisson rows plus the coupling rows.
+
+    ``row_of`` (N,): coupling row of each particle, R for none (:func:`row_index`);
+    computed here when not given.
+    """
+    n = p.shape[0]
+    if row_of is None:
+        row_of = row_index(cpl, n)
     base = matvec(sys, p)
     p_pad = jnp.concatenate([p, jnp.zeros((1,), p.dtype)])
-    rows_val = -cpl.scale * jnp.sum(cpl.w * p_pad[cpl.src], axis=1)
-    # a coupling row replaces the identity row of its particle: base holds p_b there, so
-    # scale (p_b - sum w p) = scale base + scattered; rows are distinct (scatter-add = set)
-    scaled = jnp.where(_is_row(cpl, p.shape[0]), cpl.scale * base, base)
-    return scaled + jnp.zeros_like(p).at[cpl.rows].add(rows_val, mode="drop")
+    # a coupling row replaces the identity row of its particle, where base holds p_b:
+    # scale (p_b - sum_k w p_src)
+    vals = jnp.concatenate([-cpl.scale * jnp.sum(cpl.w * p_pad[cpl.src], axis=1), jnp.zeros((1,), p.dtype)])
+    is_row = row_of < cpl.rows.shape[0]
+    return jnp.where(is_row, cpl.scale * base + vals[row_of], base)
 
 
-def _is_row(cpl: CouplingRows, n):
-    return jnp.zeros((n,), bool).at[cpl.rows].set(True, mode="drop")
+def row_index(cpl: CouplingRows, n):
+    """(N,) int32: the coupling row of each particle, R where it has none."""
+    r = cpl.rows.shape[0]
+    return jnp.full((n,), r, jnp.int32).at[cpl.rows].set(jnp.arange(r, dtype=jnp.int32), mode="drop")
 
 
 def bicgstab(A, b, x0, precond, tol, max_iter):
@@ -307,13 +316,14 @@ def solve_coupled(sys: PoissonSystem, cpl: CouplingRows, rhs, p_guess, tol, max_
     n = rhs.shape[0]
     base = make_preconditioner(jax.lax.stop_gradient(sys), None if s is None else jax.lax.stop_gradient(s),
                                coarse_nodes, coarse_min_width)
-    is_row = _is_row(cpl, n)
+    row_of = jax.lax.stop_gradient(row_index(cpl, n))
+    is_row = row_of < cpl.rows.shape[0]
     inv_scale = 1.0 / jax.lax.stop_gradient(cpl.scale)
     # the base preconditioner is the identity on non-Poisson rows (its coarse space is zero there)
     precond = lambda r: jnp.where(is_row, inv_scale * r, base(r))
     rhs = rhs.at[cpl.rows].set(cpl.scale * cpl.rhs, mode="drop")
     x0 = jax.lax.stop_gradient(jnp.where(sys.unknown | is_row, p_guess, rhs))
-    A = lambda q: coupled_matvec(sys, cpl, q)
+    A = lambda q: coupled_matvec(sys, cpl, q, row_of)
 
     def _solve(Aop, b):
         return bicgstab(Aop, b, x0, precond, tol, max_iter)

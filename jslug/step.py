@@ -433,8 +433,8 @@ def make_step(cfg: StepConfig):
             # boundary layers get the rows of Eq. (A6) instead of Poisson rows
             probes, strip_n = hybrid.strips(hspec, cfg.conduit, x, s_ax, active & ~surface, x_t, x_f, cfg.H,
                                             prm.rho, prm.g, cfg.has("gravity"))
-            c_rows, c_src, c_w, c_rhs, layer_n, band_n = hybrid.coupling_rows(
-                hspec, cfg.conduit, x, bt, bf, probes, x_t, x_f, cfg.H, cfg.V)
+            c_rows, c_src, c_w, c_rhs, layer_n, band_n, support_n = hybrid.coupling_rows(
+                hspec, cfg.conduit, x, bt, bf, probes, x_t, x_f, cfg.H, cfg.V, spec.max_neighbors)
 
             def coupled(src, pk, guess):
                 sys, rhs = pressure.assemble(coef, geo.nb_src, nb_off, unknown & ~cut, pk, src, unknown_cols=cut)
@@ -446,6 +446,10 @@ def make_step(cfg: StepConfig):
             solve = lambda src, pk, guess: jax.lax.cond(engaged, coupled, plain, src, pk, guess)
             over_b = ((layer_n > hspec.b_capacity) | (strip_n > hspec.strip_capacity)
                       | (band_n > hspec.band_capacity))
+            # a probe support wider than a neighbour list: grow the lists (as for a particle's)
+            nl = nl._replace(overflow=nl.overflow | jnp.where(engaged & (support_n > spec.max_neighbors),
+                                                               neighbors.OVERFLOW_NEIGHBORS, 0).astype(jnp.int32),
+                             needed=nl.needed.at[0].max(jnp.where(engaged, support_n, 0)))
             h_status = h_status | jnp.where(engaged & over_b, HYBRID_OVERFLOW, 0)
         p, iters, res = solve(source, p_known, p_prev)
         hit_cap = iters >= cfg.max_cg_iter
