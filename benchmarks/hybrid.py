@@ -18,6 +18,7 @@ Ratios are measured in this one run on this machine. Writes
 benchmarks/results/hybrid.{json,md} and hybrid_shapes.png, hybrid_scaling.png.
 
     python benchmarks/hybrid.py [--d 0.005] [--t-end 0.1] [--scale-steps 40] [--repeats 3]
+    python benchmarks/hybrid.py --t-end 0.25 --lengths '' --tag _t025   # the paper's comparison time
 """
 from __future__ import annotations
 
@@ -62,13 +63,11 @@ def accuracy(d, t_end, out_dt):
         t0 = time.perf_counter()
         r = jslug.simulate(scene(2.0, d, t_end, hyb, out_dt))
         wall = time.perf_counter() - t0
-        steps = int(r.timing["steps"])
-        n_chunks = len(r.chunks["wall_s"])
-        per_chunk_steps = steps / max(n_chunks, 1)
-        sim_s = (n_chunks - 1) * per_chunk_steps * r.scene.dt
+        sim_s = r.timing["run_steps"] * r.scene.dt
         runs[name] = {
             "result": r, "wall_s": wall, "compile_s": r.timing["setup_and_compile_s"],
             "first_chunk_s": r.timing["first_chunk_s"], "run_s": r.timing["run_s"],
+            "reallocation_s": r.timing["reallocation_s"], "reallocations": r.reallocations,
             "wall_per_sim_s": r.timing["run_s"] / sim_s if sim_s > 0 else float("nan"),
             "cg_iters_per_step": float(np.mean(r.steps["cg_iters"])),
             "rebuild_fraction": float(np.mean(r.steps["rebuilt"])),
@@ -124,7 +123,7 @@ def scaling(d, lengths, n_steps, repeats):
     return out
 
 
-def figures(runs, scale_rows):
+def figures(runs, scale_rows, tag=""):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -147,8 +146,10 @@ def figures(runs, scale_rows):
         axes[1, 0].set_ylabel("y (m)")
     axes[0, 1].legend(loc="upper right", fontsize=7, markerscale=4)
     fig.tight_layout()
-    fig.savefig(OUT / "hybrid_shapes.png", dpi=130)
+    fig.savefig(OUT / f"hybrid_shapes{tag}.png", dpi=130)
     plt.close(fig)
+    if not scale_rows:
+        return
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for model, mk in (("full", "o-"), ("hybrid", "s-")):
         rr = [r for r in scale_rows if r["model"] == model]
@@ -159,7 +160,7 @@ def figures(runs, scale_rows):
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(OUT / "hybrid_scaling.png", dpi=130)
+    fig.savefig(OUT / f"hybrid_scaling{tag}.png", dpi=130)
     plt.close(fig)
 
 
@@ -170,34 +171,43 @@ def main(argv=None):
     ap.add_argument("--output-interval", type=float, default=0.01)
     ap.add_argument("--scale-steps", type=int, default=40)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--lengths", default="2,4,8")
+    ap.add_argument("--lengths", default="2,4,8", help="slug lengths of the scaling part ('' to skip it)")
+    ap.add_argument("--tag", default="", help="suffix of the output files (hybrid{tag}.md, ...)")
     args = ap.parse_args(argv)
     OUT.mkdir(exist_ok=True)
     runs, rows = accuracy(args.d, args.t_end, args.output_interval)
-    scale_rows = scaling(args.d, [float(v) for v in args.lengths.split(",")], args.scale_steps, args.repeats)
-    figures(runs, scale_rows)
+    lengths = [float(v) for v in args.lengths.split(",") if v.strip()]
+    scale_rows = scaling(args.d, lengths, args.scale_steps, args.repeats) if lengths else []
+    figures(runs, scale_rows, args.tag)
     summary = {k: {kk: vv for kk, vv in v.items() if kk != "result"} for k, v in runs.items()}
     speedup = summary["full"]["wall_per_sim_s"] / summary["hybrid"]["wall_per_sim_s"]
     sc_h = {r["L0"]: r["wall_per_sim_s"] for r in scale_rows if r["model"] == "hybrid"}
     sc_f = {r["L0"]: r["wall_per_sim_s"] for r in scale_rows if r["model"] == "full"}
     Ls = sorted(sc_h)
+    growth = lambda sc: sc[Ls[-1]] / sc[Ls[0]] if Ls else float("nan")
     data = {"machine": platform.processor() or platform.machine(), "jax": jax.__version__, "d": args.d,
             "t_end": args.t_end, "runs": summary, "speedup_wall_per_sim_s": speedup, "comparison": rows,
             "scaling": scale_rows,
-            "hybrid_cost_growth": sc_h[Ls[-1]] / sc_h[Ls[0]], "full_cost_growth": sc_f[Ls[-1]] / sc_f[Ls[0]]}
-    (OUT / "hybrid.json").write_text(json.dumps(data, indent=1))
+            "hybrid_cost_growth": growth(sc_h), "full_cost_growth": growth(sc_f)}
+    (OUT / f"hybrid{args.tag}.json").write_text(json.dumps(data, indent=1))
     last = rows[-1]
     md = [f"# Full against hybrid model (Sec. 3.2 slug, d = {args.d} m, float64)", "",
-          f"`python benchmarks/hybrid.py --d {args.d} --t-end {args.t_end}` on {data['machine']}, jax {jax.__version__}.",
+          f"`python benchmarks/hybrid.py --d {args.d} --t-end {args.t_end}"
+          + (f" --lengths '{args.lengths}'" if args.lengths != "2,4,8" else "")
+          + (f" --tag {args.tag}" if args.tag else "") + f"` on {data['machine']}, jax {jax.__version__}.",
           "", "## L0 = 2 m to t = %.3g s" % args.t_end, "",
-          "| model | particles (total / active at start / end) | compile + first chunk (s) | wall per simulated s (s) "
-          "| CG iterations per step | state (MB) |", "|---|---|---|---|---|---|"]
+          "| model | particles (total / active at start / end) | compile + first chunk (s) | reallocations (s) "
+          "| wall per simulated s (s) | CG iterations per step | rebuilds per step | state (MB) |",
+          "|---|---|---|---|---|---|---|---|"]
     for k in ("full", "hybrid"):
         s = summary[k]
         md.append(f"| {k} | {s['n_total']} / {s['n_active_first']} / {s['n_active_last']} | "
-                  f"{s['compile_s'] + s['first_chunk_s']:.1f} | {s['wall_per_sim_s']:.0f} | "
-                  f"{s['cg_iters_per_step']:.1f} | {s['state_bytes'] / 1e6:.1f} |")
-    md += ["", f"Speed-up (wall time per simulated second, full / hybrid, this run): **{speedup:.2f}**.", "",
+                  f"{s['compile_s'] + s['first_chunk_s']:.1f} | {len(s['reallocations'])} "
+                  f"({s['reallocation_s']:.1f}) | {s['wall_per_sim_s']:.0f} | "
+                  f"{s['cg_iters_per_step']:.1f} | {s['rebuild_fraction']:.2f} | {s['state_bytes'] / 1e6:.1f} |")
+    md += ["", f"Speed-up (wall time per simulated second, full / hybrid, this run): **{speedup:.2f}**. "
+           "Wall time per simulated second counts the chunks that neither compiled nor were redone "
+           "after a reallocation; those are in the compile and reallocation columns.", "",
            "| t (s) | front diff (m) | tail diff (m) | x_t diff (m) | x_f diff (m) | Hausdorff surface (m) "
            "| volume change full | volume change hybrid | parked | inner volume error (m^2) |",
            "|---|---|---|---|---|---|---|---|---|---|"]
@@ -209,17 +219,19 @@ def main(argv=None):
     md += ["", f"At the last output the largest position difference is "
            f"{max(abs(last[k]) for k in ('d_front_position', 'd_tail_position', 'd_x_t', 'd_x_f')):.4f} m "
            f"and the surface Hausdorff distance {last['hausdorff']:.4f} m (2 d = {2 * args.d} m).", "",
-           "![tail and front](hybrid_shapes.png)", "",
-           f"## Cost against slug length ({args.scale_steps} steps, median of {args.repeats} chunks)", "",
-           "| L0 (m) | model | particles | active | ms per step | wall per simulated s (s) | CG it/step | state (MB) |",
-           "|---|---|---|---|---|---|---|---|"]
+           f"![tail and front](hybrid_shapes{args.tag}.png)", ""]
+    if scale_rows:
+        md += [f"## Cost against slug length ({args.scale_steps} steps, median of {args.repeats} chunks)", "",
+               "| L0 (m) | model | particles | active | ms per step | wall per simulated s (s) | CG it/step | state (MB) |",
+               "|---|---|---|---|---|---|---|---|"]
     for r in scale_rows:
         md.append(f"| {r['L0']:g} | {r['model']} | {r['n_total']} | {r['n_active']} | {r['ms_per_step']:.1f} | "
                   f"{r['wall_per_sim_s']:.0f} | {r['cg_iters_per_step']:.1f} | {r['state_bytes'] / 1e6:.1f} |")
-    md += ["", f"From L0 = {Ls[0]:g} m to {Ls[-1]:g} m the hybrid model's cost grows by a factor "
-           f"{data['hybrid_cost_growth']:.2f}, the full model's by {data['full_cost_growth']:.2f}.", "",
-           "![scaling](hybrid_scaling.png)", ""]
-    (OUT / "hybrid.md").write_text("\n".join(md))
+    if scale_rows:
+        md += ["", f"From L0 = {Ls[0]:g} m to {Ls[-1]:g} m the hybrid model's cost grows by a factor "
+               f"{data['hybrid_cost_growth']:.2f}, the full model's by {data['full_cost_growth']:.2f}.", "",
+               f"![scaling](hybrid_scaling{args.tag}.png)", ""]
+    (OUT / f"hybrid{args.tag}.md").write_text("\n".join(md))
     print("\n".join(md))
 
 

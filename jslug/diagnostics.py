@@ -22,7 +22,6 @@ Definitions (s is the axial coordinate of the conduit):
 """
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 from . import neighbors, operators

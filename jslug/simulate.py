@@ -46,11 +46,14 @@ class Result:
     """Outputs of a run.
 
     snapshots: name -> (M, N, ...) particle arrays at output times (x in m, v in m/s, p in Pa,
-        surface/upstream/active flags).
+        surface/upstream/active flags, parked: in the hybrid model's inner part), in scene order.
     diagnostics: name -> (M,) arrays; units in ``units``.
     steps: name -> (S,) per-step records (fixed dt): t, dt, cg_iters, cg_residual, cfl, rebuilt.
     chunks: name -> per-chunk aggregates (both fixed and adaptive dt).
     status: 'completed', 'failed' or 'interrupted'; fault: diagnosis text.
+    timing: setup_and_compile_s, first_chunk_s (compiles the chunk), run_s over run_steps
+        steps of the other chunks, reallocation_s (discarded chunks and the first chunk
+        after each reallocation, which compiles again), steps.
     """
 
     scene: Scene
@@ -279,7 +282,7 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
     bar = _Progress(t_end, progress)
     status, fault_text = "completed", ""
     n_out = int(math.ceil(t_end / scene.output_interval - 1e-9))
-    run_s = 0.0
+    run_s, realloc_s, run_steps, compiling = 0.0, 0.0, 0, False
     first_chunk_s = None
     try:
         k = 1
@@ -310,8 +313,13 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
             wall = time.perf_counter() - c0
             if first_chunk_s is None:
                 first_chunk_s = wall
+            elif compiling or code & OVERFLOW_MASK:
+                # a discarded chunk, or the first chunk of a reallocated step (it compiles)
+                realloc_s += wall
             else:
                 run_s += wall
+                run_steps += n
+            compiling = False
             if code & OVERFLOW_MASK:
                 grow = _grow(cfg, new)
                 reallocations.append({"time": float(state.t), **grow})
@@ -320,6 +328,7 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
                 runner = _runner(cfg)
                 state = _reinit(runner, cfg, old_cfg, state, prm)
                 diag_fn = jax.jit(diag_mod.make_diagnostics(cfg, sigma_ref))
+                compiling = True
                 continue  # redo the chunk with room
             if per_step is not None:
                 for k2 in STEP_FIELDS:
@@ -346,7 +355,7 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
     finally:
         bar.close()
     timing = {"setup_and_compile_s": compile_s, "first_chunk_s": first_chunk_s or 0.0, "run_s": run_s,
-              "steps": int(state.step)}
+              "run_steps": run_steps, "reallocation_s": realloc_s, "steps": int(state.step)}
     result = Result(scene=scene,
                     snapshots={k: np.stack(v) for k, v in snaps.items()} if snapshots else {},
                     diagnostics={k: np.asarray(v) for k, v in diags.items()},
