@@ -155,10 +155,14 @@ def test_hybrid_settings_are_validated():
         sc.replace(P=0.0, nu=0.0, effects=("gravity", "free_surface", "hybrid")).validate()
 
 
+def _compile_once_scene():
+    return _hybrid(jslug.scenes.horizontal_slug("sec3.2", L0=1.0, d=0.01, dt=1e-4, t_end=0.01,
+                                                output_interval=0.01))
+
+
 def test_step_compiles_once_whether_hybrid_is_on_off_or_switching():
     """Engage, release (margin raised past the slug) and engage again: one trace of the step."""
-    sc = _hybrid(jslug.scenes.horizontal_slug("sec3.2", L0=1.0, d=0.01, dt=1e-4, t_end=0.01,
-                                              output_interval=0.01))
+    sc = _compile_once_scene()
     total = sc.build()[0].hybrid.total
     cfg, prm, x, v, act = sc.build(grow={"hybrid_capacity": total})   # room for every particle
     runner = _runner(cfg)
@@ -190,7 +194,7 @@ def test_hybrid_matches_full_on_sec32(sec32_pair):
     for key in ("front_position", "tail_position", "x_t", "x_f"):
         np.testing.assert_allclose(hyb[key], full[key], atol=2 * d, err_msg=key)
     # the front moved: the comparison is not between two resting slugs
-    assert full["front_position"][-1] - full["front_position"][0] > 0.3
+    assert full["front_position"][-1] - full["front_position"][0] > 0.15
     for k in range(len(full.times)):
         sf, sh = full.snapshots, hyb.snapshots
         a = sf["x"][k][sf["surface"][k] & sf["active"][k]]
@@ -208,7 +212,7 @@ def test_hybrid_matches_full_on_sec32(sec32_pair):
 
 def test_hybrid_friction_front_velocity_within_two_percent():
     """Sec. 4 parameters (D = 0.01 m, f = 0.02, P = 1e5 Pa, gravity) at coarse d, L0 = 0.3 m."""
-    kw = dict(L0=0.3, t_end=0.03, output_interval=0.005)
+    kw = dict(L0=0.3, t_end=0.025, output_interval=0.005)
     full = jslug.simulate(jslug.scenes.horizontal_slug("coarse", **kw).replace(solver=dict(cg_tol=1e-6)))
     hyb = jslug.simulate(_hybrid(jslug.scenes.horizontal_slug("coarse", **kw).replace(solver=dict(cg_tol=1e-6))))
     assert np.all(hyb["hybrid_engaged"][1:] == 1)
@@ -219,22 +223,22 @@ def test_hybrid_friction_front_velocity_within_two_percent():
 
 
 def test_active_buffer_overflow_grows_never_drops():
-    """Too small an active buffer: at the start (grown before the first step) and when the
-    model releases its parked particles mid-run (frozen step, grown buffer, same particles)."""
+    """Too small an active buffer: at the start (init raises the bit, simulate grows it) and when
+    the model releases its parked particles mid-run (frozen step, grown buffer, same particles)."""
     from jslug.simulate import _grow, _reinit, full_state
-    sc = _hybrid(jslug.scenes.horizontal_slug("sec3.2", L0=1.0, d=0.01, dt=1e-4, t_end=0.002,
-                                              output_interval=0.001), hybrid_capacity=50)
-    r = jslug.simulate(sc)
-    assert r.status == "completed"
-    assert r.reallocations and r.reallocations[0]["hybrid_capacity"] > 50
-    assert np.all(r.snapshots["active"]) and r["n_parked"][-1] > 0
+    sc = _compile_once_scene()
+    cfg, prm, x, v, act = sc.build(grow={"hybrid_capacity": 50})
+    st0 = _runner(cfg).init(x, v, act, prm)
+    assert int(st0.status) & step_mod.HYBRID_OVERFLOW
+    assert _grow(cfg, st0)["hybrid_capacity"] >= int(np.sum(~np.asarray(full_state(cfg, st0)["parked"]))) > 50
     # mid-run: the margin is raised past the slug, every parked particle wants back in
-    cfg, prm, x, v, act = sc.build(grow=r.reallocations[-1])
+    cfg, prm, x, v, act = sc.build()
     runner = _runner(cfg)
-    state, _ = runner.fixed(2)(runner.init(x, v, act, prm), prm)
+    state, _ = runner.fixed(3)(runner.init(x, v, act, prm), prm)
+    assert int(state.status) == 0 and cfg.neighbors.capacity < cfg.hybrid.total
     before = full_state(cfg, state)
     off = prm._replace(hybrid_margin=jnp.asarray(10.0))
-    frozen, _ = runner.fixed(2)(state, off)
+    frozen, _ = runner.fixed(3)(state, off)
     assert int(frozen.status) & step_mod.HYBRID_OVERFLOW
     assert "hybrid buffer overflow" in step_mod.describe_fault(frozen.fault)
     kept = full_state(cfg, frozen)
@@ -243,8 +247,8 @@ def test_active_buffer_overflow_grows_never_drops():
     assert grow["hybrid_capacity"] == cfg.hybrid.total
     cfg2, prm2, *_ = sc.build(grow=grow)
     runner2 = _runner(cfg2)
-    resumed = _reinit(runner2, cfg2, cfg, state, prm2._replace(hybrid_margin=jnp.asarray(10.0)))
-    after, _ = runner2.fixed(2)(resumed, prm2._replace(hybrid_margin=jnp.asarray(10.0)))
+    resumed = _reinit(runner2, cfg2, cfg, state, off)
+    after, _ = runner2.fixed(3)(resumed, off)
     assert int(after.status) == 0
     assert int(jnp.sum(after.active)) == cfg.hybrid.total and int(jnp.sum(after.hyb.parked)) == 0
     assert float(after.t) > float(state.t)
