@@ -62,9 +62,9 @@ def p1e6_run(tmp_path_factory):
     return jslug.simulate(sc, out=path), path
 
 
-def sec32_scene(hybrid: bool, d=0.01, **kw):
-    """Coarse Sec. 3.2 slug (L0 = 2 m, D = 0.1 m, P = 5e5 Pa, no friction), d = 0.01 m, to 0.04 s."""
-    kw.setdefault("dt", 2e-4)
+def sec32_scene(hybrid: bool, d=0.0125, **kw):
+    """Coarse Sec. 3.2 slug (L0 = 2 m, D = 0.1 m, P = 5e5 Pa, no friction), d = 12.5 mm, to 0.04 s."""
+    kw.setdefault("dt", 2.5e-4)
     kw.setdefault("t_end", 0.04)
     kw.setdefault("output_interval", 0.02)
     sc = jslug.scenes.horizontal_slug("sec3.2", d=d, hybrid=hybrid, **kw)
