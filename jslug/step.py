@@ -536,8 +536,7 @@ def make_step(cfg: StepConfig):
         pp = jnp.where(hs.parked, pt + (pf - pt) * lam_s, 0.0)
         dvol = jnp.where(engaged & both, prm.D * dt * (mean(u_new, bf) - mean(u_new, bt)), 0.0)
         return hs._replace(xp=xp_new, vp=vp_new, pp=pp, x_t=x_t, x_f=x_f, engaged=engaged,
-                           delta_s=jnp.where(engaged, hi - lo, 0.0), volume_error=hs.volume_error + dvol,
-                           )
+                           delta_s=jnp.where(engaged, hi - lo, 0.0), volume_error=hs.volume_error + dvol)
 
     return init, step
 
