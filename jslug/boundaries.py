@@ -2,8 +2,8 @@
 
 Walls: the Neumann condition from Eq. (2) for a free-slip wall at rest,
 dp/dn = rho g.n, becomes p_ghost = p_src + rho g.(x_ghost - x_src) for a
-mirror particle (PHYSICS.md section 6); with a curved wall the centripetal
-term is added here (issue 5).
+mirror particle (PHYSICS.md section 6); a curved wall adds the centripetal
+term (:func:`centripetal_offset`).
 
 Free surface: p = P on the surface exposed to the driving gas, p = 0
 downstream. Which surface particle sees which gas is decided by the axial
@@ -21,6 +21,19 @@ import jax.numpy as jnp
 def ghost_pressure_offset(x_ghost, x_src, rho, g):
     """rho g.(x_ghost - x_src) (G,), Pa."""
     return rho * jnp.sum((x_ghost - x_src) * g, axis=-1)
+
+
+def centripetal_offset(d, k, ut2, rho):
+    """2 d rho k u_t^2 (G,), Pa: the curved-wall part of p_ghost - p_src.
+
+    On a free-slip wall of curvature k (seen from the fluid: k > 0 on the outer,
+    concave wall of a bend) fluid moving along it at u_t accelerates towards the
+    centre by u_t^2 |k|, so dp/dn = rho (g.n - k u_t^2) along the inward normal n;
+    the image at distance 2d beyond the source gets -2 d dp/dn of it (the gravity
+    part is :func:`ghost_pressure_offset`). In an arc this is rho (u_t^2 / R)(r_m - r_i)
+    with the midpoint radius R of source and image.
+    """
+    return 2.0 * d * rho * k * ut2
 
 
 def split_position(s, active, surface):

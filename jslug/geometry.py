@@ -1,14 +1,21 @@
-"""Conduit geometry: straight walls now, circular arcs later.
+"""Conduit geometry: straight walls, and pipes whose centreline bends in circular arcs.
 
 A geometry is a tuple of walls. Every wall answers, for points in the fluid:
 its signed distance (positive on the fluid side), the mirror image of a point
-and of a vector (Sec. 3.1: walls by mirror particles), and its inward normal.
-The conduit also provides the axial (arc-length) coordinate and the axial
-tangent that the diagnostics and friction (Eq. 3) use. All methods are pure
-jax functions of arrays, so walls can be captured when a step is built.
+and of a vector (Sec. 3.1: walls by mirror particles), its inward normal and
+its curvature (zero for a straight wall). The conduit also provides the axial
+(arc-length) coordinate and the axial tangent that the diagnostics and friction
+(Eq. 3) use. All methods are pure jax functions of arrays, so walls can be
+captured when a step is built.
 
-A circular-arc wall (issue 5) implements the same four methods, mirroring
-along the radius; nothing else in the solver depends on walls being straight.
+Bent pipes (Sec. 5): a :class:`Centreline` is a chain of straight pieces and
+circular arcs joined with a common tangent; a :class:`PipeConduit` has two
+:class:`PipeWall` s at distance D/2 on either side of it. A point is located by
+its nearest centreline piece, which gives its arc length s, its lateral offset q
+(positive to the left of the flow) and the local tangent. The walls of an arc
+are concentric circles, so mirroring through the wall along the normal is
+mirroring along the radius, r_m = 2R - r (PHYSICS.md section 6). The first and
+last pieces extend without end (the pipe has no closed ends).
 """
 from __future__ import annotations
 
@@ -30,6 +37,8 @@ class LineWall:
     point: tuple
     normal: tuple
 
+    straight = True  # one fixed reflection for every point
+
     def __post_init__(self):
         n = np.asarray(self.normal, dtype=float)
         norm = float(np.hypot(*n))
@@ -48,6 +57,10 @@ class LineWall:
         """Inward unit normal (..., 2) at the wall point nearest to x."""
         n = jnp.asarray(self.normal, dtype=x.dtype)
         return jnp.broadcast_to(n, x.shape)
+
+    def curvature_at(self, x):
+        """Wall curvature seen from the fluid (zero: a straight wall), 1/m."""
+        return jnp.zeros(x.shape[:-1], x.dtype)
 
     def mirror(self, x):
         """Mirror image of points (..., 2) in the wall: x - 2 ((x - x_w).n) n."""
@@ -138,3 +151,331 @@ def straight_pipe(D: float, theta: float = 0.0) -> Conduit:
 def gravity_vector(g: float, theta: float) -> tuple:
     """Gravity in the pipe frame for a pipe rising at angle theta (rad): g (-sin, -cos)."""
     return (-g * float(np.sin(theta)), -g * float(np.cos(theta)))
+
+
+# ---------------------------------------------------------------- bent pipes
+def _rot90(v):
+    """Rotate vectors (..., 2) by +90 degrees (the left normal of a tangent)."""
+    return jnp.stack([-v[..., 1], v[..., 0]], axis=-1)
+
+
+@dataclass(frozen=True)
+class Centreline:
+    """A pipe centreline: straight pieces and circular arcs joined tangentially.
+
+    Args:
+        start: (2,) the first piece's start point, m.
+        heading: direction of the first piece, rad (0: +x).
+        pieces: tuple of ``("line", L)`` (length L, m) and ``("arc", R, turn)``
+            (centreline radius R, m, and turning angle, rad: positive turns left,
+            counter-clockwise; |turn| <= pi).
+
+    The first and last pieces extend without end beyond the chain (a pipe without
+    closed ends); s = 0 at ``start`` and s < 0 upstream of it.
+    """
+
+    start: tuple = (0.0, 0.0)
+    heading: float = 0.0
+    pieces: tuple = (("line", 1.0),)
+
+    def __post_init__(self):
+        object.__setattr__(self, "start", tuple(float(c) for c in self.start))
+        object.__setattr__(self, "heading", float(self.heading))
+        clean = []
+        if not self.pieces:
+            raise ValueError("Centreline.pieces must hold at least one piece")
+        for k, pc in enumerate(self.pieces):
+            pc = tuple(pc)
+            kind = pc[0] if pc else None
+            if kind == "line" and len(pc) == 2:
+                L = float(pc[1])
+                if not (np.isfinite(L) and L > 0):
+                    raise ValueError(f"Centreline piece {k}: line length must be positive, got {pc[1]!r} m")
+                clean.append(("line", L))
+            elif kind == "arc" and len(pc) == 3:
+                R, turn = float(pc[1]), float(pc[2])
+                if not (np.isfinite(R) and R > 0):
+                    raise ValueError(f"Centreline piece {k}: arc radius must be positive, got {pc[1]!r} m")
+                if not (np.isfinite(turn) and 0 < abs(turn) <= np.pi):
+                    raise ValueError(f"Centreline piece {k}: arc turn must satisfy 0 < |turn| <= pi rad, "
+                                     f"got {pc[2]!r}; split a longer turn into several arcs")
+                clean.append(("arc", R, turn))
+            else:
+                raise ValueError(f"Centreline piece {k} must be ('line', L) or ('arc', R, turn), got {pc!r}")
+        object.__setattr__(self, "pieces", tuple(clean))
+
+    # host-side table of the pieces
+    def table(self):
+        """Per piece: kind (0 line, 1 arc), start point a, start tangent e, length, s0,
+        arc centre c, radius R, turn sign, turn angle. numpy arrays."""
+        a = np.array(self.start, float)
+        phi = self.heading
+        rows = []
+        s0 = 0.0
+        for pc in self.pieces:
+            e = np.array([np.cos(phi), np.sin(phi)])
+            nl = np.array([-e[1], e[0]])
+            if pc[0] == "line":
+                L = pc[1]
+                rows.append((0, a.copy(), e, L, s0, a.copy(), np.inf, 0.0, 0.0))
+                a = a + L * e
+            else:
+                R, turn = pc[1], pc[2]
+                sgn = 1.0 if turn > 0 else -1.0
+                c = a + sgn * R * nl
+                L = R * abs(turn)
+                rows.append((1, a.copy(), e, L, s0, c, R, sgn, turn))
+                phi = phi + turn
+                u = (a - c) / R
+                cs, sn = np.cos(turn), np.sin(turn)
+                a = c + R * np.array([cs * u[0] - sn * u[1], sn * u[0] + cs * u[1]])
+            s0 += L
+        return rows
+
+    @property
+    def length(self) -> float:
+        """Arc length of the chain, m."""
+        return float(sum(r[3] for r in self.table()))
+
+    def section_bounds(self):
+        """List of (kind, s_start, s_end) per piece ('line' or 'arc'), m."""
+        return [("line" if r[0] == 0 else "arc", r[4], r[4] + r[3]) for r in self.table()]
+
+    def locate(self, x):
+        """Pipe coordinates of points x (..., 2): (s, q, tangent, curvature).
+
+        s: arc length of the nearest centreline point, m; q: lateral offset, positive
+        to the left of the flow, m; tangent (..., 2); curvature k of the centreline
+        there, 1/m (positive for a left turn). Ties between pieces (at a joint)
+        give the same values, since pieces join with a common tangent.
+        """
+        rows = self.table()
+        last = len(rows) - 1
+        dist, ss, qs, ts, ks = [], [], [], [], []
+        for k, (kind, a, e, L, s0, c, R, sgn, turn) in enumerate(rows):
+            a_ = jnp.asarray(a, x.dtype)
+            e_ = jnp.asarray(e, x.dtype)
+            if kind == 0:
+                rel = x - a_
+                t_loc = jnp.sum(rel * e_, axis=-1)
+                lo = -jnp.inf if k == 0 else 0.0
+                hi = jnp.inf if k == last else L
+                tc = jnp.clip(t_loc, lo, hi)
+                near = a_ + tc[..., None] * e_
+                dvec = x - near
+                dist.append(jnp.sqrt(jnp.sum(dvec * dvec, axis=-1)))
+                ss.append(s0 + t_loc)
+                qs.append(jnp.sum(rel * _rot90(e_), axis=-1))
+                ts.append(jnp.broadcast_to(e_, x.shape))
+                ks.append(jnp.zeros(x.shape[:-1], x.dtype))
+            else:
+                c_ = jnp.asarray(c, x.dtype)
+                u0 = (a_ - c_) / R
+                rel = x - c_
+                r = jnp.sqrt(jnp.sum(rel * rel, axis=-1))
+                ang = jnp.arctan2(u0[0] * rel[..., 1] - u0[1] * rel[..., 0], jnp.sum(rel * u0, axis=-1))
+                trav = sgn * ang  # travelled angle from the start radius, in (-pi, pi]
+                inside = (trav >= 0) & (trav <= abs(turn))
+                rs = jnp.where(r > 0, r, 1.0)
+                u = rel / rs[..., None]
+                # outside the angular range the nearest arc point is an end point
+                end = c_ + R * jnp.asarray([np.cos(turn) * u0[0] - np.sin(turn) * u0[1],
+                                            np.sin(turn) * u0[0] + np.cos(turn) * u0[1]], x.dtype)
+                d0 = jnp.sqrt(jnp.sum((x - a_) ** 2, axis=-1))
+                d1 = jnp.sqrt(jnp.sum((x - end) ** 2, axis=-1))
+                dist.append(jnp.where(inside, jnp.abs(r - R), jnp.minimum(d0, d1)))
+                ss.append(s0 + R * jnp.clip(trav, 0.0, abs(turn)))
+                qs.append(sgn * (R - r))
+                ts.append(sgn * _rot90(u))
+                ks.append(jnp.full(x.shape[:-1], sgn / R, x.dtype))
+        if len(rows) == 1:
+            return ss[0], qs[0], ts[0], ks[0]
+        D_ = jnp.stack(dist, axis=-1)
+        pick = jnp.argmin(D_, axis=-1)
+        sel = lambda lst: jnp.take_along_axis(jnp.stack(lst, axis=-1), pick[..., None], axis=-1)[..., 0]
+        T = jnp.stack(ts, axis=-2)
+        t = jnp.take_along_axis(T, pick[..., None, None], axis=-2)[..., 0, :]
+        return sel(ss), sel(qs), t, sel(ks)
+
+    def point(self, s, q=0.0):
+        """Host-side: the point at arc length s (array) and lateral offset q, m -> (..., 2)."""
+        s = np.asarray(s, float)
+        q = np.broadcast_to(np.asarray(q, float), s.shape)
+        out = np.zeros(s.shape + (2,))
+        rows = self.table()
+        for k, (kind, a, e, L, s0, c, R, sgn, turn) in enumerate(rows):
+            m = (s >= s0) if k > 0 else np.ones(s.shape, bool)
+            if k < len(rows) - 1:
+                m &= s < s0 + L
+            ds = s[m] - s0
+            if kind == 0:
+                nl = np.array([-e[1], e[0]])
+                out[m] = a + ds[:, None] * e + q[m][:, None] * nl
+            else:
+                u0 = (a - c) / R
+                ang = sgn * ds / R
+                u = np.stack([np.cos(ang) * u0[0] - np.sin(ang) * u0[1],
+                              np.sin(ang) * u0[0] + np.cos(ang) * u0[1]], axis=-1)
+                out[m] = c + (R - sgn * q[m])[:, None] * u
+        return out
+
+    def to_dict(self):
+        return {"start": list(self.start), "heading": self.heading, "pieces": [list(p) for p in self.pieces]}
+
+    @staticmethod
+    def from_dict(d: dict) -> "Centreline":
+        return Centreline(start=tuple(d.get("start", (0.0, 0.0))), heading=float(d.get("heading", 0.0)),
+                          pieces=tuple(tuple(p) for p in d["pieces"]))
+
+
+@dataclass(frozen=True)
+class PipeWall:
+    """One wall of a bent pipe: the centreline offset by D/2 to one side.
+
+    Args:
+        centreline: the pipe's :class:`Centreline`.
+        D: pipe diameter, m.
+        side: +1 the left wall (seen in the flow direction), -1 the right wall.
+    """
+
+    centreline: Centreline
+    D: float
+    side: int
+
+    straight = False  # its mirror map is not one fixed reflection
+
+    def signed_distance(self, x):
+        _, q, _, _ = self.centreline.locate(x)
+        return 0.5 * self.D - self.side * q
+
+    def normal_at(self, x):
+        _, _, t, _ = self.centreline.locate(x)
+        return -self.side * _rot90(t)
+
+    def curvature_at(self, x):
+        """Curvature of the wall as seen from the fluid, 1/m: positive where the wall is
+        concave (the outer wall of a bend, centre on the fluid side), negative where it
+        is convex (the inner wall), zero on straight pieces."""
+        _, _, _, k = self.centreline.locate(x)
+        sk = self.side * k
+        return -sk / (1.0 - sk * 0.5 * self.D)
+
+    def mirror(self, x):
+        """Mirror image through the wall along its normal (radial in an arc: r_m = 2R - r)."""
+        _, q, t, _ = self.centreline.locate(x)
+        d = 0.5 * self.D - self.side * q
+        return x + 2.0 * d[..., None] * self.side * _rot90(t)
+
+    def mirror_vector(self, x, v):
+        n = self.normal_at(x)
+        return v - 2.0 * jnp.sum(v * n, axis=-1, keepdims=True) * n
+
+    def outline(self, n_per_piece: int = 64, extend: float = 0.0):
+        """Host-side polyline (M, 2) of the wall for drawing, extended ``extend`` m at both ends."""
+        b = self.centreline.section_bounds()
+        s = [np.linspace(b[0][1] - extend, b[0][2], n_per_piece)]
+        for k, (_, s0, s1) in enumerate(b[1:], start=1):
+            s.append(np.linspace(s0, s1 + (extend if k == len(b) - 1 else 0.0), n_per_piece))
+        s = np.concatenate(s)
+        return self.centreline.point(s, self.side * 0.5 * self.D)
+
+    def to_dict(self):
+        return {"type": "pipe", "centreline": self.centreline.to_dict(), "D": self.D, "side": self.side}
+
+
+@dataclass(frozen=True)
+class PipeConduit:
+    """A pipe of diameter D round a :class:`Centreline` (straight pieces and bends).
+
+    The axial coordinate is the centreline's arc length. ``hybrid_piece`` names the
+    straight piece in which the hybrid model (Appendix A) may park an inner slug
+    (default: the longest straight piece); ``axis`` and ``origin`` are that piece's
+    direction and the point of its right wall where it starts, so that its pipe frame
+    has the wall at y = 0 and the other at y = D, as a straight pipe's.
+
+    Args:
+        centreline: the pipe's centreline.
+        D: diameter, m.
+        hybrid_piece: index of a straight piece, or None for the longest one.
+    """
+
+    centreline: Centreline
+    D: float
+    hybrid_piece: int | None = None
+
+    def __post_init__(self):
+        if not (np.isfinite(self.D) and self.D > 0):
+            raise ValueError(f"PipeConduit.D (pipe diameter) must be a positive length in m, got {self.D}")
+        object.__setattr__(self, "D", float(self.D))
+        rows = self.centreline.table()
+        for k, r in enumerate(rows):
+            if r[0] == 1 and r[6] <= 0.5 * self.D:
+                raise ValueError(f"Centreline piece {k}: bend radius {r[6]} m must exceed D/2 = {0.5 * self.D} m "
+                                 "(the inner wall would fold over itself); use a larger radius")
+        lines = [k for k, r in enumerate(rows) if r[0] == 0]
+        hp = self.hybrid_piece
+        if hp is None and lines:
+            hp = max(lines, key=lambda k: rows[k][3])
+        if hp is not None and (hp not in lines):
+            raise ValueError(f"PipeConduit.hybrid_piece = {self.hybrid_piece} is not a straight piece; "
+                             f"straight pieces: {lines}")
+        object.__setattr__(self, "hybrid_piece", hp)
+
+    @property
+    def walls(self):
+        return (PipeWall(self.centreline, self.D, +1), PipeWall(self.centreline, self.D, -1))
+
+    @property
+    def curved(self) -> bool:
+        return any(p[0] == "arc" for p in self.centreline.pieces)
+
+    def _piece(self):
+        return self.centreline.table()[self.hybrid_piece if self.hybrid_piece is not None else 0]
+
+    @property
+    def axis(self):
+        return tuple(float(c) for c in self._piece()[2])
+
+    @property
+    def origin(self):
+        _, a, e, *_ = self._piece()
+        return tuple(float(c) for c in a - 0.5 * self.D * np.array([-e[1], e[0]]))
+
+    def axial(self, x):
+        s, _, _, _ = self.centreline.locate(x)
+        return s
+
+    def tangent(self, x):
+        _, _, t, _ = self.centreline.locate(x)
+        return t
+
+    def hybrid_range(self):
+        """(s_start, s_end) of the piece the hybrid model may use, m (None: none)."""
+        if self.hybrid_piece is None:
+            return None
+        r = self._piece()
+        lo = -np.inf if self.hybrid_piece == 0 else r[4]
+        hi = np.inf if self.hybrid_piece == len(self.centreline.pieces) - 1 else r[4] + r[3]
+        return lo, hi
+
+    def straight_between(self, s_lo, s_hi):
+        """Whether [s_lo, s_hi] lies in the hybrid piece (traced bool)."""
+        rng = self.hybrid_range()
+        if rng is None:
+            return jnp.asarray(False)
+        return (s_lo >= rng[0]) & (s_hi <= rng[1])
+
+    def to_dict(self):
+        """A flat table (TOML-friendly): type, D, start, heading, pieces, hybrid_piece."""
+        out = {"type": "pipe", "D": self.D, **self.centreline.to_dict()}
+        if self.hybrid_piece is not None:
+            out["hybrid_piece"] = self.hybrid_piece
+        return out
+
+
+def conduit_from_dict(d: dict):
+    """Rebuild a :class:`Conduit` or :class:`PipeConduit` from its ``to_dict`` output."""
+    if d.get("type") == "pipe":
+        cl = d["centreline"] if "centreline" in d else d
+        return PipeConduit(Centreline.from_dict(cl), float(d["D"]), d.get("hybrid_piece"))
+    return Conduit.from_dict(d)

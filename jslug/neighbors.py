@@ -21,7 +21,8 @@ Lists are *Verlet* lists with a skin: they stay valid while
 ``2 max_i |dx_i - c| + max_w |c - R_w c| < skin`` where ``dx_i`` is the
 displacement since the build, ``c`` the mean displacement and ``R_w`` the
 reflection of wall w. Subtracting ``c`` makes the test blind to a uniform
-translation, which is what a slug mostly does.
+translation, which is what a slug mostly does. A curved wall has no single
+reflection: there the images' own displacements (less ``c``) enter instead.
 """
 from __future__ import annotations
 
@@ -229,9 +230,18 @@ def needs_rebuild(spec: NeighborSpec, nl: NeighborList, x, active):
     c = jnp.sum(disp * w, axis=0) / jnp.maximum(jnp.sum(w), 1.0)
     rel = jnp.sqrt(jnp.max(jnp.sum(((disp - c) * w) ** 2, axis=-1)))
     wall_term = jnp.asarray(0.0, x.dtype)
+    image_rel = jnp.asarray(0.0, x.dtype)
     for wall in spec.walls:
-        wall_term = jnp.maximum(wall_term, jnp.linalg.norm(c - wall.mirror_vector(c[None], c[None])[0]))
-    return 2.0 * rel + wall_term >= spec.skin
+        if getattr(wall, "straight", True):
+            # a fixed reflection R: |R d_j - c| <= |d_j - c| + |R c - c|
+            wall_term = jnp.maximum(wall_term, jnp.linalg.norm(c - wall.mirror_vector(c[None], c[None])[0]))
+        else:
+            # a curved wall's mirror map depends on the position: bound the images' own
+            # displacement relative to c, for every particle whose image can be in range
+            near = active & (wall.signed_distance(x) < spec.radius)
+            dimg = wall.mirror(x) - wall.mirror(nl.x_ref) - c
+            image_rel = jnp.maximum(image_rel, jnp.sqrt(jnp.max(jnp.where(near, jnp.sum(dimg * dimg, -1), 0.0))))
+    return rel + jnp.maximum(rel + wall_term, image_rel) >= spec.skin
 
 
 def brute_force(x, active, walls, radius):

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import neighbors
-from .geometry import Conduit, gravity_vector, straight_pipe
+from .geometry import Conduit, PipeConduit, conduit_from_dict, gravity_vector, straight_pipe
 from .kernels import SUPPORT_PER_H, smoothing_length
 from .step import FUTURE_EFFECTS, KNOWN_EFFECTS, Params, StepConfig
 
@@ -84,6 +84,7 @@ class Solver:
     hybrid_margin: inner length beyond 2 (Dw + Db), in units of h, before the model engages.
     hybrid_capacity: active-buffer slots (0: the front and tail parts plus 15%); it grows
         on overflow. hybrid_velocity_fit: 'extremes' (paper, A7) or 'least_squares'.
+    monitor_window: length of the moving time average of the monitor pressure (Eq. 15), s.
     """
 
     cg_tol: float = 1e-8
@@ -106,6 +107,7 @@ class Solver:
     hybrid_margin: float = 4.0
     hybrid_capacity: int = 0
     hybrid_velocity_fit: str = "extremes"
+    monitor_window: float = 5e-3
 
 
 DEFAULT_EFFECTS = ("gravity", "friction", "free_surface", "shifting", "drive")
@@ -132,6 +134,8 @@ class Scene:
         particle_volume: volume (area) per particle, m^2; default the hexagonal
             lattice's d^2 sqrt(3)/2. Set it for explicit positions on another
             lattice (d^2 for a square one).
+        monitors: monitor points [(x, y), ...], m, where the pressure of Eq. (14) is
+            recorded every step (needs the 'monitors' effect).
     """
 
     name: str = "scene"
@@ -153,6 +157,7 @@ class Scene:
     effects: tuple = DEFAULT_EFFECTS
     solver: Solver = field(default_factory=Solver)
     particle_volume: float | None = None
+    monitors: list = field(default_factory=list)
 
     # ------------------------------------------------------------------ derived
     @property
@@ -294,6 +299,7 @@ class Scene:
             raise SceneError(f"solver.max_cg_iter must be a positive integer, got {s.max_cg_iter!r}")
         if "hybrid" in effects:
             self._validate_hybrid(effects)
+        self._validate_bends_and_monitors(effects)
         if self.output_interval < self.dt * (1 - 1e-9):
             raise SceneError(f"output_interval = {self.output_interval} s is shorter than dt = {self.dt} s: "
                              "make it at least one time step")
@@ -323,6 +329,43 @@ class Scene:
                 f"{self.dt * self.velocity_scale() / self.h:.3g} > solver.cfl_max = {s.cfl_max}; "
                 f"use dt <= {self.max_stable_dt():.3g} s or solver.adaptive_dt = true")
         return self
+
+    def _validate_bends_and_monitors(self, effects):
+        conduit = self.get_conduit()
+        curved = bool(getattr(conduit, "curved", False))
+        if curved and "bends" not in effects:
+            raise SceneError("the conduit has bends (arcs in its centreline) but 'bends' is not in effects: "
+                             "add 'bends' (curved-wall mirror terms) or use straight pieces only")
+        if "bends" in effects and not curved:
+            raise SceneError("effect 'bends' needs a conduit with arcs (jslug.geometry.PipeConduit); "
+                             "remove 'bends' for a straight conduit")
+        if isinstance(conduit, PipeConduit):
+            if self.D is None or abs(self.D - conduit.D) > 1e-12 * conduit.D:
+                raise SceneError(f"D = {self.D} m differs from the pipe's diameter conduit.D = {conduit.D} m: "
+                                 "set D to the pipe's diameter")
+            for k, r in enumerate(conduit.centreline.table()):
+                if r[0] == 1 and r[6] - 0.5 * conduit.D <= self.H:
+                    raise SceneError(
+                        f"centreline piece {k}: the inner wall radius R - D/2 = {r[6] - 0.5 * conduit.D:.4g} m is "
+                        f"not larger than the kernel support H = {self.H:.4g} m, so wall images would pass the "
+                        f"bend's centre: use a bend radius above {0.5 * conduit.D + self.H:.4g} m or a smaller d")
+        mons = list(self.monitors or [])
+        if mons and "monitors" not in effects:
+            raise SceneError(f"{len(mons)} monitor point(s) given but 'monitors' is not in effects: add 'monitors'")
+        if "monitors" in effects:
+            if not mons:
+                raise SceneError("effect 'monitors' needs monitor points: set monitors = [[x, y], ...] (m)")
+            for k, m in enumerate(mons):
+                mm = np.asarray(m, float)
+                if mm.shape != (2,) or not np.all(np.isfinite(mm)):
+                    raise SceneError(f"monitors[{k}] = {m!r} must be a finite point [x, y] in m")
+                for w, wall in enumerate(conduit.walls):
+                    if float(wall.signed_distance(jnp.asarray(mm))) < 0:
+                        raise SceneError(f"monitors[{k}] = {list(mm)} lies outside wall {w}: put the monitor "
+                                         "point inside the conduit")
+            w = self.solver.monitor_window
+            if not (isinstance(w, (int, float)) and math.isfinite(w) and w > 0):
+                raise SceneError(f"solver.monitor_window (Eq. 15 averaging window, s) must be positive, got {w!r}")
 
     def _validate_hybrid(self, effects):
         s = self.solver
@@ -428,7 +471,9 @@ class Scene:
                          coarse_nodes=s.coarse_nodes, pressure_corrections=s.pressure_corrections,
                          density_relaxation=float(s.density_relaxation), sigma_ref=self.lattice_kernel_sum(),
                          adaptive_dt=s.adaptive_dt, cfl_max=s.cfl_max, cfl_target=s.cfl_target,
-                         shift_max_fraction=s.shift_max_fraction, hybrid=hspec)
+                         shift_max_fraction=s.shift_max_fraction, hybrid=hspec,
+                         monitors=tuple(tuple(float(c) for c in m) for m in (self.monitors or []))
+                         if "monitors" in self.effects else ())
         prm = self.params(dtype)
         xa = np.zeros((n, 2)); va = np.zeros((n, 2)); act = np.zeros(n, bool)
         xa[: len(x)] = x; va[: len(x)] = v; act[: len(x)] = True
@@ -458,6 +503,8 @@ class Scene:
                           "velocity": list(b.velocity)} for b in self.blocks]
         if self.conduit is not None:
             out["conduit"] = self.conduit.to_dict()
+        if self.monitors:
+            out["monitors"] = [[float(c) for c in m] for m in self.monitors]
         if self.positions is not None:
             out["positions"] = np.asarray(self.positions, float).tolist()
             if self.velocities is not None:
@@ -497,7 +544,9 @@ class Scene:
                 blocks.append(Block(**b))
             d["blocks"] = blocks
         if "conduit" in d:
-            d["conduit"] = Conduit.from_dict(d["conduit"])
+            d["conduit"] = conduit_from_dict(d["conduit"])
+        if "monitors" in d:
+            d["monitors"] = [list(m) for m in d["monitors"]]
         if "effects" in d:
             d["effects"] = tuple(d["effects"])
         for key in ("positions", "velocities"):

@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from .scene import Block, Scene, Solver
-from .geometry import Conduit, LineWall
+from .geometry import Centreline, Conduit, LineWall, PipeConduit
 
 NU_ALPHA = 0.02
 
@@ -107,10 +109,158 @@ def hydrostatic_tank(width: float = 0.1, depth: float = 0.1, d: float = 0.005, *
     return Scene(**kw)
 
 
+def pipe_lattice(centreline: Centreline, D: float, s0: float, s1: float, d: float):
+    """Particles (n, 2) filling a pipe for centreline arc length s in [s0, s1], m.
+
+    Rows run parallel to the walls, ``d sqrt(3)/2`` apart and centred across D, as
+    :class:`Block` does in a straight pipe; along its own length every row holds a
+    particle every d, odd rows shifted by d/2. In a straight piece this is the
+    hexagonal lattice; in a bend each row follows its own radius (spacing d along the
+    row, the row spacing unchanged), so the walls see the same layout everywhere.
+    """
+    dy = d * math.sqrt(3.0) / 2.0
+    rows = int(math.floor(D / dy + 1e-9))
+    if rows < 1 or s1 < s0:
+        raise ValueError(f"pipe_lattice: no particle fits (D = {D} m, d = {d} m, s in [{s0}, {s1}] m)")
+    q0 = -0.5 * D + 0.5 * (D - (rows - 1) * dy)
+    # piecewise-linear map from centreline s to a row's own length: d(row)/ds = 1 - k q
+    tab = centreline.table()
+    knots = [min(s0, tab[0][4])] + [r[4] + r[3] for r in tab]
+    knots[-1] = max(knots[-1], s1)
+    curv = [0.0 if r[0] == 0 else r[7] / r[6] for r in tab]
+    xs = []
+    for r in range(rows):
+        q = q0 + r * dy
+        u_knots = np.concatenate([[0.0], np.cumsum([(knots[k + 1] - knots[k]) * (1 - curv[k] * q)
+                                                    for k in range(len(tab))])])
+        u0, u1 = np.interp([s0, s1], knots, u_knots)
+        u = u0 + (d / 2.0 if r % 2 else 0.0) + d * np.arange(int(round((u1 - u0) / d)) + 1)
+        u = u[u <= u1 + 1e-9 + (d / 2.0 if r % 2 else 0.0)]
+        s = np.interp(u, u_knots, knots)
+        xs.append(centreline.point(s, np.full_like(s, q)))
+    return np.concatenate(xs)
+
+
+def bozkus_layout(D: float = 0.1, theta: float = 0.08, L_main: float = 12.0, R_elbow: float = 0.1,
+                  R_lower: float = 1.0, theta_dip: float = 0.0, L_up: float = 4.0, L_out: float = 1.0):
+    """The Sec. 5 pipe (Bozkus et al.): dip leg, lower bend, main pipe, elbow, outlet.
+
+    Pipe frame as the paper's: x along the main pipe (rising at theta in the lab;
+    gravity tilts), the main pipe's lower wall on y = 0 from x = 0, upper wall on y = D.
+    The paper gives D, theta, the 12 m main pipe and the monitor point; the rest are
+    choices (parameters here):
+
+    - ``L_main``: x of the elbow's outer wall after the turn, so the main pipe with its
+      elbow spans x in [0, L_main]; the elbow is a 90-degree arc of centreline radius
+      ``R_elbow`` (default D: inner wall radius D/2) turning down, followed by a straight
+      outlet leg of length ``L_out`` (it does not end: the run stops first). With the
+      defaults the monitor point (11.965, -0.09) lies in the elbow's exit, 35 mm from
+      the outer wall that the slug hits.
+    - upstream: a straight leg of length ``L_up`` descending at ``theta_dip`` below the
+      lab horizontal (default 0: horizontal), joined to the main pipe by the lower bend
+      of radius ``R_lower`` turning by theta + theta_dip; its low point is the dip.
+
+    Returns:
+        (PipeConduit, dict of section positions: s_main0, s_elbow0, s_elbow1, s_outlet).
+    """
+    turn = theta + theta_dip
+    pieces = [("line", L_up)]
+    if turn > 0:
+        pieces.append(("arc", R_lower, turn))
+    elif turn < 0:
+        raise ValueError(f"theta + theta_dip = {turn} rad < 0: the upstream leg would rise into the main pipe; "
+                         "use theta_dip >= -theta")
+    x_e = L_main - R_elbow - 0.5 * D
+    if x_e <= 0:
+        raise ValueError(f"L_main = {L_main} m leaves no straight main pipe before the elbow (R_elbow = {R_elbow} m)")
+    pieces += [("line", x_e), ("arc", R_elbow, -math.pi / 2), ("line", L_out)]
+    # the lower bend ends at (0, D/2) heading +x; walk back to the upstream start
+    if turn > 0:
+        bend0 = np.array([-R_lower * math.sin(turn), 0.5 * D + R_lower * (1 - math.cos(turn))])
+    else:
+        bend0 = np.array([0.0, 0.5 * D])
+    start = bend0 - L_up * np.array([math.cos(turn), -math.sin(turn)])
+    cl = Centreline(start=tuple(start), heading=-turn, pieces=tuple(pieces))
+    b = cl.section_bounds()
+    main = [k for k, r in enumerate(b) if r[0] == "line"][1]
+    marks = {"s_main0": b[main][1], "s_elbow0": b[main][2], "s_elbow1": b[main + 1][2], "s_bend0": b[0][2]}
+    return PipeConduit(cl, D, hybrid_piece=main), marks
+
+
+def bozkus_pipe(L0: float = 3.0, *, d: float = 0.006, dt: float = 1e-5, P: float = 5e5, f: float = 0.02,
+                D: float = 0.1, theta: float = 0.08, hybrid: bool = True, monitor=(11.965, -0.09),
+                t_end: float = 0.5, output_interval: float = 0.005, layout: dict | None = None,
+                **overrides) -> Scene:
+    """Sec. 5: a slug of length L0 at rest in the dip, pushed by P up the 12 m pipe into the elbow.
+
+    Paper values: D = 0.1 m, theta = 0.08 rad, P = 5e5 Pa, d = 0.006 m, dt = 1e-5 s,
+    monitor (11.965, -0.09) m. Not in the paper (choices, see :func:`bozkus_layout`):
+    the bend radii, the dip, and f = 0.02 (the Sec. 4 value; with it the 1D model
+    of Appendix B gives the paper's 30 m/s and 4.5 m at the elbow for L0 = 5 m).
+    The slug's front starts d/2 before the lower bend. Effects: gravity, friction,
+    free surface, shifting, drive, bends, monitors, viscosity (module docstring) and
+    hybrid (on the main pipe only).
+
+    Args:
+        L0: initial slug length, m.  layout: keyword arguments of :func:`bozkus_layout`.
+        hybrid: add the hybrid model.  monitor: the monitor point (x, y), m, or None.
+        overrides: further :class:`Scene` fields (solver, effects, nu, name, ...).
+    """
+    if not (isinstance(L0, (int, float)) and math.isfinite(L0) and L0 > 0):
+        raise ValueError(f"L0 (initial slug length, m) must be positive, got {L0!r}")
+    lay = dict(layout or {})
+    lay.setdefault("L_up", L0 + 1.0)
+    conduit, marks = bozkus_layout(D=D, theta=theta, **lay)
+    s1 = marks["s_bend0"] - 0.5 * d
+    s0 = s1 - L0
+    if s0 < 0:
+        raise ValueError(f"L0 = {L0} m does not fit the upstream leg (L_up = {lay['L_up']} m): raise layout['L_up']")
+    pos = pipe_lattice(conduit.centreline, D, s0, s1 - 0.5 * d, d)
+    effects = overrides.pop("effects", None)
+    nu = overrides.pop("nu", None)
+    rho = overrides.get("rho", 1000.0)
+    if nu is None:
+        nu = NU_ALPHA * 1.5 * d * math.sqrt(2.0 * abs(P) / rho) if rho > 0 and math.isfinite(P) else 0.0
+    if effects is None:
+        effects = (("gravity", "free_surface", "shifting", "drive", "bends") + (("friction",) if f > 0 else ())
+                   + (("viscosity",) if nu > 0 else ()) + (("monitors",) if monitor is not None else ())
+                   + (("hybrid",) if hybrid else ()))
+    kw = dict(name=f"bozkus_pipe[L0={L0:g}]", d=d, D=D, conduit=conduit, positions=pos, P=P, f=f, theta=theta,
+              nu=nu, dt=dt, t_end=t_end, output_interval=output_interval, effects=tuple(effects),
+              monitors=[list(monitor)] if monitor is not None else [])
+    kw.update(overrides)
+    return Scene(**kw)
+
+
+def u_bend(D: float = 0.1, R: float = 0.15, depth: float = 0.1, d: float = 0.01, **overrides) -> Scene:
+    """Fluid at rest in a U-shaped bend (two vertical legs joined by a half circle).
+
+    The pipe runs down the left leg, round the half circle of centreline radius R
+    about (0, 0) and up the right leg; the fluid fills the bend and both legs to
+    ``depth`` above the bend's centre (y = depth). Hydrostatic: p = rho g (depth - y).
+    Lattice: :func:`pipe_lattice` (rows along the walls). Effects: gravity, free surface,
+    bends and a small viscosity nu = NU_ALPHA h sqrt(2 g (depth + R + D/2)): the inviscid
+    scheme's free surface is unstable at the particle scale (module docstring), also in a
+    straight tank filled on a lattice that does not fit its walls.
+    """
+    cl = Centreline(start=(-R, depth + 0.5), heading=-math.pi / 2,
+                    pieces=(("line", depth + 0.5), ("arc", R, math.pi), ("line", depth + 0.5)))
+    conduit = PipeConduit(cl, D)
+    pts = pipe_lattice(cl, D, 0.0, cl.length, d)
+    pts = pts[pts[:, 1] < depth]
+    nu = NU_ALPHA * 1.5 * d * math.sqrt(2.0 * 9.81 * (depth + R + 0.5 * D))
+    kw = dict(name="u_bend", d=d, D=D, conduit=conduit, positions=pts, dt=2e-4, t_end=0.1, nu=nu,
+              output_interval=0.01, effects=("gravity", "free_surface", "bends", "viscosity"))
+    kw.update(overrides)
+    return Scene(**kw)
+
+
 PRESETS = {
     "horizontal_slug": horizontal_slug,
     "inclined_straight_pipe": inclined_straight_pipe,
     "hydrostatic_tank": hydrostatic_tank,
+    "bozkus_pipe": bozkus_pipe,
+    "u_bend": u_bend,
 }
 
 

@@ -42,6 +42,7 @@ import jax.numpy as jnp
 from . import boundaries, free_surface, hybrid, neighbors, operators, pressure
 from .friction import friction_acceleration
 from .geometry import Conduit
+from .kernels import wendland
 from .shifting import shift_displacement
 
 # status bits (neighbour overflow bits 1, 2, 4, 8 come from jslug.neighbors)
@@ -70,9 +71,9 @@ TRACES = {"step": 0}
 
 
 
-KNOWN_EFFECTS = ("gravity", "friction", "free_surface", "shifting", "drive", "viscosity", "hybrid")
-FUTURE_EFFECTS = {"bends": "issue 5 (curved walls)",
-                  "monitors": "issue 5 (monitor points)"}
+KNOWN_EFFECTS = ("gravity", "friction", "free_surface", "shifting", "drive", "viscosity", "hybrid", "bends",
+                 "monitors")
+FUTURE_EFFECTS: dict = {}
 
 
 @dataclass(frozen=True)
@@ -99,6 +100,8 @@ class StepConfig:
         detached_min_neighbors: fewer neighbours than this: "detached" particle.
         hybrid: settings of the hybrid model (:class:`jslug.hybrid.HybridSpec`) when the
             'hybrid' effect is declared; ``neighbors.capacity`` is then the active buffer.
+        monitors: monitor points ((x, y), ...) in m, sampled every step by Eq. (14) when the
+            'monitors' effect is declared.
     """
 
     neighbors: neighbors.NeighborSpec
@@ -120,6 +123,7 @@ class StepConfig:
     wall_gap: float = 0.25
     detached_min_neighbors: int = 6
     hybrid: hybrid.HybridSpec | None = None
+    monitors: tuple = ()
 
     def has(self, effect: str) -> bool:
         return effect in self.effects
@@ -169,6 +173,8 @@ class StepInfo(NamedTuple):
     rebuilt: jax.Array
     shift_limited: jax.Array
     wall_collisions: jax.Array
+    monitor_p: jax.Array   # (M,) Eq. (14) at the monitor points, Pa ((0,) without 'monitors')
+    inner_u: jax.Array     # mean axial velocity of the inner slug, m/s (0 without 'monitors')
 
 
 class Geometry(NamedTuple):
@@ -188,6 +194,13 @@ def _geometry(cfg: StepConfig, nl, x):
     src_all = jnp.concatenate([jnp.arange(spec.capacity, dtype=jnp.int32), nl.ghost_src])
     src_pad = jnp.concatenate([src_all, jnp.array([spec.capacity], jnp.int32)])
     nb_src = src_pad[nl.idx]
+    if cfg.has("bends"):
+        # a mirror image across a curved wall stands for the area (1 + k d) / (1 - k d)
+        # times its source's (r_m / r_i in an arc): fold it into the ghosts' kernel values
+        d_w, k_w, _ = _ghost_wall_data(cfg, nl, x)
+        jac = jnp.where(nl.ghost_w2 >= 0, 1.0, (1.0 + k_w * d_w) / (1.0 - k_w * d_w))
+        vol = operators.gather(jnp.concatenate([jnp.ones((spec.capacity,), x.dtype), jac]), nl.idx)
+        pairs = pairs._replace(w=pairs.w * vol, gw=pairs.gw * vol[..., None])
     G = operators.gamma_matrix(pairs, cfg.V)
     Ginv, _ = operators.regularized_inverse(G)
     return Geometry(pairs, nb_src, src_all, x_all, G, Ginv)
@@ -244,15 +257,82 @@ def _surface_depth(cfg, geo, x, surface, normal):
     return jnp.where(surface, depth, 0.0)
 
 
-def _ghost_offsets(cfg, nl, x, geo, prm):
-    """Pressure offset of every neighbour entry (N, K): the wall Neumann term."""
+def _ghost_wall_data(cfg, nl, x):
+    """Per ghost (G,): its source's distance from the first reflecting wall, m, that wall's
+    curvature seen from the fluid, 1/m, and the wall's inward normal (G, 2)."""
     n = cfg.neighbors.capacity
-    if not (cfg.has("gravity") and cfg.conduit.walls):
-        return jnp.zeros(nl.idx.shape, x.dtype)
+    xs = x[jnp.minimum(nl.ghost_src, n - 1)]
+    d = jnp.zeros(xs.shape[:1], x.dtype)
+    k = jnp.zeros(xs.shape[:1], x.dtype)
+    nrm = jnp.zeros_like(xs)
+    for w, wall in enumerate(cfg.conduit.walls):
+        sel = nl.ghost_w1 == w
+        d = jnp.where(sel, wall.signed_distance(xs), d)
+        k = jnp.where(sel, wall.curvature_at(xs), k)
+        nrm = jnp.where(sel[:, None], wall.normal_at(xs), nrm)
+    return d, k, nrm
+
+
+def _ghost_offset_values(cfg, nl, x, geo, prm, v=None):
+    """Pressure offset (G,) of every ghost, Pa, or None where there is none: the wall Neumann term.
+
+    p_ghost = p_src + rho g.(x_ghost - x_src) + 2 d rho k u_t^2: the second term is
+    the centripetal part of dp/dn = rho (g.n - k u_t^2) on a curved wall (curvature
+    k seen from the fluid, tangential velocity u_t of the source, distance d), present
+    only with the 'bends' effect (PHYSICS.md section 6).
+    """
+    n = cfg.neighbors.capacity
+    bends = cfg.has("bends") and v is not None
+    if not ((cfg.has("gravity") or bends) and cfg.conduit.walls):
+        return None
     src = jnp.minimum(nl.ghost_src, n - 1)
-    off_g = boundaries.ghost_pressure_offset(geo.x_all[n:], x[src], prm.rho, prm.g)
+    off_g = jnp.zeros(src.shape, x.dtype)
+    if cfg.has("gravity"):
+        off_g = boundaries.ghost_pressure_offset(geo.x_all[n:], x[src], prm.rho, prm.g)
+    if bends:
+        d_w, k_w, n_w = _ghost_wall_data(cfg, nl, x)
+        vs = v[src]
+        vn = jnp.sum(vs * n_w, axis=-1)
+        ut2 = jnp.sum(vs * vs, axis=-1) - vn * vn
+        off_g = off_g + jnp.where(nl.ghost_w2 >= 0, 0.0,
+                                  boundaries.centripetal_offset(d_w, k_w, ut2, prm.rho))
+    return off_g
+
+
+def _ghost_offsets(cfg, nl, x, geo, prm, v=None):
+    """:func:`_ghost_offset_values` gathered onto every neighbour entry (N, K), Pa."""
+    n = cfg.neighbors.capacity
+    off_g = _ghost_offset_values(cfg, nl, x, geo, prm, v)
+    if off_g is None:
+        return jnp.zeros(nl.idx.shape, x.dtype)
     off_all = jnp.concatenate([jnp.zeros((n,), x.dtype), off_g])
     return operators.gather(off_all, nl.idx)
+
+
+def monitor_pressure(cfg: StepConfig, nl, geo, x, p, active, off_g, parked=None):
+    """Eq. (14): <p_m> = sum_j p_j K(x_m - x_j, h) V_j at each monitor point (M,), Pa.
+
+    The sum runs over the fluid particles, their wall images (pressure p_src plus the
+    Neumann offset, volume with the curved-wall factor) and, with the hybrid model,
+    the parked particles ``parked = (xp, pp, mask)`` with their linear pressure.
+    """
+    n = cfg.neighbors.capacity
+    xm = jnp.asarray(cfg.monitors, x.dtype)
+    src = jnp.minimum(nl.ghost_src, n - 1)
+    pg = p[src] + (0.0 if off_g is None else off_g)
+    vg = jnp.ones(src.shape, x.dtype)
+    if cfg.has("bends"):
+        d_w, k_w, _ = _ghost_wall_data(cfg, nl, x)
+        vg = jnp.where(nl.ghost_w2 >= 0, 1.0, (1.0 + k_w * d_w) / (1.0 - k_w * d_w))
+    pts = [(x, p, active.astype(x.dtype)), (geo.x_all[n:], pg, jnp.where(nl.ghost_valid, vg, 0.0))]
+    if parked is not None:
+        xp, pp, mp = parked
+        pts.append((xp, pp, mp.astype(x.dtype)))
+    total = jnp.zeros((xm.shape[0],), x.dtype)
+    for X, P_, Wt in pts:
+        r = jnp.sqrt(jnp.sum((xm[:, None, :] - X[None, :, :]) ** 2, axis=-1))
+        total = total + jnp.sum(wendland(r, cfg.H) * (P_ * Wt)[None, :], axis=1)
+    return cfg.V * total
 
 
 def make_step(cfg: StepConfig):
@@ -412,7 +492,7 @@ def make_step(cfg: StepConfig):
         else:
             _, vg = neighbors.ghost_positions(spec, nl, x, v_star)
         div = operators.divergence(geo.pairs, v_star, jnp.concatenate([v_star, vg]), geo.Ginv, cfg.V)
-        nb_off = _ghost_offsets(cfg, nl, x, geo, prm)
+        nb_off = _ghost_offsets(cfg, nl, x, geo, prm, v)
         unknown = active & ~surface
         source = -(prm.rho / dt) * div
         if cfg.density_relaxation:
@@ -496,10 +576,19 @@ def make_step(cfg: StepConfig):
 
         extra_bad = jnp.array(False)
         if hspec is not None:
+            xp_before = hs.xp
             hs = _advance_parked(hs, x_new, v_new, p, s_ax, bt, bf, engaged, x_t, x_f, lo, hi, prm, dt)
             extra_bad = jnp.any(hs.parked & ~jnp.all(jnp.isfinite(hs.xp) & jnp.isfinite(hs.vp), axis=-1))
             hs = hs._replace(needed=jnp.maximum(state.hyb.needed, jnp.stack([need_active, layer_n, strip_n, band_n])))
             h_status = h_status | jnp.where(need_active > n, HYBRID_OVERFLOW, 0)
+
+        if cfg.has("monitors"):
+            off_g = _ghost_offset_values(cfg, nl, x, geo, prm, v)
+            parked = None if hspec is None else (xp_before, hs.pp, hs.parked)
+            mon = monitor_pressure(cfg, nl, geo, x, p, active, off_g, parked)
+            inner_u = _inner_velocity(cfg, x, v_new, active, surface, upstream, hs)
+        else:
+            mon, inner_u = jnp.zeros((0,), x.dtype), jnp.zeros((), x.dtype)
 
         cfl = dt * jnp.sqrt(jnp.max(jnp.sum(v_new * v_new, axis=-1))) / cfg.h
         status, fault = _check(cfg, state, nl, x_new, v_new, p, active, cg_failed, cfl, h_status, extra_bad)
@@ -512,7 +601,7 @@ def make_step(cfg: StepConfig):
         out = out._replace(nbr=out.nbr._replace(needed=jnp.maximum(state.nbr.needed, nl.needed)))
         if hspec is not None:
             out = out._replace(hyb=out.hyb._replace(needed=hs.needed))
-        info = StepInfo(out.t, dt, iters, res, cfl, rebuild, limited, collisions)
+        info = StepInfo(out.t, dt, iters, res, cfl, rebuild, limited, collisions, mon, inner_u)
         return out, info
 
     def _advance_parked(hs, x_new, v_new, p, s_ax, bt, bf, engaged, x_t, x_f, lo, hi, prm, dt):
@@ -539,6 +628,23 @@ def make_step(cfg: StepConfig):
                            delta_s=jnp.where(engaged, hi - lo, 0.0), volume_error=hs.volume_error + dvol)
 
     return init, step
+
+
+def _inner_velocity(cfg, x, v, active, surface, upstream, hs=None):
+    """Mean axial velocity of the inner slug (between the separation points), m/s.
+
+    The particles between x_t and x_f that are not on a free surface, and the parked
+    ones with the hybrid model; NaN when there are none (no inner slug).
+    """
+    s = cfg.conduit.axial(x)
+    x_t, x_f = hybrid.separation_points(s, active, surface, upstream)
+    inner = active & ~surface & (s > x_t) & (s < x_f)
+    u = jnp.sum(v * cfg.conduit.tangent(x), axis=-1)
+    tot, cnt = jnp.sum(jnp.where(inner, u, 0.0)), jnp.sum(inner)
+    if hs is not None:
+        up = jnp.sum(hs.vp * cfg.conduit.tangent(hs.xp), axis=-1)
+        tot, cnt = tot + jnp.sum(jnp.where(hs.parked, up, 0.0)), cnt + jnp.sum(hs.parked)
+    return jnp.where(cnt > 0, tot / jnp.maximum(cnt, 1), jnp.nan)
 
 
 def _with_ghosts(p, nl, n):
