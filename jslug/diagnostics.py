@@ -23,6 +23,7 @@ Definitions (s is the axial coordinate of the conduit):
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 from . import neighbors, operators
 from .step import StepConfig, _geometry, near_free_surface
@@ -116,3 +117,25 @@ def reference_kernel_sum(cfg: StepConfig, state) -> float:
     vals = jnp.where(interior, sigma, jnp.nan)
     med = jnp.nanmedian(vals)
     return float(jnp.where(jnp.isfinite(med), med, 1.0))
+
+
+def moving_average(t_end, dt, values, window):
+    """Eq. (15): mean of a sampled signal over a time window starting at each sample.
+
+    Samples are piecewise constant: sample n holds ``values[n]`` over
+    (t_end[n] - dt[n], t_end[n]]. The paper averages the 50 samples i = n .. n + 49
+    (5 ms); this takes the window in time, whatever the sampling. Returns
+    (t_start, mean) for the windows that end inside the record, s and the units of values.
+    """
+    t_end, dt, values = (np.asarray(a, float) for a in (t_end, dt, values))
+    if not (np.isfinite(window) and window > 0):
+        raise ValueError(f"window (averaging time, s) must be positive, got {window}")
+    if len(t_end) == 0:
+        return np.zeros(0), np.zeros(0)
+    t0 = t_end - dt
+    F = np.concatenate([[0.0], np.cumsum(values * dt)])
+    edges = np.concatenate([[t0[0]], t_end])
+    ok = t0 + window <= edges[-1] * (1 + 1e-12)
+    F_at = lambda tq: np.interp(tq, edges, F)
+    starts = t0[ok]
+    return starts, (F_at(starts + window) - F_at(starts)) / window

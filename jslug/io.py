@@ -67,6 +67,12 @@ class ResultWriter:
         for k, val in records.items():
             _extend(self.f["steps"], k, val)
 
+    def monitors(self, records: dict):
+        g = self.f.require_group("monitors")
+        for k, val in records.items():
+            _extend(g, k, val)
+        self.f.flush()
+
     def chunk(self, record: dict):
         for k, val in record.items():
             _append(self.f["chunks"], k, val)
@@ -100,6 +106,10 @@ def write_result(path, result):
             g["steps"].create_dataset(k, data=np.asarray(val))
         for k, val in result.chunks.items():
             g["chunks"].create_dataset(k, data=np.asarray(val))
+        if getattr(result, "monitors", None):
+            gm = g.create_group("monitors")
+            for k, val in result.monitors.items():
+                gm.create_dataset(k, data=np.asarray(val))
         w.finish(result.status, result.fault, {"timing": json.dumps(result.timing),
                                               "reallocations": json.dumps(result.reallocations)})
     finally:
@@ -118,5 +128,9 @@ def read_result(path) -> dict:
         n_steps = min((len(v) for v in steps.values()), default=0)
         steps = {k: v[:n_steps] for k, v in steps.items()}
         chunks = {k: f["chunks"][k][()] for k in f["chunks"]}
+        monitors = {k: f["monitors"][k][()] for k in f["monitors"]} if "monitors" in f else {}
+        n_mon = min((len(v) for v in monitors.values()), default=0)
+        monitors = {k: v[:n_mon] for k, v in monitors.items()}
         attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
-    return {"snapshots": snaps, "diagnostics": diags, "steps": steps, "chunks": chunks, "attrs": attrs}
+    return {"snapshots": snaps, "diagnostics": diags, "steps": steps, "chunks": chunks, "attrs": attrs,
+            "monitors": monitors}

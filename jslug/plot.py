@@ -7,6 +7,9 @@
   tail and front, front velocity vs. B1), saved as PNG.
 - :func:`plot_velocity_vs_travel`, :func:`plot_inner_length`, :func:`plot_beta_estimates`,
   :func:`holdup_figure`: the holdup plots of Figs. 4 and 6 (``jslug fit-beta``).
+- :func:`plot_monitor` (Fig. 12: monitor pressure, its Eq. (15) average, rho u_avg^2),
+  :func:`pipe_figure` (a long bent pipe: the whole layout, zooms on tail and front as in
+  Figs. 8, 10, 11, and Fig. 12) and :func:`animate_pipe` (GIF, or MP4 where ffmpeg is).
 
 Failed or interrupted runs are drawn from their last stored (last good) output.
 Without a display (Linux, no ``DISPLAY``/``WAYLAND_DISPLAY``, no ``MPLBACKEND``)
@@ -30,7 +33,8 @@ import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 __all__ = ["plot_particles", "plot_front_velocity", "slug_figure", "b1_parameters", "last_output",
-           "plot_velocity_vs_travel", "plot_inner_length", "plot_beta_estimates", "holdup_figure"]
+           "plot_velocity_vs_travel", "plot_inner_length", "plot_beta_estimates", "holdup_figure",
+           "plot_monitor", "pipe_figure", "animate_pipe"]
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -104,8 +108,12 @@ def _axis_aligned_wall_coords(walls):
 
 def _draw_walls(ax, walls):
     for w in _walls(walls):
+        if hasattr(w, "outline"):  # a bent pipe's wall: its polyline, a little past both ends
+            xy = w.outline(extend=1.0)
+            ax.plot(xy[:, 0], xy[:, 1], color="0.3", lw=1.0, zorder=0)
+            continue
         if not (hasattr(w, "point") and hasattr(w, "normal")):
-            continue  # only straight walls are drawn
+            continue
         pt = np.asarray(w.point, float)
         n = np.asarray(w.normal, float)
         tangent = np.array([-n[1], n[0]])
@@ -266,9 +274,15 @@ def _axial_window(result, k, name, half, x_k, act_k):
         if not len(xs):
             return None
         s = float(xs.max() if name == "front_position" else xs.min())
-    conduit = result.scene.get_conduit()
-    c = np.asarray(conduit.origin, float) + s * np.asarray(conduit.axis, float)
+    c = _point_at(result.scene.get_conduit(), s)
     return (c[0] - half, c[0] + half), s
+
+
+def _point_at(conduit, s):
+    """Centre-line point (2,) at axial position s, m (a straight conduit: its axis line)."""
+    if hasattr(conduit, "centreline"):
+        return np.asarray(conduit.centreline.point(np.asarray([s]))[0], float)
+    return np.asarray(conduit.origin, float) + s * np.asarray(conduit.axis, float)
 
 
 def slug_figure(result, path, *, dpi=130, cmap="viridis"):
@@ -428,4 +442,139 @@ def holdup_figure(path, *, x, u, params, fit=None, inner_length=None, length_est
             plot_inner_length(ax6a, x, inner_length, length_estimate)
         plot_beta_estimates(ax6b, length_estimate, tail_estimate, fit)
     fig.savefig(path, dpi=dpi)
+    return path
+
+
+# ----------------------------------------------------------------------------- bent pipes (Sec. 5)
+def plot_monitor(ax, result, k: int = 0, *, window=None, raw=True):
+    """Fig. 12: pressure at monitor point k (Eq. 14), its moving average (Eq. 15) and rho u_avg^2.
+
+    Pressures in bar (1 bar = 1e5 Pa) against time in s.
+    """
+    m = result.monitor(k, window)
+    w = result.scene.solver.monitor_window if window is None else window
+    if raw:
+        ax.plot(m["t"], m["p"] / 1e5, color="0.7", lw=0.6, label="Eq. (14), every sample")
+    ax.plot(m["t_avg"], m["p_avg"] / 1e5, color="C0", lw=1.6, label=f"Eq. (15), {w * 1e3:g} ms average")
+    ax.plot(m["t"], m["rho_u2"] / 1e5, color="C3", lw=1.0, ls="--", label=r"$\rho u_{avg}^2$ (inner slug)")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("gauge pressure (bar)")
+    ax.set_title(f"monitor point ({m['point'][0]:g}, {m['point'][1]:g}) m")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="small")
+    return m
+
+
+def _zoom(ax, result, k, s_c, half, cmap, vmin, vmax, title):
+    snaps, sc = result.snapshots, result.scene
+    x_k = np.asarray(snaps["x"][k], float)
+    p_k = np.asarray(snaps["p"][k], float)
+    act = np.asarray(snaps["active"][k], bool) | np.asarray(snaps.get("parked", np.zeros((len(snaps["x"]),) + x_k.shape[:1], bool))[k], bool)
+    c = _point_at(sc.get_conduit(), s_c)
+    xl, yl = (c[0] - half, c[0] + half), (c[1] - half, c[1] + half)
+    plot_particles(ax, x_k, p_k, act, cmap=cmap, d=sc.d, xlim=xl, ylim=yl, equal_aspect=True, walls=sc,
+                   vmin=vmin, vmax=vmax, colorbar=False)
+    ax.set_title(title, fontsize="small")
+
+
+def pipe_figure(result, path, *, times=None, half=None, dpi=120, cmap="viridis"):
+    """Picture of a run in a long (bent) pipe, saved as PNG; returns ``path``.
+
+    Top: the whole layout with the particles of the last good output. Middle rows:
+    for each time in ``times`` (default: four outputs spread over the run) zooms of
+    2 ``half`` (default 2.5 D) around the tail and the front, coloured by pressure,
+    as in Figs. 8, 10 and 11. Bottom: the monitor history (Fig. 12) when recorded.
+    """
+    sc = result.scene
+    dg = result.diagnostics
+    k_last = last_output(result)
+    if k_last is None:
+        raise ValueError("the result has no particle snapshots to draw")
+    D = sc.D or 10 * sc.d
+    half = 2.5 * D if half is None else half
+    tk = np.asarray(dg["time"])
+    if times is None:
+        ks = sorted(set(np.linspace(0, k_last, 4).round().astype(int)))
+    else:
+        ks = [int(np.argmin(np.abs(tk[: k_last + 1] - t))) for t in times]
+    has_mon = bool(getattr(result, "monitors", None)) and "p" in result.monitors and len(result.monitors["p"])
+    rows = 1 + len(ks) + (1 if has_mon else 0)
+    fig = Figure(figsize=(12, 2.6 + 2.6 * len(ks) + (3.2 if has_mon else 0)), dpi=dpi, layout="constrained")
+    gs = fig.add_gridspec(rows, 2, height_ratios=[1.0] + [1.0] * len(ks) + ([1.2] if has_mon else []))
+    snaps = result.snapshots
+    p_all = np.concatenate([np.asarray(snaps["p"][k], float)[np.asarray(snaps["active"][k], bool)] for k in ks])
+    p_all = p_all[np.isfinite(p_all)]
+    vmin, vmax = (float(p_all.min()), float(p_all.max())) if len(p_all) else (None, None)
+    ax0 = fig.add_subplot(gs[0, :])
+    x_k = np.asarray(snaps["x"][k_last], float)
+    act = np.asarray(snaps["active"][k_last], bool)
+    if "parked" in snaps:
+        act = act | np.asarray(snaps["parked"][k_last], bool)
+    sc_ = plot_particles(ax0, x_k, np.asarray(snaps["p"][k_last], float), act, cmap=cmap, d=sc.d,
+                         walls=sc, s=1.0, vmin=vmin, vmax=vmax, colorbar=False)
+    walls = _walls(sc)
+    if walls and hasattr(walls[0], "outline"):
+        xy = np.concatenate([w.outline() for w in walls])
+        ax0.set_xlim(xy[:, 0].min() - D, xy[:, 0].max() + D)
+        ax0.set_ylim(xy[:, 1].min() - D, xy[:, 1].max() + D)
+    for m in (sc.monitors or []):
+        ax0.plot([m[0]], [m[1]], "rx")
+    ax0.set_title(f"{sc.name}: t = {tk[k_last]:.4g} s" + (f"  [{result.status}: {result.fault}]"
+                                                         if result.status != "completed" else ""))
+    for r, k in enumerate(ks, start=1):
+        for c, (name, what) in enumerate((("tail_position", "tail"), ("front_position", "front"))):
+            ax = fig.add_subplot(gs[r, c])
+            s_c = float(dg[name][k])
+            if not math.isfinite(s_c):
+                ax.set_axis_off()
+                continue
+            _zoom(ax, result, k, s_c, half, cmap, vmin, vmax, f"{what}, t = {tk[k]:.4g} s, s = {s_c:.3g} m")
+            for m in (sc.monitors or []):
+                ax.plot([m[0]], [m[1]], "rx")
+    fig.colorbar(sc_, ax=ax0, label="p (Pa)")
+    if has_mon:
+        plot_monitor(fig.add_subplot(gs[rows - 1, :]), result)
+    fig.savefig(path, dpi=dpi)
+    return path
+
+
+def animate_pipe(result, path, *, follow="front", half=None, fps=10, dpi=90, cmap="viridis"):
+    """Animation of the stored outputs, zoomed on the front (or ``follow='tail'``).
+
+    Written as GIF with Pillow (a matplotlib dependency) or, for a path ending in
+    ``.mp4``, with ffmpeg where it is installed (a clear error otherwise). Returns ``path``.
+    """
+    from matplotlib import animation
+    import matplotlib.pyplot as plt
+    sc, dg, snaps = result.scene, result.diagnostics, result.snapshots
+    if follow not in ("front", "tail"):
+        raise ValueError(f"follow must be 'front' or 'tail', got {follow!r}")
+    str_path = str(path)
+    if str_path.endswith(".mp4"):
+        if not animation.FFMpegWriter.isAvailable():
+            raise RuntimeError("writing MP4 needs ffmpeg on the PATH; install it or write a .gif")
+        writer = animation.FFMpegWriter(fps=fps)
+    else:
+        writer = animation.PillowWriter(fps=fps)
+    D = sc.D or 10 * sc.d
+    half = 2.5 * D if half is None else half
+    name = f"{follow}_position"
+    n = (last_output(result) or 0) + 1
+    p_all = np.asarray(snaps["p"][:n], float)[np.asarray(snaps["active"][:n], bool)]
+    p_all = p_all[np.isfinite(p_all)]
+    vmin, vmax = (float(p_all.min()), float(p_all.max())) if len(p_all) else (None, None)
+    fig, ax = plt.subplots(figsize=(6, 6), dpi=dpi)
+
+    def draw(k):
+        ax.clear()
+        s_c = float(dg[name][k])
+        if math.isfinite(s_c):
+            _zoom(ax, result, k, s_c, half, cmap, vmin, vmax, f"{follow}, t = {float(dg['time'][k]):.4g} s")
+        return ()
+
+    anim = animation.FuncAnimation(fig, draw, frames=n, blit=False)
+    try:
+        anim.save(str_path, writer=writer)
+    finally:
+        plt.close(fig)
     return path

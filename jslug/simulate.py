@@ -49,6 +49,9 @@ class Result:
         surface/upstream/active flags, parked: in the hybrid model's inner part), in scene order.
     diagnostics: name -> (M,) arrays; units in ``units``.
     steps: name -> (S,) per-step records (fixed dt): t, dt, cg_iters, cg_residual, cfl, rebuilt.
+    monitors: with the 'monitors' effect: t, dt (sample end times and lengths, s), p (S, M)
+        pressure of Eq. (14) at the monitor points, Pa, inner_u (S,) inner-slug velocity, m/s;
+        see :meth:`monitor`.
     chunks: name -> per-chunk aggregates (both fixed and adaptive dt).
     status: 'completed', 'failed' or 'interrupted'; fault: diagnosis text.
     timing: setup_and_compile_s, first_chunk_s (compiles the chunk), run_s over run_steps
@@ -67,6 +70,30 @@ class Result:
     timing: dict = field(default_factory=dict)
     reallocations: list = field(default_factory=list)
     last_state: object = None
+    monitors: dict = field(default_factory=dict)
+
+    def monitor(self, k: int = 0, window: float | None = None) -> dict:
+        """Pressure history at monitor point k (Eqs. 14-15) and the estimate rho u_avg^2.
+
+        Returns a dict of arrays: ``t`` (sample end times, s), ``p`` (Eq. 14, Pa),
+        ``t_avg`` and ``p_avg`` (Eq. 15: the mean over the ``window`` s starting at each
+        sample, default ``solver.monitor_window``; samples closer than a window to the
+        end are left out), ``rho_u2`` (rho u_avg^2 of the inner slug, Pa) and ``point``.
+        With a fixed dt there is one sample per step; with adaptive dt one per output
+        interval (the chunk's time mean).
+        """
+        if not self.monitors or "p" not in self.monitors or len(self.monitors["t"]) == 0:
+            raise ValueError("this result has no monitor samples: declare the 'monitors' effect and "
+                             "give Scene.monitors")
+        p_all = np.asarray(self.monitors["p"])
+        if not (0 <= k < p_all.shape[1]):
+            raise ValueError(f"monitor index k = {k} out of range: the scene has {p_all.shape[1]} monitor point(s)")
+        window = self.scene.solver.monitor_window if window is None else float(window)
+        t, dt = np.asarray(self.monitors["t"]), np.asarray(self.monitors["dt"])
+        t_avg, p_avg = diag_mod.moving_average(t, dt, p_all[:, k], window)
+        u = np.asarray(self.monitors["inner_u"])
+        return {"t": t, "p": p_all[:, k], "t_avg": t_avg, "p_avg": p_avg,
+                "rho_u2": self.scene.rho * u * np.abs(u), "point": tuple(self.scene.monitors[k])}
 
     @property
     def times(self):
@@ -92,7 +119,8 @@ def load(path) -> Result:
                   steps=raw["steps"], chunks=raw["chunks"], units=json.loads(a.get("units", "{}")),
                   status=a.get("status", "unknown"), fault=a.get("fault", ""),
                   timing=json.loads(a["timing"]) if "timing" in a else {},
-                  reallocations=json.loads(a["reallocations"]) if "reallocations" in a else [])
+                  reallocations=json.loads(a["reallocations"]) if "reallocations" in a else [],
+                  monitors=raw.get("monitors", {}))
 
 
 _CACHE: dict = {}
@@ -125,18 +153,28 @@ class _Runner:
 
             def chunk(state, prm, t_stop):
                 zero = jnp.zeros((), state.x.dtype)
-                acc0 = (jnp.int32(0), jnp.int32(0), jnp.int32(0), zero, zero, jnp.asarray(jnp.inf, state.x.dtype))
+                # time integrals of the monitor pressures and of the inner-slug velocity
+                # (zero-size without 'monitors')
+                n_mon = len(self.cfg.monitors) if self.cfg.has("monitors") else 0
+                mon0 = (jnp.zeros((n_mon,), state.x.dtype), zero, zero)
+                acc0 = (jnp.int32(0), jnp.int32(0), jnp.int32(0), zero, zero, jnp.asarray(jnp.inf, state.x.dtype),
+                        mon0)
 
                 def cond(c):
                     s, _ = c
                     return (s.t < t_stop * (1 - 1e-12)) & (s.status == 0)
 
                 def body(c):
-                    s, (n, it_sum, it_max, res_max, cfl_max, dt_min) = c
+                    s, (n, it_sum, it_max, res_max, cfl_max, dt_min, (m_int, u_int, u_w)) = c
                     s, info = step(s, prm, t_stop)
+                    if n_mon:
+                        ok = jnp.isfinite(info.inner_u)
+                        m_int = m_int + info.monitor_p * info.dt
+                        u_int = u_int + jnp.where(ok, info.inner_u * info.dt, 0.0)
+                        u_w = u_w + jnp.where(ok, info.dt, 0.0)
                     return s, (n + 1, it_sum + info.cg_iters, jnp.maximum(it_max, info.cg_iters),
                                jnp.maximum(res_max, info.cg_residual), jnp.maximum(cfl_max, info.cfl),
-                               jnp.minimum(dt_min, info.dt))
+                               jnp.minimum(dt_min, info.dt), (m_int, u_int, u_w))
                 return jax.lax.while_loop(cond, body, (state, acc0))
             self._adaptive = jax.jit(chunk)
         return self._adaptive
@@ -170,6 +208,31 @@ def _grow(cfg: StepConfig, state) -> dict:
             out["ghost_capacity"] = max(out["ghost_capacity"],
                                         int(math.ceil(spec.ghost_capacity * out["hybrid_capacity"] / cap)))
     return out
+
+
+def _shrink(cfg: StepConfig, state) -> dict | None:
+    """Smaller hybrid capacities once the model has engaged, or None.
+
+    A slug that starts outside the hybrid model's straight piece (Sec. 5: in the dip)
+    fills the whole active buffer until the model engages; from then on the front and
+    tail need a fraction of it. Every array of the step is as long as the buffer, so
+    the run is rebuilt once with room for the active particles plus 30 % (rounded up
+    to 256 slots, so that repeated shrinks reuse one compiled step).
+    """
+    hs = cfg.hybrid
+    if hs is None or not bool(state.hyb.engaged):
+        return None
+    spec = cfg.neighbors
+    cap = spec.capacity
+    n_act = int(jnp.sum(state.active))
+    want = int(math.ceil((1.3 * n_act + 32) / 256.0)) * 256
+    if want > 0.6 * cap:
+        return None
+    n_ghost = int(jnp.sum(state.nbr.ghost_valid))
+    return {"max_neighbors": spec.max_neighbors, "column_capacity": spec.column_capacity,
+            "ghost_capacity": max(16, int(math.ceil((1.5 * n_ghost + 16) / 64.0)) * 64),
+            "hybrid_capacity": want, "hybrid_b_capacity": hs.b_capacity,
+            "hybrid_strip_capacity": hs.strip_capacity, "hybrid_band_capacity": hs.band_capacity}
 
 
 def full_state(cfg: StepConfig, state) -> dict:
@@ -261,6 +324,8 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
     snaps = {k: [] for k in io.SNAPSHOT_FIELDS}
     diags: dict = {}
     steps = {k: [] for k in STEP_FIELDS}
+    mons: dict = {}
+    has_mon = cfg.has("monitors")
     chunks: dict = {k: [] for k in ("time", "steps", "cg_iters_mean", "cg_iters_max", "cg_residual_max",
                                     "cfl_max", "dt_min", "wall_s")}
 
@@ -290,8 +355,15 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
             t_target = min(k * scene.output_interval, t_end)
             c0 = time.perf_counter()
             if cfg.adaptive_dt:
-                new, (n, it_sum, it_max, res_max, cfl_max, dt_min) = runner.adaptive()(state, prm, t_target)
+                new, (n, it_sum, it_max, res_max, cfl_max, dt_min, (m_int, u_int, u_w)) = \
+                    runner.adaptive()(state, prm, t_target)
                 n = int(n)
+                span = float(new.t) - float(state.t)
+                mon_rec = None
+                if has_mon and n:
+                    mon_rec = {"t": np.asarray([float(new.t)]), "dt": np.asarray([span]),
+                               "p": np.asarray(m_int)[None] / span,
+                               "inner_u": np.asarray([float(u_int) / float(u_w) if float(u_w) > 0 else np.nan])}
                 agg = {"steps": n, "cg_iters_mean": float(it_sum) / max(n, 1), "cg_iters_max": int(it_max),
                        "cg_residual_max": float(res_max), "cfl_max": float(cfl_max), "dt_min": float(dt_min)}
                 per_step = None
@@ -303,6 +375,11 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
                 ok_steps = np.nonzero(np.diff(np.concatenate([[float(state.t)], per_step["t"]])) > 0)[0]
                 per_step = {k2: v[ok_steps] for k2, v in per_step.items()}
                 n = len(ok_steps)
+                mon_rec = None
+                if has_mon:
+                    mon_rec = {"t": per_step["t"], "dt": per_step["dt"],
+                               "p": np.asarray(info.monitor_p)[ok_steps],
+                               "inner_u": np.asarray(info.inner_u)[ok_steps]}
                 agg = {"steps": n,
                        "cg_iters_mean": float(per_step["cg_iters"].mean()) if n else 0.0,
                        "cg_iters_max": int(per_step["cg_iters"].max()) if n else 0,
@@ -335,6 +412,11 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
                     steps[k2].append(per_step[k2])
                 if writer:
                     writer.steps(per_step)
+            if mon_rec is not None:
+                for k2, v2 in mon_rec.items():
+                    mons.setdefault(k2, []).append(v2)
+                if writer:
+                    writer.monitors(mon_rec)
             agg = {"time": float(new.t), **agg, "wall_s": wall}
             for k2, v in agg.items():
                 chunks[k2].append(v)
@@ -350,6 +432,15 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
                 status, fault_text = "failed", describe_fault(new.fault)
                 break
             k += 1
+            shrink = _shrink(cfg, state) if k <= n_out else None
+            if shrink is not None:
+                reallocations.append({"time": float(state.t), "shrink": True, **shrink})
+                old_cfg = cfg
+                cfg, prm, _, _, _ = scene.build(grow=shrink, validate=False)
+                runner = _runner(cfg)
+                state = _reinit(runner, cfg, old_cfg, state, prm)
+                diag_fn = jax.jit(diag_mod.make_diagnostics(cfg, sigma_ref))
+                compiling = True
     except KeyboardInterrupt:
         status, fault_text = "interrupted", f"interrupted by the user at t = {float(state.t):.6g} s"
     finally:
@@ -362,7 +453,7 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
                     steps={k: np.concatenate(v) if v else np.zeros(0) for k, v in steps.items()},
                     chunks={k: np.asarray(v) for k, v in chunks.items()},
                     status=status, fault=fault_text, timing=timing, reallocations=reallocations,
-                    last_state=state)
+                    last_state=state, monitors={k: np.concatenate(v) for k, v in mons.items()})
     if writer:
         writer.finish(status, fault_text, {"timing": json.dumps(timing),
                                            "reallocations": json.dumps(reallocations)})
