@@ -61,7 +61,8 @@ def wall_collisions(walls, x, v, active, delta):
     The mirror condition keeps particles off a wall only through pressure; where a
     particle comes closer than ``delta`` to a wall while moving towards it, the
     normal velocity is removed and the particle is put back at distance ``delta``
-    (Korzilius 2016, collisions "active only when needed"). Returns the corrected
+    (Korzilius 2016, collisions "active only when needed"); a particle found behind
+    the wall is put back whichever way it moves. Returns the corrected
     (x, v) and the number of collisions, which the step records.
     """
     count = jnp.int32(0)
@@ -70,7 +71,11 @@ def wall_collisions(walls, x, v, active, delta):
         n = wall.normal_at(x)
         vn = jnp.sum(v * n, axis=-1)
         hit = active & (dist < delta) & (vn < 0)
+        # a particle already past the wall goes back even if its new velocity points away
+        # (the position update uses the mean of the old and new velocities)
+        back = active & (dist < delta) & ((vn < 0) | (dist < 0))
         v = jnp.where(hit[:, None], v - vn[:, None] * n, v)
-        x = jnp.where(hit[:, None], x + (delta - dist)[:, None] * n, x)
+        x = jnp.where(back[:, None], x + (delta - dist)[:, None] * n, x)
+        hit = back
         count = count + jnp.sum(hit).astype(jnp.int32)
     return x, v, count

@@ -68,7 +68,7 @@ def _fmt(v, unit=""):
 
 def cmd_run(args) -> int:
     import jslug
-    from jslug.plot import last_output, slug_figure
+    from jslug.plot import last_output, pipe_figure, slug_figure
 
     if args.scene is None:
         scene, source = jslug.scenes.default_scene(), "default scene (jslug.scenes.default_scene())"
@@ -108,7 +108,10 @@ def cmd_run(args) -> int:
 
     code = EXIT_OK if result.status == "completed" else EXIT_FAILED
     try:
-        slug_figure(result, str(png))
+        if hasattr(scene.get_conduit(), "centreline"):
+            pipe_figure(result, str(png))  # a bent pipe: the layout, zooms on tail and front, monitors
+        else:
+            slug_figure(result, str(png))
     except Exception as e:  # the run's data are in the h5 file; say why the picture is missing
         _err(f"could not draw {png}: {type(e).__name__}: {e}")
         png = None

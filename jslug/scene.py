@@ -76,6 +76,8 @@ class Solver:
         Only for lattices that fit the walls (rows dy/2 from each wall): a mismatched
         wall row reads as a density error and is pushed violently into place.
     adaptive_dt: pick dt each step from cfl_target (scene dt is the maximum).
+    dt_floor: an adaptive run stops (status 'failed', with the fault) when the CFL step
+        falls below dt_floor x dt: a particle has run away.
     cfl_max: fixed-dt runs stop above this CFL number dt max|v| / h.
     skin: Verlet skin in units of d.  shift_A: shifting coefficient A.
     dtype: 'float64' (default) or 'float32'.
@@ -95,6 +97,7 @@ class Solver:
     adaptive_dt: bool = False
     cfl_max: float = 0.5
     cfl_target: float = 0.25
+    dt_floor: float = 1e-3
     skin: float = 0.4
     shift_A: float = 1.0
     shift_max_fraction: float = 0.1
@@ -285,6 +288,8 @@ class Scene:
         finite_pos("solver.cg_tol", s.cg_tol)
         finite_pos("solver.cfl_max", s.cfl_max)
         finite_pos("solver.cfl_target", s.cfl_target)
+        if not (isinstance(s.dt_floor, (int, float)) and 0 <= s.dt_floor < 1):
+            raise SceneError(f"solver.dt_floor must be in [0, 1) (a fraction of dt), got {s.dt_floor!r}")
         finite_pos("solver.skin (in units of d)", s.skin)
         finite_pos("solver.shift_A", s.shift_A, allow_zero=True)
         finite_pos("solver.density_relaxation", s.density_relaxation, allow_zero=True)
@@ -414,7 +419,13 @@ class Scene:
         # a probe's band |y - y_q| < H of a strip, doubled where wall images fall in it
         band_cap = grow.get("hybrid_band_capacity", int(math.ceil(2.0 * 2 * self.H * (db + 2 * self.H) / V)) + 16)
         reach = dw + db
-        if len(sx) and np.ptp(sx) > 2 * reach + s.hybrid_margin * h:
+        rng = conduit.hybrid_range() if hasattr(conduit, "hybrid_range") else (-math.inf, math.inf)
+        in_piece = rng is not None and len(sx) and sx.min() >= rng[0] and sx.max() <= rng[1]
+        if not in_piece:
+            # the slug starts outside the straight piece the model may use (Sec. 5: in the
+            # dip): every particle is active until it engages (simulate shrinks the buffer then)
+            auto = n_total
+        elif np.ptp(sx) > 2 * reach + s.hybrid_margin * h:
             outer = int(np.sum((sx <= sx.min() + reach + 2 * d) | (sx >= sx.max() - reach - 2 * d)))
             auto = min(n_total, int(math.ceil(1.15 * outer)) + 32)
         else:
@@ -471,6 +482,7 @@ class Scene:
                          coarse_nodes=s.coarse_nodes, pressure_corrections=s.pressure_corrections,
                          density_relaxation=float(s.density_relaxation), sigma_ref=self.lattice_kernel_sum(),
                          adaptive_dt=s.adaptive_dt, cfl_max=s.cfl_max, cfl_target=s.cfl_target,
+                         dt_floor=float(s.dt_floor),
                          shift_max_fraction=s.shift_max_fraction, hybrid=hspec,
                          monitors=tuple(tuple(float(c) for c in m) for m in (self.monitors or []))
                          if "monitors" in self.effects else ())

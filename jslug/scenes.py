@@ -141,7 +141,7 @@ def pipe_lattice(centreline: Centreline, D: float, s0: float, s1: float, d: floa
     return np.concatenate(xs)
 
 
-def bozkus_layout(D: float = 0.1, theta: float = 0.08, L_main: float = 12.0, R_elbow: float = 0.1,
+def bozkus_layout(D: float = 0.1, theta: float = 0.08, L_main: float = 12.0, R_elbow: float = 0.2,
                   R_lower: float = 1.0, theta_dip: float = 0.0, L_up: float = 4.0, L_out: float = 1.0):
     """The Sec. 5 pipe (Bozkus et al.): dip leg, lower bend, main pipe, elbow, outlet.
 
@@ -152,10 +152,12 @@ def bozkus_layout(D: float = 0.1, theta: float = 0.08, L_main: float = 12.0, R_e
 
     - ``L_main``: x of the elbow's outer wall after the turn, so the main pipe with its
       elbow spans x in [0, L_main]; the elbow is a 90-degree arc of centreline radius
-      ``R_elbow`` (default D: inner wall radius D/2) turning down, followed by a straight
+      ``R_elbow`` (default 2 D, a long-radius elbow) turning down, followed by a straight
       outlet leg of length ``L_out`` (it does not end: the run stops first). With the
-      defaults the monitor point (11.965, -0.09) lies in the elbow's exit, 35 mm from
-      the outer wall that the slug hits.
+      defaults the monitor point (11.965, -0.09) lies in the elbow, 27 mm from the outer
+      wall that the slug hits, 54 degrees into the turn. A tight elbow (R_elbow = D,
+      inner wall radius D/2) throws a one-particle jet along the outer wall of the outlet
+      that the coarse runs do not survive (measured at d = 12.8 mm).
     - upstream: a straight leg of length ``L_up`` descending at ``theta_dip`` below the
       lab horizontal (default 0: horizontal), joined to the main pipe by the lower bend
       of radius ``R_lower`` turning by theta + theta_dip; its low point is the dip.
@@ -181,10 +183,17 @@ def bozkus_layout(D: float = 0.1, theta: float = 0.08, L_main: float = 12.0, R_e
         bend0 = np.array([0.0, 0.5 * D])
     start = bend0 - L_up * np.array([math.cos(turn), -math.sin(turn)])
     cl = Centreline(start=tuple(start), heading=-turn, pieces=tuple(pieces))
-    b = cl.section_bounds()
-    main = [k for k, r in enumerate(b) if r[0] == "line"][1]
-    marks = {"s_main0": b[main][1], "s_elbow0": b[main][2], "s_elbow1": b[main + 1][2], "s_bend0": b[0][2]}
-    return PipeConduit(cl, D, hybrid_piece=main), marks
+    main = [k for k, r in enumerate(cl.section_bounds()) if r[0] == "line"][1]
+    pc = PipeConduit(cl, D, hybrid_piece=main)
+    return pc, bozkus_marks(pc)
+
+
+def bozkus_marks(conduit: PipeConduit) -> dict:
+    """Arc lengths (m) of a Bozkus layout's sections: s_bend0 (end of the dip leg), s_main0,
+    s_elbow0, s_elbow1 (start of the outlet leg); the main pipe is the hybrid piece."""
+    b = conduit.centreline.section_bounds()
+    main = conduit.hybrid_piece
+    return {"s_bend0": b[0][2], "s_main0": b[main][1], "s_elbow0": b[main][2], "s_elbow1": b[main + 1][2]}
 
 
 def bozkus_pipe(L0: float = 3.0, *, d: float = 0.006, dt: float = 1e-5, P: float = 5e5, f: float = 0.02,

@@ -52,6 +52,7 @@ CG_NOT_CONVERGED = 32
 WALL_CROSSED = 64
 CFL_EXCEEDED = 128
 HYBRID_OVERFLOW = hybrid.HYBRID_OVERFLOW  # 256: active buffer, boundary layer or probe strip full
+DT_COLLAPSED = 512
 OVERFLOW_MASK = OVERFLOW_MASK | HYBRID_OVERFLOW
 
 FAULT_NAMES = {
@@ -64,6 +65,7 @@ FAULT_NAMES = {
     WALL_CROSSED: "particle crossed a wall",
     CFL_EXCEEDED: "time step past the CFL limit",
     HYBRID_OVERFLOW: "hybrid buffer overflow (hybrid_capacity)",
+    DT_COLLAPSED: "adaptive time step collapsed below solver.dt_floor x dt (a particle runs away)",
 }
 QUANTITIES = {0: "", 1: "position", 2: "velocity", 3: "pressure"}
 
@@ -95,6 +97,8 @@ class StepConfig:
         adaptive_dt: choose dt from the CFL limit each step (``Params.dt`` is then the maximum).
         cfl_max: CFL number dt max|v| / h above which a fixed-dt run stops.
         cfl_target: CFL number an adaptive run steps at.
+        dt_floor: an adaptive run stops when its CFL step falls below dt_floor times the
+            maximum dt (a run-away particle would otherwise stall the run).
         shift_max_fraction: largest shift per step, in units of h.
         wall_gap: distance (units of d) below which a particle moving towards a wall collides with it.
         detached_min_neighbors: fewer neighbours than this: "detached" particle.
@@ -119,6 +123,7 @@ class StepConfig:
     adaptive_dt: bool = False
     cfl_max: float = 0.5
     cfl_target: float = 0.25
+    dt_floor: float = 1e-3
     shift_max_fraction: float = 0.1
     wall_gap: float = 0.25
     detached_min_neighbors: int = 6
@@ -452,6 +457,7 @@ def make_step(cfg: StepConfig):
         if cfg.adaptive_dt:
             vmax = jnp.sqrt(jnp.max(jnp.sum(v * v, axis=-1)))
             dt = jnp.minimum(prm.dt, cfg.cfl_target * cfg.h / jnp.maximum(vmax, 1e-12))
+            h_status = h_status | jnp.where(dt < cfg.dt_floor * prm.dt, DT_COLLAPSED, 0)
             if t_stop is not None:
                 dt = jnp.minimum(dt, jnp.maximum(t_stop - state.t, 0.0))
         else:

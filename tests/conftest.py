@@ -81,3 +81,26 @@ def sec32_pair(tmp_path_factory):
     out = tmp_path_factory.mktemp("sec32")
     pf, ph = out / "full.h5", out / "hybrid.h5"
     return jslug.simulate(sec32_scene(False), out=pf), jslug.simulate(sec32_scene(True), out=ph), pf, ph
+
+
+def bozkus_coarse_scene(**kw):
+    """The Sec. 5 layout at coarse settings: L0 = 1.5 m, a 3 m main pipe, P = 1e5 Pa, 9 rows
+    (d = D / (9 sqrt(3)/2), the rows fit the pipe), adaptive dt, monitor 35 mm from the
+    elbow's outer wall, 0.09 m below the main pipe."""
+    import math
+    d = 0.1 / (9 * math.sqrt(3) / 2)
+    kw.setdefault("t_end", 0.34)
+    return jslug.scenes.bozkus_pipe(
+        L0=1.5, d=d, dt=2.5e-4, P=1e5, output_interval=0.005, layout=dict(L_main=3.0),
+        monitor=(3.0 - 0.035, -0.09), solver=jslug.scene.Solver(adaptive_dt=True, **LONG_RUN_SOLVER), **kw)
+
+
+@pytest.fixture(scope="session")
+def bozkus_coarse(tmp_path_factory):
+    """The coarse Sec. 5 run (:func:`bozkus_coarse_scene`) through both bends, run once.
+
+    Shared by tests/test_bends.py and notebooks/04_inclined_pipe.ipynb (through
+    JSLUG_BOZKUS_RESULT). Returns (Result, path of its HDF5 file).
+    """
+    path = tmp_path_factory.mktemp("bozkus") / "result.h5"
+    return jslug.simulate(bozkus_coarse_scene(), out=path, throw=False), path

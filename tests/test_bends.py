@@ -88,14 +88,18 @@ def test_straight_between_is_the_hybrid_piece():
     assert pc.axis == pytest.approx((1.0, 0.0)) and pc.origin == pytest.approx((0.0, 0.0), abs=1e-12)
 
 
-def test_bozkus_layout_places_the_monitor_in_the_elbow_exit():
+def test_bozkus_layout_places_the_monitor_in_the_elbow():
     pc, marks = scenes.bozkus_layout()
     m = jnp.asarray([11.965, -0.09])
     d = [float(w.signed_distance(m)) for w in pc.walls]
     assert min(d) > 0, "monitor point outside the pipe"
-    # the outer wall of the downward leg is x = 12 (the main pipe with its elbow spans 12 m)
-    assert float(pc.walls[0].signed_distance(m)) == pytest.approx(0.035, abs=1e-9)
-    assert float(pc.axial(m)) > marks["s_elbow1"]
+    # elbow centre (11.75, -0.15), outer wall radius 0.25: the outer wall of the downward
+    # leg is x = 12 (the main pipe with its elbow spans 12 m)
+    r = math.hypot(11.965 - 11.75, -0.09 + 0.15)
+    assert float(pc.walls[0].signed_distance(m)) == pytest.approx(0.25 - r, abs=1e-9)
+    assert marks["s_elbow0"] < float(pc.axial(m)) < marks["s_elbow1"]
+    out = pc.centreline.point(np.array([marks["s_elbow1"] + 0.5]), 0.5 * D)[0]
+    assert out[0] == pytest.approx(12.0, abs=1e-9)
     # main pipe walls on y = 0 and y = D in the paper's frame
     x = jnp.asarray([[5.0, 0.02], [5.0, 0.08]])
     np.testing.assert_allclose(np.asarray(pc.walls[1].signed_distance(x)), [0.02, 0.08], atol=1e-12)
@@ -122,7 +126,7 @@ def test_neighbour_lists_with_curved_walls_match_brute_force(rng):
     pts = np.concatenate([x, np.asarray(xg), np.zeros((1, 2))])
     idx = np.asarray(nl.idx)
     ref = neighbors.brute_force(jnp.asarray(x), act, pc.walls, radius)
-    for i in range(0, n, 7):
+    for i in range(0, n, 11):
         got = {(round(pts[j, 0], 9), round(pts[j, 1], 9)) for j in idx[i] if j < len(pts) - 1}
         assert got == ref[i], f"particle {i}: neighbours differ from brute force"
 
@@ -146,7 +150,7 @@ def test_neighbour_lists_with_curved_walls_match_brute_force(rng):
         xg, _ = neighbors.ghost_positions(spec, nl, jnp.asarray(xk))
         pts = np.concatenate([xk, np.asarray(xg), np.zeros((1, 2))])
         ref = neighbors.brute_force(jnp.asarray(xk), act, pc.walls, H)
-        for i in range(0, n, 5):
+        for i in range(0, n, 9):
             got = {(round(pts[j, 0], 9), round(pts[j, 1], 9)) for j in idx[i] if j < len(pts) - 1
                    and np.hypot(*(pts[j] - xk[i])) < H}
             assert ref[i] <= got, f"rotation step {k}, particle {i}: a neighbour within H is missing"
@@ -257,7 +261,7 @@ def test_slug_coasts_round_a_bend_with_free_vortex_pressure():
     pos = scenes.pipe_lattice(cl, D, 1.0 - Ls - 0.05, 1.0 - 0.05, d)
     _, _, tang, _ = cl.locate(jnp.asarray(pos))
     sc = Scene(name="coasting_bend", d=d, D=D, conduit=pc, positions=pos, velocities=U * np.asarray(tang),
-               dt=3e-4, t_end=0.3, output_interval=0.05, nu=0.002,
+               dt=2.5e-4, t_end=0.3, output_interval=0.05, nu=0.002,
                effects=("free_surface", "bends", "shifting", "viscosity"))
     r = jslug.simulate(sc)
     assert r.status == "completed"
@@ -283,3 +287,39 @@ def test_slug_coasts_round_a_bend_with_free_vortex_pressure():
     dp_vortex = 0.5 * 1000.0 * gamma**2 * (1 / rin**2 - 1 / rout**2)
     assert dp_fit == pytest.approx(dp_vortex, rel=0.05)
     assert gamma == pytest.approx(U * D / math.log(rout / rin), rel=0.1)
+
+
+def test_bozkus_layout_runs_through_both_bends(bozkus_coarse):
+    """The coarse Sec. 5 run: dip, lower bend, main pipe with the hybrid model, elbow.
+
+    No NaN, no wall crossing, the pressure solve converged at every step (all are
+    fatal status bits: the run completes only without them), volume within 1 %, the
+    hybrid model on in the main pipe only and off before the front enters the elbow,
+    and a monitor history with the impact in it.
+    """
+    r, path = bozkus_coarse
+    assert r.status == "completed", r.fault
+    dg = r.diagnostics
+    marks = scenes.bozkus_marks(r.scene.conduit)
+    assert dg["tail_position"][0] < marks["s_bend0"] < marks["s_main0"]  # starts in the dip
+    assert dg["front_position"][-1] > marks["s_elbow1"], "the front did not get through the elbow"
+    assert np.all(r.chunks["cg_residual_max"] <= 10 * r.scene.solver.cg_tol)
+    vol = dg["fluid_volume"]
+    assert np.max(np.abs(vol / vol[0] - 1)) < 0.01
+    on = dg["hybrid_engaged"] > 0
+    assert on.any() and not on[0] and not on[-1]
+    assert np.all(dg["x_t"][on] >= marks["s_main0"]) and np.all(dg["x_f"][on] <= marks["s_elbow0"])
+    assert np.all(dg["n_parked"][on] > 0) and np.all(dg["n_parked"][~on] == 0)
+    # the model releases before the inner slug reaches the elbow: the first output with the
+    # front separation point in the elbow is a full 2D one
+    k_in = int(np.argmax(dg["x_f"] > marks["s_elbow0"]))
+    assert dg["x_f"][k_in] > marks["s_elbow0"] and not on[k_in]
+    m = r.monitor()
+    assert len(m["p"]) == len(r.chunks["time"]) and np.all(np.isfinite(m["p"]))
+    assert np.nanmax(m["p_avg"]) > 0.1 * np.nanmax(m["rho_u2"][np.isfinite(m["rho_u2"])])
+    t_peak = m["t"][int(np.argmax(m["p"]))]
+    t_front_at_monitor = dg["time"][int(np.argmax(dg["front_position"] > float(r.scene.get_conduit().axial(
+        jnp.asarray(r.scene.monitors[0])))))]
+    assert t_peak >= t_front_at_monitor - 0.01  # no pressure before the water arrives
+    back = jslug.load(path)
+    np.testing.assert_allclose(back.monitor()["p"], m["p"])

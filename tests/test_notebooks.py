@@ -3,7 +3,8 @@
 02_holdup.ipynb analyses the session's coarse P = 1e6 Pa run (conftest.p1e6_run),
 handed over through JSLUG_HOLDUP_RESULT, instead of running it a second time;
 03_hybrid.ipynb likewise gets the full and hybrid Sec. 3.2 runs (conftest.sec32_pair)
-through JSLUG_HYBRID_RESULTS.
+through JSLUG_HYBRID_RESULTS, and 04_inclined_pipe.ipynb the coarse Sec. 5 run
+(conftest.bozkus_coarse) through JSLUG_BOZKUS_RESULT.
 """
 import os
 from pathlib import Path
@@ -20,6 +21,9 @@ def test_notebook_runs(path, tmp_path, request, monkeypatch):
     if path.name.startswith("02_holdup"):
         _, h5 = request.getfixturevalue("p1e6_run")
         monkeypatch.setenv("JSLUG_HOLDUP_RESULT", str(h5))
+    if path.name.startswith("04_inclined"):
+        _, h5 = request.getfixturevalue("bozkus_coarse")
+        monkeypatch.setenv("JSLUG_BOZKUS_RESULT", str(h5))
     if path.name.startswith("03_hybrid"):
         *_, pf, ph = request.getfixturevalue("sec32_pair")
         monkeypatch.setenv("JSLUG_HYBRID_RESULTS", f"{pf}:{ph}")
