@@ -457,6 +457,15 @@ def plot_monitor(ax, result, k: int = 0, *, window=None, raw=True):
         ax.plot(m["t"], m["p"] / 1e5, color="0.7", lw=0.6, label="Eq. (14), every sample")
     ax.plot(m["t_avg"], m["p_avg"] / 1e5, color="C0", lw=1.6, label=f"Eq. (15), {w * 1e3:g} ms average")
     ax.plot(m["t"], m["rho_u2"] / 1e5, color="C3", lw=1.0, ls="--", label=r"$\rho u_{avg}^2$ (inner slug)")
+    # a run-away particle at the end of a failed run can spike Eq. (14) by orders of
+    # magnitude: keep the axis on the averaged signal and the estimate
+    scale = [np.nanmax(a) for a in (m["p_avg"], m["rho_u2"]) if len(a) and np.isfinite(a).any()]
+    raw = m["p"][np.isfinite(m["p"])]
+    if raw.size:
+        scale.append(float(np.percentile(raw, 99)))
+    if scale and max(scale) > 0:
+        lo = min(0.0, float(np.nanmin(m["p_avg"])) / 1e5 if np.isfinite(m["p_avg"]).any() else 0.0)
+        ax.set_ylim(lo * 1.1, 1.25 * max(scale) / 1e5)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("gauge pressure (bar)")
     ax.set_title(f"monitor point ({m['point'][0]:g}, {m['point'][1]:g}) m")
@@ -482,7 +491,8 @@ def pipe_figure(result, path, *, times=None, half=None, dpi=120, cmap="viridis")
 
     Top: the whole layout with the particles of the last good output. Middle rows:
     for each time in ``times`` (default: four outputs spread over the run) zooms of
-    2 ``half`` (default 2.5 D) around the tail and the front, coloured by pressure,
+    2 ``half`` (default 2.5 D) around the tail and the front (centred on the separation
+    points x_t and x_f, where the free surfaces meet the inner slug), coloured by pressure,
     as in Figs. 8, 10 and 11. Bottom: the monitor history (Fig. 12) when recorded.
     """
     sc = result.scene
@@ -504,7 +514,8 @@ def pipe_figure(result, path, *, times=None, half=None, dpi=120, cmap="viridis")
     snaps = result.snapshots
     p_all = np.concatenate([np.asarray(snaps["p"][k], float)[np.asarray(snaps["active"][k], bool)] for k in ks])
     p_all = p_all[np.isfinite(p_all)]
-    vmin, vmax = (float(p_all.min()), float(p_all.max())) if len(p_all) else (None, None)
+    # robust colour range: a failed run's last output may hold a run-away pressure
+    vmin, vmax = (float(np.percentile(p_all, 0.5)), float(np.percentile(p_all, 99.5))) if len(p_all) else (None, None)
     ax0 = fig.add_subplot(gs[0, :])
     x_k = np.asarray(snaps["x"][k_last], float)
     act = np.asarray(snaps["active"][k_last], bool)
@@ -522,9 +533,14 @@ def pipe_figure(result, path, *, times=None, half=None, dpi=120, cmap="viridis")
     ax0.set_title(f"{sc.name}: t = {tk[k_last]:.4g} s" + (f"  [{result.status}: {result.fault}]"
                                                          if result.status != "completed" else ""))
     for r, k in enumerate(ks, start=1):
-        for c, (name, what) in enumerate((("tail_position", "tail"), ("front_position", "front"))):
+        for c, (name, what, fallback) in enumerate((("x_t", "tail", "tail_position"),
+                                                    ("x_f", "front", "front_position"))):
             ax = fig.add_subplot(gs[r, c])
-            s_c = float(dg[name][k])
+            s_c = float(dg[name][k]) if name in dg else math.nan
+            if not math.isfinite(s_c):  # no surface there: the last / first particle
+                s_c = float(dg[fallback][k])
+            else:  # the tail lies behind x_t, the front ahead of x_f
+                s_c += (-0.5 if what == "tail" else 0.5) * half
             if not math.isfinite(s_c):
                 ax.set_axis_off()
                 continue
@@ -538,8 +554,8 @@ def pipe_figure(result, path, *, times=None, half=None, dpi=120, cmap="viridis")
     return path
 
 
-def animate_pipe(result, path, *, follow="front", half=None, fps=10, dpi=90, cmap="viridis"):
-    """Animation of the stored outputs, zoomed on the front (or ``follow='tail'``).
+def animate_pipe(result, path, *, follow="front", half=None, fps=10, dpi=90, cmap="viridis", every=1):
+    """Animation of the stored outputs (every ``every``-th), zoomed on the front (or ``follow='tail'``).
 
     Written as GIF with Pillow (a matplotlib dependency) or, for a path ending in
     ``.mp4``, with ffmpeg where it is installed (a clear error otherwise). Returns ``path``.
@@ -572,7 +588,9 @@ def animate_pipe(result, path, *, follow="front", half=None, fps=10, dpi=90, cma
             _zoom(ax, result, k, s_c, half, cmap, vmin, vmax, f"{follow}, t = {float(dg['time'][k]):.4g} s")
         return ()
 
-    anim = animation.FuncAnimation(fig, draw, frames=n, blit=False)
+    if not (isinstance(every, int) and every >= 1):
+        raise ValueError(f"every must be a positive integer (a frame stride), got {every!r}")
+    anim = animation.FuncAnimation(fig, draw, frames=range(0, n, every), blit=False)
     try:
         anim.save(str_path, writer=writer)
     finally:

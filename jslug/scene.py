@@ -78,6 +78,8 @@ class Solver:
     adaptive_dt: pick dt each step from cfl_target (scene dt is the maximum).
     dt_floor: an adaptive run stops (status 'failed', with the fault) when the CFL step
         falls below dt_floor x dt: a particle has run away.
+    wall_gap: a particle closer to a wall than wall_gap d while moving towards it collides
+        (loses its normal velocity and is put back at wall_gap d).
     cfl_max: fixed-dt runs stop above this CFL number dt max|v| / h.
     skin: Verlet skin in units of d.  shift_A: shifting coefficient A.
     dtype: 'float64' (default) or 'float32'.
@@ -98,6 +100,7 @@ class Solver:
     cfl_max: float = 0.5
     cfl_target: float = 0.25
     dt_floor: float = 1e-3
+    wall_gap: float = 0.25
     skin: float = 0.4
     shift_A: float = 1.0
     shift_max_fraction: float = 0.1
@@ -288,6 +291,8 @@ class Scene:
         finite_pos("solver.cg_tol", s.cg_tol)
         finite_pos("solver.cfl_max", s.cfl_max)
         finite_pos("solver.cfl_target", s.cfl_target)
+        if not (isinstance(s.wall_gap, (int, float)) and 0 <= s.wall_gap < 1):
+            raise SceneError(f"solver.wall_gap must be in [0, 1) (units of d), got {s.wall_gap!r}")
         if not (isinstance(s.dt_floor, (int, float)) and 0 <= s.dt_floor < 1):
             raise SceneError(f"solver.dt_floor must be in [0, 1) (a fraction of dt), got {s.dt_floor!r}")
         finite_pos("solver.skin (in units of d)", s.skin)
@@ -482,7 +487,7 @@ class Scene:
                          coarse_nodes=s.coarse_nodes, pressure_corrections=s.pressure_corrections,
                          density_relaxation=float(s.density_relaxation), sigma_ref=self.lattice_kernel_sum(),
                          adaptive_dt=s.adaptive_dt, cfl_max=s.cfl_max, cfl_target=s.cfl_target,
-                         dt_floor=float(s.dt_floor),
+                         dt_floor=float(s.dt_floor), wall_gap=float(s.wall_gap),
                          shift_max_fraction=s.shift_max_fraction, hybrid=hspec,
                          monitors=tuple(tuple(float(c) for c in m) for m in (self.monitors or []))
                          if "monitors" in self.effects else ())

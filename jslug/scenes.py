@@ -198,7 +198,7 @@ def bozkus_marks(conduit: PipeConduit) -> dict:
 
 def bozkus_pipe(L0: float = 3.0, *, d: float = 0.006, dt: float = 1e-5, P: float = 5e5, f: float = 0.02,
                 D: float = 0.1, theta: float = 0.08, hybrid: bool = True, monitor=(11.965, -0.09),
-                t_end: float = 0.5, output_interval: float = 0.005, layout: dict | None = None,
+                t_end: float | None = None, output_interval: float = 0.005, layout: dict | None = None,
                 **overrides) -> Scene:
     """Sec. 5: a slug of length L0 at rest in the dip, pushed by P up the 12 m pipe into the elbow.
 
@@ -206,12 +206,18 @@ def bozkus_pipe(L0: float = 3.0, *, d: float = 0.006, dt: float = 1e-5, P: float
     monitor (11.965, -0.09) m. Not in the paper (choices, see :func:`bozkus_layout`):
     the bend radii, the dip, and f = 0.02 (the Sec. 4 value; with it the 1D model
     of Appendix B gives the paper's 30 m/s and 4.5 m at the elbow for L0 = 5 m).
-    The slug's front starts d/2 before the lower bend. Effects: gravity, friction,
+    The slug's front starts d/2 before the lower bend. Solver: the defaults with
+    ``wall_gap = 0.5`` (particles kept d/2 off the walls: the thin holdup film the 5 bar
+    drive leaves on 12 m of pipe otherwise sits at d/4, where its own wall images are
+    d/2 away; at d = 12.8 mm a 1.5 m slug then got 14 ms further before a run-away).
+    A solver given as a Solver object is used as given. Effects: gravity, friction,
     free surface, shifting, drive, bends, monitors, viscosity (module docstring) and
     hybrid (on the main pipe only).
 
     Args:
         L0: initial slug length, m.  layout: keyword arguments of :func:`bozkus_layout`.
+        t_end: end time, s; default: when the 1D model of Appendix B (beta = 0.04, same
+            P, f, theta) has the front at the elbow, plus 1.5 slug passages there.
         hybrid: add the hybrid model.  monitor: the monitor point (x, y), m, or None.
         overrides: further :class:`Scene` fields (solver, effects, nu, name, ...).
     """
@@ -234,11 +240,26 @@ def bozkus_pipe(L0: float = 3.0, *, d: float = 0.006, dt: float = 1e-5, P: float
         effects = (("gravity", "free_surface", "shifting", "drive", "bends") + (("friction",) if f > 0 else ())
                    + (("viscosity",) if nu > 0 else ()) + (("monitors",) if monitor is not None else ())
                    + (("hybrid",) if hybrid else ()))
+    if t_end is None:
+        t_end = _elbow_time(L0, P, f, D, theta, marks["s_elbow0"] - s1, rho, output_interval)
     kw = dict(name=f"bozkus_pipe[L0={L0:g}]", d=d, D=D, conduit=conduit, positions=pos, P=P, f=f, theta=theta,
               nu=nu, dt=dt, t_end=t_end, output_interval=output_interval, effects=tuple(effects),
-              monitors=[list(monitor)] if monitor is not None else [])
+              monitors=[list(monitor)] if monitor is not None else [], solver=Solver(wall_gap=0.5))
+    if isinstance(overrides.get("solver"), dict):
+        overrides["solver"] = Solver(**{"wall_gap": 0.5, **overrides["solver"]})
     kw.update(overrides)
     return Scene(**kw)
+
+
+def _elbow_time(L0, P, f, D, theta, travel, rho, step):
+    """1D arrival at the elbow plus 1.5 L0 / u there, rounded up to ``step``, s."""
+    from . import oned
+    sol = oned.integrate(P=P, L0=L0, f=f, D=D, beta=0.04, theta=theta, t_end=3.0, n_steps=6000, rho=rho)
+    x, u = np.asarray(sol.x), np.asarray(sol.u)
+    j = int(np.searchsorted(x, travel))
+    if j >= len(x) or not np.isfinite(u[j]) or u[j] <= 0:
+        return 1.0
+    return round(math.ceil((float(sol.t[j]) + 1.5 * L0 / float(u[j])) / step) * step, 9)
 
 
 def u_bend(D: float = 0.1, R: float = 0.15, depth: float = 0.1, d: float = 0.01, **overrides) -> Scene:

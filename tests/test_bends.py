@@ -105,10 +105,31 @@ def test_bozkus_layout_places_the_monitor_in_the_elbow():
     np.testing.assert_allclose(np.asarray(pc.walls[1].signed_distance(x)), [0.02, 0.08], atol=1e-12)
 
 
-def test_neighbour_lists_with_curved_walls_match_brute_force(rng):
-    cl, pc = _layout()
+def _brute(x, walls, radius, rows):
+    """Rounded positions of every particle and wall image within ``radius`` of x[i], i in rows."""
+    imgs = [x] + [np.asarray(w.mirror(jnp.asarray(x))) for w in walls]
+    near = [np.ones(len(x), bool)] + [np.asarray(w.signed_distance(jnp.asarray(x))) < radius for w in walls]
+    # a particle near both walls also has the image mirrored in the first, then the second
+    imgs.append(np.asarray(walls[1].mirror(jnp.asarray(imgs[1]))))
+    near.append(near[1] & near[2])
+    out = {}
+    for i in rows:
+        s = set()
+        for k, (im, ok) in enumerate(zip(imgs, near)):
+            dd = np.hypot(*(im - x[i]).T)
+            for j in np.nonzero((dd < radius) & ok)[0]:
+                if not (k == 0 and j == i):
+                    s.add((round(im[j, 0], 9), round(im[j, 1], 9)))
+        out[i] = s
+    return out
+
+
+@pytest.mark.parametrize("width", [D, 0.06], ids=["D/d=10", "D/d=6 (images in both walls)"])
+def test_neighbour_lists_with_curved_walls_match_brute_force(rng, width):
+    cl, _ = _layout()
+    pc = PipeConduit(cl, width)
     d = 0.01
-    x = scenes.pipe_lattice(cl, D, 0.8, 2.0, d)  # the first arc, with straight and bent neighbours
+    x = scenes.pipe_lattice(cl, width, 0.8, 2.0, d)  # the first arc, with straight and bent neighbours
     x = x + rng.uniform(-0.2 * d, 0.2 * d, x.shape)
     keep = np.ones(len(x), bool)
     for w in pc.walls:
@@ -120,13 +141,16 @@ def test_neighbour_lists_with_curved_walls_match_brute_force(rng):
     spec = neighbors.NeighborSpec(capacity=n, max_neighbors=80, column_capacity=200, ghost_capacity=3 * n,
                                   radius=radius, skin=skin, walls=pc.walls)
     act = jnp.ones(n, bool)
-    nl = neighbors.build(spec, jnp.asarray(x), act)
+    build = jax.jit(neighbors.build, static_argnums=0)
+    nl = build(spec, jnp.asarray(x), act)
     assert int(nl.overflow) == 0
-    xg, _ = neighbors.ghost_positions(spec, nl, jnp.asarray(x))
+    assert np.any(np.asarray(nl.ghost_w2) >= 0) == (width < 2 * radius)
+    xg = jax.jit(lambda xx: neighbors.ghost_positions(spec, nl, xx)[0])(jnp.asarray(x))
     pts = np.concatenate([x, np.asarray(xg), np.zeros((1, 2))])
     idx = np.asarray(nl.idx)
-    ref = neighbors.brute_force(jnp.asarray(x), act, pc.walls, radius)
-    for i in range(0, n, 11):
+    rows = range(0, n, 11)
+    ref = _brute(x, pc.walls, radius, rows)
+    for i in rows:
         got = {(round(pts[j, 0], 9), round(pts[j, 1], 9)) for j in idx[i] if j < len(pts) - 1}
         assert got == ref[i], f"particle {i}: neighbours differ from brute force"
 
@@ -139,18 +163,21 @@ def test_neighbour_lists_with_curved_walls_match_brute_force(rng):
     spec = neighbors.NeighborSpec(capacity=n, max_neighbors=80, column_capacity=200, ghost_capacity=3 * n,
                                   radius=radius, skin=skin, walls=pc.walls)
     act = jnp.ones(n, bool)
-    nl = neighbors.build(spec, jnp.asarray(x), act)
+    nl = build(spec, jnp.asarray(x), act)
     idx = np.asarray(nl.idx)
+    rebuild = jax.jit(lambda xk: neighbors.needs_rebuild(spec, nl, xk, act))
+    ghosts = jax.jit(lambda xk: neighbors.ghost_positions(spec, nl, xk)[0])
     for k in range(1, 60):
         ang = -k * 0.05 * d / 0.3
         rot = np.array([[math.cos(ang), -math.sin(ang)], [math.sin(ang), math.cos(ang)]])
         xk = (x - c) @ rot.T + c
-        if bool(neighbors.needs_rebuild(spec, nl, jnp.asarray(xk), act)):
+        if bool(rebuild(jnp.asarray(xk))):
             break
-        xg, _ = neighbors.ghost_positions(spec, nl, jnp.asarray(xk))
+        xg = ghosts(jnp.asarray(xk))
         pts = np.concatenate([xk, np.asarray(xg), np.zeros((1, 2))])
-        ref = neighbors.brute_force(jnp.asarray(xk), act, pc.walls, H)
-        for i in range(0, n, 9):
+        rows = range(0, n, 9)
+        ref = _brute(xk, pc.walls, H, rows)
+        for i in rows:
             got = {(round(pts[j, 0], 9), round(pts[j, 1], 9)) for j in idx[i] if j < len(pts) - 1
                    and np.hypot(*(pts[j] - xk[i])) < H}
             assert ref[i] <= got, f"rotation step {k}, particle {i}: a neighbour within H is missing"
@@ -179,7 +206,7 @@ def test_moving_average_eq15():
 
 # ------------------------------------------------------------------ scenes
 def test_bend_scene_validation_names_the_fix():
-    sc = scenes.bozkus_pipe(L0=1.0, d=0.0125, dt=1e-4, hybrid=False)
+    sc = scenes.bozkus_pipe(L0=1.0, d=0.0125, dt=1e-4, hybrid=False, t_end=0.1)
     sc.validate()
     with pytest.raises(SceneError, match="'bends' is not in effects"):
         sc.replace(effects=tuple(e for e in sc.effects if e != "bends")).validate()
@@ -192,15 +219,19 @@ def test_bend_scene_validation_names_the_fix():
     with pytest.raises(SceneError, match="needs monitor points"):
         sc.replace(monitors=[]).validate()
     with pytest.raises(SceneError, match="inner wall radius"):
-        scenes.bozkus_pipe(L0=1.0, d=0.0125, dt=1e-4, layout=dict(R_elbow=0.07)).validate()
+        scenes.bozkus_pipe(L0=1.0, d=0.0125, dt=1e-4, layout=dict(R_elbow=0.07), t_end=0.1).validate()
     with pytest.raises(SceneError, match="differs from the pipe's diameter"):
         sc.replace(D=0.12).validate()
     with pytest.raises(SceneError, match="monitor_window"):
         sc.replace(solver={"monitor_window": -1.0}).validate()
+    with pytest.raises(SceneError, match="wall_gap"):
+        sc.replace(solver={"wall_gap": 1.5}).validate()
+    with pytest.raises(SceneError, match="dt_floor"):
+        sc.replace(solver={"dt_floor": -0.1}).validate()
 
 
 def test_bozkus_scene_toml_round_trip(tmp_path):
-    sc = scenes.bozkus_pipe(L0=1.0, d=0.0125, dt=1e-4)
+    sc = scenes.bozkus_pipe(L0=1.0, d=0.0125, dt=1e-4, t_end=0.1)
     path = tmp_path / "bozkus.toml"
     sc.save(path)
     back = load_scene(path)
@@ -261,7 +292,7 @@ def test_slug_coasts_round_a_bend_with_free_vortex_pressure():
     pos = scenes.pipe_lattice(cl, D, 1.0 - Ls - 0.05, 1.0 - 0.05, d)
     _, _, tang, _ = cl.locate(jnp.asarray(pos))
     sc = Scene(name="coasting_bend", d=d, D=D, conduit=pc, positions=pos, velocities=U * np.asarray(tang),
-               dt=2.5e-4, t_end=0.3, output_interval=0.05, nu=0.002,
+               dt=1e-3, t_end=0.3, output_interval=0.05, nu=0.002,
                effects=("free_surface", "bends", "shifting", "viscosity"))
     r = jslug.simulate(sc)
     assert r.status == "completed"
@@ -289,7 +320,7 @@ def test_slug_coasts_round_a_bend_with_free_vortex_pressure():
     assert gamma == pytest.approx(U * D / math.log(rout / rin), rel=0.1)
 
 
-def test_bozkus_layout_runs_through_both_bends(bozkus_coarse):
+def test_bozkus_layout_runs_through_both_bends(bozkus_coarse, tmp_path):
     """The coarse Sec. 5 run: dip, lower bend, main pipe with the hybrid model, elbow.
 
     No NaN, no wall crossing, the pressure solve converged at every step (all are
@@ -323,3 +354,24 @@ def test_bozkus_layout_runs_through_both_bends(bozkus_coarse):
     assert t_peak >= t_front_at_monitor - 0.01  # no pressure before the water arrives
     back = jslug.load(path)
     np.testing.assert_allclose(back.monitor()["p"], m["p"])
+    # long-pipe rendering: a GIF of a few frames (Pillow ships with matplotlib)
+    from jslug import plot
+    gif = plot.animate_pipe(back, tmp_path / "front.gif", every=30)
+    from PIL import Image
+    with Image.open(gif) as im:
+        assert im.n_frames == len(range(0, len(dg["time"]), 30))
+
+
+def test_adaptive_run_that_runs_away_stops_with_a_diagnosis():
+    """The inviscid free surface of a fluid at rest (README, known limitations) goes unstable;
+    with an adaptive step the run used to stall on ever smaller steps. It now stops once the
+    CFL step falls below solver.dt_floor x dt, and keeps its last good state."""
+    sc = scenes.u_bend(d=0.01, t_end=0.3, output_interval=0.01, nu=0.0,
+                       effects=("gravity", "free_surface", "bends"),
+                       solver=jslug.Solver(adaptive_dt=True, dt_floor=0.05))
+    r = jslug.simulate(sc, throw=False)
+    assert r.status == "failed"
+    assert "time step collapsed" in r.fault
+    last = r.last_state
+    assert np.all(np.isfinite(np.asarray(last.x)[np.asarray(last.active)]))
+    assert float(last.t) < 0.3
