@@ -216,8 +216,9 @@ def _shrink(cfg: StepConfig, state) -> dict | None:
     A slug that starts outside the hybrid model's straight piece (Sec. 5: in the dip)
     fills the whole active buffer until the model engages; from then on the front and
     tail need a fraction of it. Every array of the step is as long as the buffer, so
-    the run is rebuilt once with room for the active particles plus 30 % (rounded up
-    to 256 slots, so that repeated shrinks reuse one compiled step).
+    the run is rebuilt once with room for the active particles plus 50 % (the holdup
+    film keeps growing; rounded up to 256 slots, so that repeated shrinks reuse one
+    compiled step) and twice the current wall images.
     """
     hs = cfg.hybrid
     if hs is None or not bool(state.hyb.engaged):
@@ -225,12 +226,12 @@ def _shrink(cfg: StepConfig, state) -> dict | None:
     spec = cfg.neighbors
     cap = spec.capacity
     n_act = int(jnp.sum(state.active))
-    want = int(math.ceil((1.3 * n_act + 32) / 256.0)) * 256
+    want = int(math.ceil((1.5 * n_act + 64) / 256.0)) * 256
     if want > 0.6 * cap:
         return None
     n_ghost = int(jnp.sum(state.nbr.ghost_valid))
     return {"max_neighbors": spec.max_neighbors, "column_capacity": spec.column_capacity,
-            "ghost_capacity": max(16, int(math.ceil((1.5 * n_ghost + 16) / 64.0)) * 64),
+            "ghost_capacity": max(16, int(math.ceil((2.0 * n_ghost + 64) / 64.0)) * 64),
             "hybrid_capacity": want, "hybrid_b_capacity": hs.b_capacity,
             "hybrid_strip_capacity": hs.strip_capacity, "hybrid_band_capacity": hs.band_capacity}
 
