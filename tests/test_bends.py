@@ -366,12 +366,20 @@ def test_adaptive_run_that_runs_away_stops_with_a_diagnosis():
     """The inviscid free surface of a fluid at rest (README, known limitations) goes unstable;
     with an adaptive step the run used to stall on ever smaller steps. It now stops once the
     CFL step falls below solver.dt_floor x dt, and keeps its last good state."""
-    sc = scenes.u_bend(d=0.01, t_end=0.3, output_interval=0.01, nu=0.0,
-                       effects=("gravity", "free_surface", "bends"),
+    d = 0.01
+    sc = scenes.u_bend(d=d, t_end=0.1, output_interval=0.01, nu=0.0, effects=("gravity", "free_surface", "bends"),
                        solver=jslug.Solver(adaptive_dt=True, dt_floor=0.05))
+    # a plane hexagonal lattice that does not fit the curved walls: it goes within 0.02 s
+    dy = d * math.sqrt(3) / 2
+    J, I = np.meshgrid(np.arange(-25, 12), np.arange(-26, 27), indexing="ij")
+    pts = np.stack([((I + 0.5 * (J % 2)) * d).ravel(), ((J + 0.5) * dy).ravel()], 1)
+    pts = pts[pts[:, 1] < 0.1]
+    for w in sc.conduit.walls:
+        pts = pts[np.asarray(w.signed_distance(jnp.asarray(pts))) > 0.5 * d]
+    sc = sc.replace(positions=pts)
     r = jslug.simulate(sc, throw=False)
     assert r.status == "failed"
     assert "time step collapsed" in r.fault
     last = r.last_state
     assert np.all(np.isfinite(np.asarray(last.x)[np.asarray(last.active)]))
-    assert float(last.t) < 0.3
+    assert float(last.t) < 0.1
