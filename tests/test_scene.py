@@ -21,7 +21,8 @@ def base(**kw):
     (dict(P=float("nan")), ["P (driving pressure"]),
     (dict(output_interval=7.7e-5), ["not a whole number of time steps"]),
     (dict(effects=("gravity", "free_surface", "wind")), ["unknown effect 'wind'"]),
-    (dict(effects=("gravity", "free_surface", "drive", "bends")), ["not available yet", "issue 5"]),
+    (dict(effects=("gravity", "free_surface", "drive", "bends")), ["'bends' needs a conduit with arcs"]),
+    (dict(effects=("gravity", "free_surface", "drive", "monitors")), ["'monitors' needs monitor points"]),
     (dict(effects=("gravity", "drive")), ["free_surface"]),
     (dict(effects=("gravity", "free_surface")), ["'drive' is not in effects"]),
 ])
