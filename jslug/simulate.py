@@ -158,14 +158,14 @@ class _Runner:
                 n_mon = len(self.cfg.monitors) if self.cfg.has("monitors") else 0
                 mon0 = (jnp.zeros((n_mon,), state.x.dtype), zero, zero)
                 acc0 = (jnp.int32(0), jnp.int32(0), jnp.int32(0), zero, zero, jnp.asarray(jnp.inf, state.x.dtype),
-                        mon0)
+                        mon0, jnp.int32(0))
 
                 def cond(c):
                     s, _ = c
                     return (s.t < t_stop * (1 - 1e-12)) & (s.status == 0)
 
                 def body(c):
-                    s, (n, it_sum, it_max, res_max, cfl_max, dt_min, (m_int, u_int, u_w)) = c
+                    s, (n, it_sum, it_max, res_max, cfl_max, dt_min, (m_int, u_int, u_w), coll_max) = c
                     s, info = step(s, prm, t_stop)
                     if n_mon:
                         ok = jnp.isfinite(info.inner_u)
@@ -174,7 +174,8 @@ class _Runner:
                         u_w = u_w + jnp.where(ok, info.dt, 0.0)
                     return s, (n + 1, it_sum + info.cg_iters, jnp.maximum(it_max, info.cg_iters),
                                jnp.maximum(res_max, info.cg_residual), jnp.maximum(cfl_max, info.cfl),
-                               jnp.minimum(dt_min, info.dt), (m_int, u_int, u_w))
+                               jnp.minimum(dt_min, info.dt), (m_int, u_int, u_w),
+                               jnp.maximum(coll_max, info.wall_collisions))
                 return jax.lax.while_loop(cond, body, (state, acc0))
             self._adaptive = jax.jit(chunk)
         return self._adaptive
@@ -328,7 +329,7 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
     mons: dict = {}
     has_mon = cfg.has("monitors")
     chunks: dict = {k: [] for k in ("time", "steps", "cg_iters_mean", "cg_iters_max", "cg_residual_max",
-                                    "cfl_max", "dt_min", "wall_s")}
+                                    "cfl_max", "dt_min", "wall_collisions_max", "wall_s")}
 
     def record(st, extra):
         d = {k: float(v) for k, v in diag_fn(st, prm).items()}
@@ -356,9 +357,10 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
             t_target = min(k * scene.output_interval, t_end)
             c0 = time.perf_counter()
             if cfg.adaptive_dt:
-                new, (n, it_sum, it_max, res_max, cfl_max, dt_min, (m_int, u_int, u_w)) = \
+                new, (n, it_sum, it_max, res_max, cfl_max, dt_min, (m_int, u_int, u_w), coll_max) = \
                     runner.adaptive()(state, prm, t_target)
                 n = int(n)
+                coll_max = int(coll_max)
                 span = float(new.t) - float(state.t)
                 mon_rec = None
                 if has_mon and n:
@@ -366,7 +368,8 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
                                "p": np.asarray(m_int)[None] / span,
                                "inner_u": np.asarray([float(u_int) / float(u_w) if float(u_w) > 0 else np.nan])}
                 agg = {"steps": n, "cg_iters_mean": float(it_sum) / max(n, 1), "cg_iters_max": int(it_max),
-                       "cg_residual_max": float(res_max), "cfl_max": float(cfl_max), "dt_min": float(dt_min)}
+                       "cg_residual_max": float(res_max), "cfl_max": float(cfl_max), "dt_min": float(dt_min),
+                       "wall_collisions_max": coll_max}
                 per_step = None
             else:
                 n_steps = int(round((t_target - float(state.t)) / scene.dt))
@@ -386,7 +389,8 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
                        "cg_iters_max": int(per_step["cg_iters"].max()) if n else 0,
                        "cg_residual_max": float(per_step["cg_residual"].max()) if n else 0.0,
                        "cfl_max": float(per_step["cfl"].max()) if n else 0.0,
-                       "dt_min": float(per_step["dt"].min()) if n else 0.0}
+                       "dt_min": float(per_step["dt"].min()) if n else 0.0,
+                       "wall_collisions_max": int(per_step["wall_collisions"].max()) if n else 0}
             code = int(new.status)
             wall = time.perf_counter() - c0
             if first_chunk_s is None:

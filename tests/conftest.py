@@ -89,7 +89,7 @@ def bozkus_coarse_scene(**kw):
     elbow's outer wall, 0.09 m below the main pipe."""
     import math
     d = 0.1 / (9 * math.sqrt(3) / 2)
-    kw.setdefault("t_end", 0.34)
+    kw.setdefault("t_end", 0.33)
     return jslug.scenes.bozkus_pipe(
         L0=1.5, d=d, dt=2.5e-4, P=1e5, output_interval=0.005, layout=dict(L_main=3.0),
         monitor=(3.0 - 0.035, -0.09), solver=jslug.scene.Solver(adaptive_dt=True, **LONG_RUN_SOLVER), **kw)

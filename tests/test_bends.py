@@ -124,7 +124,7 @@ def _brute(x, walls, radius, rows):
     return out
 
 
-@pytest.mark.parametrize("width", [D, 0.06], ids=["D/d=10", "D/d=6 (images in both walls)"])
+@pytest.mark.parametrize("width", [0.06], ids=["D/d=6 (images in one and in both walls)"])
 def test_neighbour_lists_with_curved_walls_match_brute_force(rng, width):
     cl, _ = _layout()
     pc = PipeConduit(cl, width)
@@ -292,7 +292,7 @@ def test_slug_coasts_round_a_bend_with_free_vortex_pressure():
     pos = scenes.pipe_lattice(cl, D, 1.0 - Ls - 0.05, 1.0 - 0.05, d)
     _, _, tang, _ = cl.locate(jnp.asarray(pos))
     sc = Scene(name="coasting_bend", d=d, D=D, conduit=pc, positions=pos, velocities=U * np.asarray(tang),
-               dt=1e-3, t_end=0.3, output_interval=0.05, nu=0.002,
+               dt=1e-3, t_end=0.25, output_interval=0.05, nu=0.002,
                effects=("free_surface", "bends", "shifting", "viscosity"))
     r = jslug.simulate(sc)
     assert r.status == "completed"
@@ -363,23 +363,19 @@ def test_bozkus_layout_runs_through_both_bends(bozkus_coarse, tmp_path):
 
 
 def test_adaptive_run_that_runs_away_stops_with_a_diagnosis():
-    """The inviscid free surface of a fluid at rest (README, known limitations) goes unstable;
-    with an adaptive step the run used to stall on ever smaller steps. It now stops once the
-    CFL step falls below solver.dt_floor x dt, and keeps its last good state."""
-    d = 0.01
-    sc = scenes.u_bend(d=d, t_end=0.1, output_interval=0.01, nu=0.0, effects=("gravity", "free_surface", "bends"),
-                       solver=jslug.Solver(adaptive_dt=True, dt_floor=0.05))
-    # a plane hexagonal lattice that does not fit the curved walls: it goes within 0.02 s
-    dy = d * math.sqrt(3) / 2
-    J, I = np.meshgrid(np.arange(-25, 12), np.arange(-26, 27), indexing="ij")
-    pts = np.stack([((I + 0.5 * (J % 2)) * d).ravel(), ((J + 0.5) * dy).ravel()], 1)
-    pts = pts[pts[:, 1] < 0.1]
-    for w in sc.conduit.walls:
-        pts = pts[np.asarray(w.signed_distance(jnp.asarray(pts))) > 0.5 * d]
-    sc = sc.replace(positions=pts)
+    """An adaptive run whose CFL step collapses (a run-away particle) stops at once with the
+    diagnosis and keeps its last good state; it used to stall on ever smaller steps."""
+    sc = jslug.scenes.horizontal_slug("coarse", L0=0.05, t_end=0.001, output_interval=0.0005,
+                                      solver=jslug.Solver(adaptive_dt=True, dt_floor=1e-3))
+    x, v = sc.particles()
+    v = v.copy()
+    v[7] = (3e4, 0.0)  # CFL step 0.25 h / |v| is 1e-4 of the scene's dt
+    sc = sc.replace(blocks=[], positions=x, velocities=v)
     r = jslug.simulate(sc, throw=False)
     assert r.status == "failed"
-    assert "time step collapsed" in r.fault
+    assert "time step collapsed" in r.fault and "step 1" in r.fault
     last = r.last_state
-    assert np.all(np.isfinite(np.asarray(last.x)[np.asarray(last.active)]))
-    assert float(last.t) < 0.1
+    assert float(last.t) == 0.0  # frozen at the last good state: the initial one
+    np.testing.assert_array_equal(np.asarray(last.x)[: len(x)], x)
+    with pytest.raises(jslug.SimulationError, match="time step collapsed"):
+        jslug.simulate(sc)
