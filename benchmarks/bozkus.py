@@ -48,16 +48,17 @@ def auto_t_end(L0, P=5e5, f=0.02, D=0.1, theta=0.08, beta=0.04, travel=12.0):
     return float(sol.t[j] + 1.5 * L0 / u[j])
 
 
-def run_one(L0, d, dt, out_dt, t_end):
+def run_one(L0, d, dt, out_dt, t_end, nu_alpha=None, tag=""):
     t_end = auto_t_end(L0) if t_end is None else t_end
+    extra = {} if nu_alpha is None else {"nu": nu_alpha * 1.5 * d * math.sqrt(2 * 5e5 / 1000.0)}
     sc = jslug.scenes.bozkus_pipe(L0=L0, d=d, dt=dt, t_end=t_end, output_interval=out_dt,
-                                  solver={"adaptive_dt": True})
+                                  solver={"adaptive_dt": True}, **extra)
     print(f"L0 = {L0} m: {len(sc.particles()[0])} particles, d = {d} m", flush=True)
     t0 = time.perf_counter()
-    r = jslug.simulate(sc, throw=False, progress=True, out=OUT / f"bozkus_L0={L0:g}.h5")
+    r = jslug.simulate(sc, throw=False, progress=True, out=OUT / f"bozkus_L0={L0:g}{tag}.h5")
     wall = time.perf_counter() - t0
-    (OUT / f"bozkus_L0={L0:g}.wall").write_text(f"{wall}\n")
-    return summarize(r, L0, wall), r
+    (OUT / f"bozkus_L0={L0:g}{tag}.wall").write_text(f"{wall}\n")
+    return summarize(r, L0, wall, tag), r
 
 
 def trusted_until(r):
@@ -67,7 +68,7 @@ def trusted_until(r):
     return t_last - 0.002 if r.status != "completed" else t_last
 
 
-def summarize(r, L0, wall):
+def summarize(r, L0, wall, tag=""):
     sc = r.scene
     marks = jslug.scenes.bozkus_marks(sc.conduit)
     n = len(sc.particles()[0])
@@ -117,7 +118,8 @@ def summarize(r, L0, wall):
            "paper": PAPER.get(L0, {}),
            "hybrid_engaged": [float(engaged.min()), float(engaged.max())] if len(engaged) else None,
            "volume_change_max": float(np.max(np.abs(vol / vol[0] - 1))), "layout": marks}
-    plot.pipe_figure(r, OUT / f"bozkus_L0={L0:g}.png", times=[0.0, 0.1, at.get("time", t[-1]) - 0.1,
+    res["nu"] = sc.nu
+    plot.pipe_figure(r, OUT / f"bozkus_L0={L0:g}{tag}.png", times=[0.0, 0.1, at.get("time", t[-1]) - 0.1,
                                                              min(at.get("time", t[-1]) + 0.03, t_ok)])
     return res
 
@@ -126,10 +128,13 @@ def write(results, runs, args):
     OUT.mkdir(exist_ok=True)
     meta = {"machine": platform.platform(), "processor": platform.processor(), "jax": jslug.__version__,
             "args": vars(args)}
-    (OUT / "bozkus.json").write_text(json.dumps({"meta": meta, "runs": results}, indent=1))
+    tag = args.tag
+    (OUT / f"bozkus{tag}.json").write_text(json.dumps({"meta": meta, "runs": results}, indent=1))
     lines = ["# Sec. 5: the Bozkus pipe (benchmarks/bozkus.py)", "",
              f"`python benchmarks/bozkus.py --d {args.d:.6g} --lengths {args.lengths}"
-             f"{'' if args.t_end is None else f' --t-end {args.t_end}'}`, "
+             f"{'' if args.t_end is None else f' --t-end {args.t_end}'}"
+             f"{'' if args.nu_alpha is None else f' --nu-alpha {args.nu_alpha}'}"
+             f"{f' --tag {args.tag}' if args.tag else ''}`, "
              f"{meta['machine']}; float64, adaptive dt (CFL 0.25, at most {args.dt} s), outputs every "
              f"{args.out_dt} s.", "",
              "| L0 (m) | particles | status (stop, s) | wall (s) | steps | hybrid on (s) | inner length at elbow (m) "
@@ -158,7 +163,7 @@ def write(results, runs, args):
                   f"compile {r['timing'].get('setup_and_compile_s', 0):.0f} s + first chunk "
                   f"{r['timing'].get('first_chunk_s', 0):.0f} s, run {r['timing'].get('run_s', 0):.0f} s, "
                   f"reallocated chunks {r['timing'].get('reallocation_s', 0):.0f} s."]
-    (OUT / "bozkus.md").write_text("\n".join(lines) + "\n")
+    (OUT / f"bozkus{tag}.md").write_text("\n".join(lines) + "\n")
     from matplotlib.figure import Figure
     fig = Figure(figsize=(7, 3.2 * len(runs)), layout="constrained")
     for i, (L0, run) in enumerate(runs.items()):
@@ -176,7 +181,7 @@ def write(results, runs, args):
         ax.set_xlabel("t (s)"); ax.set_ylabel("gauge pressure (bar)"); ax.grid(alpha=0.3)
         ax.legend(fontsize="small")
         ax.set_title(f"L0 = {L0:g} m: monitor (11.965, -0.09) m; record trusted to t = {t_ok:.3f} s")
-    fig.savefig(OUT / "bozkus_fig12.png", dpi=120)
+    fig.savefig(OUT / f"bozkus_fig12{tag}.png", dpi=120)
 
 
 def main():
@@ -188,6 +193,9 @@ def main():
     ap.add_argument("--t-end", type=float, default=None,
                     help="end time, s (default: the 1D arrival at the elbow plus 1.5 L0 / u)")
     ap.add_argument("--lengths", default="3,5")
+    ap.add_argument("--nu-alpha", type=float, default=None,
+                    help="viscosity nu = ALPHA 1.5 d sqrt(2P/rho) (default: the preset's NU_ALPHA = 0.02)")
+    ap.add_argument("--tag", default="", help="suffix of the output files")
     ap.add_argument("--report", action="store_true",
                     help="rebuild the tables and figures from the stored bozkus_L0=*.h5 files, no runs")
     args = ap.parse_args()
@@ -195,11 +203,11 @@ def main():
     results, runs = [], {}
     for L0 in (float(v) for v in args.lengths.split(",") if v):
         if args.report:
-            r = jslug.load(OUT / f"bozkus_L0={L0:g}.h5")
-            wf = OUT / f"bozkus_L0={L0:g}.wall"
-            res = summarize(r, L0, float(wf.read_text()) if wf.exists() else float("nan"))
+            r = jslug.load(OUT / f"bozkus_L0={L0:g}{args.tag}.h5")
+            wf = OUT / f"bozkus_L0={L0:g}{args.tag}.wall"
+            res = summarize(r, L0, float(wf.read_text()) if wf.exists() else float("nan"), args.tag)
         else:
-            res, r = run_one(L0, args.d, args.dt, args.out_dt, args.t_end)
+            res, r = run_one(L0, args.d, args.dt, args.out_dt, args.t_end, args.nu_alpha, args.tag)
         results.append(res)
         runs[L0] = r
         write(results, runs, args)
