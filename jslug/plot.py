@@ -478,7 +478,9 @@ def _zoom(ax, result, k, s_c, half, cmap, vmin, vmax, title):
     snaps, sc = result.snapshots, result.scene
     x_k = np.asarray(snaps["x"][k], float)
     p_k = np.asarray(snaps["p"][k], float)
-    act = np.asarray(snaps["active"][k], bool) | np.asarray(snaps.get("parked", np.zeros((len(snaps["x"]),) + x_k.shape[:1], bool))[k], bool)
+    act = np.asarray(snaps["active"][k], bool)
+    if "parked" in snaps:
+        act = act | np.asarray(snaps["parked"][k], bool)
     c = _point_at(sc.get_conduit(), s_c)
     xl, yl = (c[0] - half, c[0] + half), (c[1] - half, c[1] + half)
     plot_particles(ax, x_k, p_k, act, cmap=cmap, d=sc.d, xlim=xl, ylim=yl, equal_aspect=True, walls=sc,

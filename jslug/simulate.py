@@ -331,6 +331,13 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
     chunks: dict = {k: [] for k in ("time", "steps", "cg_iters_mean", "cg_iters_max", "cg_residual_max",
                                     "cfl_max", "dt_min", "wall_collisions_max", "wall_s")}
 
+    def reallocate(old_cfg, st, capacities):
+        """Rebuild the step with new capacities and carry the running state over."""
+        new_cfg, new_prm, _, _, _ = scene.build(grow=capacities, validate=False)
+        new_runner = _runner(new_cfg)
+        new_state = _reinit(new_runner, new_cfg, old_cfg, st, new_prm)
+        return new_cfg, new_prm, new_runner, new_state, jax.jit(diag_mod.make_diagnostics(new_cfg, sigma_ref))
+
     def record(st, extra):
         d = {k: float(v) for k, v in diag_fn(st, prm).items()}
         d.update(extra)
@@ -405,11 +412,7 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
             if code & OVERFLOW_MASK:
                 grow = _grow(cfg, new)
                 reallocations.append({"time": float(state.t), **grow})
-                old_cfg = cfg
-                cfg, prm, _, _, _ = scene.build(grow=grow, validate=False)
-                runner = _runner(cfg)
-                state = _reinit(runner, cfg, old_cfg, state, prm)
-                diag_fn = jax.jit(diag_mod.make_diagnostics(cfg, sigma_ref))
+                cfg, prm, runner, state, diag_fn = reallocate(cfg, state, grow)
                 compiling = True
                 continue  # redo the chunk with room
             if per_step is not None:
@@ -440,11 +443,7 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
             shrink = _shrink(cfg, state) if k <= n_out else None
             if shrink is not None:
                 reallocations.append({"time": float(state.t), "shrink": True, **shrink})
-                old_cfg = cfg
-                cfg, prm, _, _, _ = scene.build(grow=shrink, validate=False)
-                runner = _runner(cfg)
-                state = _reinit(runner, cfg, old_cfg, state, prm)
-                diag_fn = jax.jit(diag_mod.make_diagnostics(cfg, sigma_ref))
+                cfg, prm, runner, state, diag_fn = reallocate(cfg, state, shrink)
                 compiling = True
     except KeyboardInterrupt:
         status, fault_text = "interrupted", f"interrupted by the user at t = {float(state.t):.6g} s"

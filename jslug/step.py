@@ -200,10 +200,8 @@ def _geometry(cfg: StepConfig, nl, x):
     src_pad = jnp.concatenate([src_all, jnp.array([spec.capacity], jnp.int32)])
     nb_src = src_pad[nl.idx]
     if cfg.has("bends"):
-        # a mirror image across a curved wall stands for the area (1 + k d) / (1 - k d)
-        # times its source's (r_m / r_i in an arc): fold it into the ghosts' kernel values
-        d_w, k_w, _ = _ghost_wall_data(cfg, nl, x)
-        jac = jnp.where(nl.ghost_w2 >= 0, 1.0, (1.0 + k_w * d_w) / (1.0 - k_w * d_w))
+        # fold the images' area factor into their kernel values
+        jac = _ghost_area_factor(cfg, nl, x)
         vol = operators.gather(jnp.concatenate([jnp.ones((spec.capacity,), x.dtype), jac]), nl.idx)
         pairs = pairs._replace(w=pairs.w * vol, gw=pairs.gw * vol[..., None])
     G = operators.gamma_matrix(pairs, cfg.V)
@@ -278,6 +276,13 @@ def _ghost_wall_data(cfg, nl, x):
     return d, k, nrm
 
 
+def _ghost_area_factor(cfg, nl, x):
+    """Area of each mirror image relative to its source (G,): (1 + k d) / (1 - k d) across a
+    wall of curvature k (r_m / r_i in an arc), 1 for a straight wall and for double images."""
+    d_w, k_w, _ = _ghost_wall_data(cfg, nl, x)
+    return jnp.where(nl.ghost_w2 >= 0, 1.0, (1.0 + k_w * d_w) / (1.0 - k_w * d_w))
+
+
 def _ghost_offset_values(cfg, nl, x, geo, prm, v=None):
     """Pressure offset (G,) of every ghost, Pa, or None where there is none: the wall Neumann term.
 
@@ -325,10 +330,7 @@ def monitor_pressure(cfg: StepConfig, nl, geo, x, p, active, off_g, parked=None)
     xm = jnp.asarray(cfg.monitors, x.dtype)
     src = jnp.minimum(nl.ghost_src, n - 1)
     pg = p[src] + (0.0 if off_g is None else off_g)
-    vg = jnp.ones(src.shape, x.dtype)
-    if cfg.has("bends"):
-        d_w, k_w, _ = _ghost_wall_data(cfg, nl, x)
-        vg = jnp.where(nl.ghost_w2 >= 0, 1.0, (1.0 + k_w * d_w) / (1.0 - k_w * d_w))
+    vg = _ghost_area_factor(cfg, nl, x) if cfg.has("bends") else jnp.ones(src.shape, x.dtype)
     pts = [(x, p, active.astype(x.dtype)), (geo.x_all[n:], pg, jnp.where(nl.ghost_valid, vg, 0.0))]
     if parked is not None:
         xp, pp, mp = parked
