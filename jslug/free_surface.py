@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .operators import Pairs, gather
+from .operators import Pairs
 
 LAMBDA_SURFACE = 0.2
 LAMBDA_INTERIOR = 0.75
@@ -47,7 +47,8 @@ def detect(pairs: Pairs, x, x_all, G, Ginv, V, hs):
 
     Args:
         pairs: neighbour kernel data. x: (N, 2) fluid positions, m.
-        x_all: (n_all, 2) fluid and ghost positions, m.
+        x_all: (n_all, 2) fluid and ghost positions, m (the test reads them from
+            ``pairs.dx``; both stay in the signature for callers and symmetry with the step).
         G, Ginv: (N, 2, 2) Gamma of Eq. (9) and its regularised inverse.
         V: particle volume, m^2. hs: scan-region length, m.
     Returns:
@@ -55,9 +56,8 @@ def detect(pairs: Pairs, x, x_all, G, Ginv, V, hs):
     """
     lam = smallest_eigenvalue(G)
     n = surface_normal(pairs, Ginv, V)
-    T = x + hs * n
-    xj = gather(x_all, pairs.idx)
-    dT = xj - T[:, None, :]
+    # x_j - T = (x_i - dx_ij) - (x_i + hs n_i): from the pair data, without a gather
+    dT = -pairs.dx - (hs * n)[:, None, :]
     tau = jnp.stack([-n[:, 1], n[:, 0]], axis=-1)
     far = pairs.r >= jnp.sqrt(2.0) * hs
     in_disc = jnp.sum(dT * dT, axis=-1) < hs * hs

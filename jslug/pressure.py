@@ -96,31 +96,38 @@ def coarse_space(sys: PoissonSystem, s, n_nodes: int, min_width=0.0):
     big = jnp.asarray(jnp.finfo(s.dtype).max / 4, s.dtype)
     lo = jnp.min(jnp.where(sys.unknown, s, big))
     hi = jnp.max(jnp.where(sys.unknown, s, -big))
-    # nodes closer than min_width would hold too few particles (a near-singular coarse matrix)
-    width = jnp.maximum(jnp.maximum(hi - lo, jnp.finfo(s.dtype).eps) / (m - 1), min_width)
+    # nodes closer than min_width would hold too few particles (a near-singular coarse matrix);
+    # nodes at least half the widest coupling apart keep every coupling within two nodes
+    jn = jnp.minimum(sys.nb_src, n - 1)
+    real = sys.nb_src < n
+    reach = jnp.max(jnp.where(real & (sys.coef != 0) & sys.unknown[:, None], jnp.abs(s[jn] - s[:, None]), 0.0))
+    width = jnp.maximum(jnp.maximum(hi - lo, jnp.finfo(s.dtype).eps) / (m - 1), jnp.maximum(min_width, 0.5 * reach))
     u = jnp.clip((s - lo) / width, 0.0, m - 1 - 1e-9)
     a = jnp.floor(u).astype(jnp.int32)
     a = jnp.minimum(a, m - 2)
     w = jnp.where(sys.unknown, u - a, 0.0)
     z0 = jnp.where(sys.unknown, 1.0 - w, 0.0)
-    z1 = w
-    # diagonal part sum_i Z_ia d_i Z_ib
-    rows = jnp.stack([a, a, a + 1, a + 1], axis=1)
-    cols = jnp.stack([a, a + 1, a, a + 1], axis=1)
-    zz = jnp.stack([z0 * z0, z0 * z1, z1 * z0, z1 * z1], axis=1) * sys.diag[:, None]
-    E = jax.ops.segment_sum(zz.ravel(), (rows * m + cols).ravel(), num_segments=m * m)
-    # off-diagonal part -sum_ik Z_ia c_ik Z_jb over unknown neighbours j = src(k)
-    jn = jnp.minimum(sys.nb_src, n - 1)
-    aj = a[jn]
-    zj0 = jnp.where(sys.nb_src < n, z0[jn], 0.0)
-    zj1 = jnp.where(sys.nb_src < n, z1[jn], 0.0)
-    ai = jnp.broadcast_to(a[:, None], jn.shape)
-    c = sys.coef
-    vals = jnp.stack([z0[:, None] * c * zj0, z0[:, None] * c * zj1,
-                      z1[:, None] * c * zj0, z1[:, None] * c * zj1], axis=-1)
-    r_ = jnp.stack([ai, ai, ai + 1, ai + 1], axis=-1)
-    c_ = jnp.stack([aj, aj + 1, aj, aj + 1], axis=-1)
-    E = E - jax.ops.segment_sum(vals.ravel(), (r_ * m + c_).ravel(), num_segments=m * m)
+    # E = Z^T A Z = sum_i Z_ia d_i Z_ib - sum_ik Z_ia c_ik Z_jb, j = src(k). Hat b at a
+    # neighbour is max(0, 1 - |u_j - b|); the width keeps a_j - a_i in -2..2, so b - a_i is
+    # in -2..3: reduce each row over its neighbours per node offset e = b - a_i first
+    # (S_ie), then scatter 16 values per particle (not 4 per pair) into the coarse matrix
+    u_pad = jnp.concatenate([jnp.where(sys.unknown, u, -10.0), jnp.full((1,), -10.0, u.dtype)])
+    rel = u_pad[sys.nb_src] - a[:, None].astype(u.dtype)  # (N, K); non-unknown j: far below -2
+    offsets = range(-2, 4)
+    S = [jnp.sum(sys.coef * jnp.maximum(0.0, 1.0 - jnp.abs(rel - e)), axis=1) for e in offsets]
+    rows_, cols_, vals_ = [], [], []
+    for alpha, z_i in ((0, z0), (1, w)):
+        for beta, z_b in ((0, z0), (1, w)):
+            rows_.append(a + alpha)
+            cols_.append(a + beta)
+            vals_.append(z_i * sys.diag * z_b)
+        for e, s_e in zip(offsets, S):
+            rows_.append(a + alpha)
+            cols_.append(a + e)
+            vals_.append(-z_i * s_e)
+    r_ = jnp.stack(rows_, axis=1)
+    c_ = jnp.clip(jnp.stack(cols_, axis=1), 0, m - 1)  # clipped entries carry zero
+    E = jax.ops.segment_sum(jnp.stack(vals_, axis=1).ravel(), (r_ * m + c_).ravel(), num_segments=m * m)
     E = E.reshape(m, m)
     E = 0.5 * (E + E.T)
     dg = jnp.diagonal(E)
@@ -178,19 +185,29 @@ def pcg(A, b, x0, precond, tol, max_iter):
     return x, k
 
 
+def preconditioner(sys: PoissonSystem, s=None, coarse_nodes: int = 0, coarse_min_width=0.0):
+    """:func:`make_preconditioner` outside differentiation (it only steers CG), for reuse.
+
+    Systems that differ only in their right-hand side (the step's correction passes)
+    share one preconditioner: build it once and pass it to :func:`solve`.
+    """
+    return make_preconditioner(jax.lax.stop_gradient(sys), None if s is None else jax.lax.stop_gradient(s),
+                               coarse_nodes, coarse_min_width)
+
+
 def solve(sys: PoissonSystem, rhs, p_guess, tol, max_iter, s=None, coarse_nodes: int = 0,
-          coarse_min_width=0.0):
+          coarse_min_width=0.0, precond=None):
     """Solve A p = rhs, differentiable implicitly; warm-started from ``p_guess``.
 
     Args:
         s: (N,) axial coordinate for the coarse preconditioner (with ``coarse_nodes`` > 1).
         coarse_min_width: smallest spacing of coarse nodes, m.
+        precond: a preconditioner from :func:`preconditioner` for this ``sys`` (then ``s``,
+            ``coarse_nodes`` and ``coarse_min_width`` are not used).
     Returns:
         (p (N,), iterations (int32), true relative residual ||rhs - A p|| / ||rhs||).
     """
-    minv = make_preconditioner(jax.lax.stop_gradient(sys),
-                               None if s is None else jax.lax.stop_gradient(s), coarse_nodes,
-                               coarse_min_width)
+    minv = precond if precond is not None else preconditioner(sys, s, coarse_nodes, coarse_min_width)
     x0 = jax.lax.stop_gradient(jnp.where(sys.unknown, p_guess, rhs))
     A = lambda q: matvec(sys, q)
 
@@ -301,21 +318,21 @@ def bicgstab(A, b, x0, precond, tol, max_iter):
 
 
 def solve_coupled(sys: PoissonSystem, cpl: CouplingRows, rhs, p_guess, tol, max_iter, s=None,
-                  coarse_nodes: int = 0, coarse_min_width=0.0):
+                  coarse_nodes: int = 0, coarse_min_width=0.0, precond=None):
     """Solve the Poisson system with coupling rows (hybrid model), differentiable implicitly.
 
     The coupling rows make the operator non-symmetric, so the Krylov method is
     BiCGStab with the same two-level preconditioner as :func:`solve` (built on
     the symmetric Poisson block; coupling rows get their diagonal, ``scale``).
     The adjoint solve runs BiCGStab on the transposed operator, which JAX
-    derives from the matvec; the preconditioner is symmetric.
+    derives from the matvec; the preconditioner is symmetric. ``precond``: a
+    :func:`preconditioner` of ``sys`` to reuse.
 
     Returns:
         (p (N,), iterations, true relative residual).
     """
     n = rhs.shape[0]
-    base = make_preconditioner(jax.lax.stop_gradient(sys), None if s is None else jax.lax.stop_gradient(s),
-                               coarse_nodes, coarse_min_width)
+    base = precond if precond is not None else preconditioner(sys, s, coarse_nodes, coarse_min_width)
     row_of = jax.lax.stop_gradient(row_index(cpl, n))
     is_row = row_of < cpl.rows.shape[0]
     inv_scale = 1.0 / jax.lax.stop_gradient(cpl.scale)

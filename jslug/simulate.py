@@ -260,7 +260,7 @@ def _reinit(runner, cfg, old_cfg, state, prm):
     """Start ``runner`` (new capacities) from a running state, keeping time and counters."""
     if cfg.hybrid is None:
         fresh = runner.init(state.x, state.v, state.active, prm)
-        return fresh._replace(p=state.p, t=state.t, step=state.step, rebuilds=state.rebuilds)
+        return fresh._replace(p=state.p, p_aux=state.p_aux, t=state.t, step=state.step, rebuilds=state.rebuilds)
     full = full_state(old_cfg, state)
     dtype = state.x.dtype
     fresh = runner.init(jnp.asarray(full["x"], dtype), jnp.asarray(full["v"], dtype), jnp.asarray(full["active"]),

@@ -165,6 +165,8 @@ class State(NamedTuple):
     fault: jax.Array     # (3,) int32: step, particle, status bit of the first fault (-1: none)
     rebuilds: jax.Array  # int32 neighbour rebuilds so far
     hyb: object = None   # jslug.hybrid.HybridState when the 'hybrid' effect is declared
+    p_aux: object = None  # (C, N) pressure after each of the step's first C PPE solves, Pa
+    #                      (C = pressure_corrections): the next step's warm starts (None: C = 0)
 
 
 class StepInfo(NamedTuple):
@@ -363,6 +365,10 @@ def make_step(cfg: StepConfig):
         bt, bf = hybrid.layers(hspec, s, active, x_t, x_f, engaged)
         return bt, bf, (engaged, 0.5 * (lo + hi))
 
+    def _aux(p0):
+        c = cfg.pressure_corrections
+        return jnp.broadcast_to(p0, (c,) + p0.shape) if c else None
+
     def init(x, v, active, prm: Params, inner=None, x_sep=None) -> State:
         x = jnp.where(active[:, None], x, 0.0)
         v = jnp.where(active[:, None], v, 0.0)
@@ -372,7 +378,8 @@ def make_step(cfg: StepConfig):
             geo = _geometry(cfg, nl, x)
             surface, upstream, p_known, _, _ = classify(cfg, geo, x, active, prm.P)
             return State(x, v, p_known, active, surface, upstream,
-                         jnp.zeros((), x.dtype), z, nl, nl.overflow, jnp.full((3,), -1, jnp.int32), z)
+                         jnp.zeros((), x.dtype), z, nl, nl.overflow, jnp.full((3,), -1, jnp.int32), z,
+                         None, _aux(p_known))
         # hybrid: find the separation points on the whole slug, then split the buffers
         # (or, given ``inner`` and ``x_sep``, repack an existing split into these buffers)
         total = hspec.total
@@ -419,12 +426,13 @@ def make_step(cfg: StepConfig):
         status = (nl.overflow | full_status | jnp.where(n_out > n, HYBRID_OVERFLOW, 0)).astype(jnp.int32)
         nl = nl._replace(needed=jnp.maximum(nl.needed, full_needed), overflow=status & 15)
         return State(xa, vaa, p_known, act, surface, upstream, jnp.zeros((), x.dtype), z, nl, status,
-                     jnp.full((3,), -1, jnp.int32), z, hs)
+                     jnp.full((3,), -1, jnp.int32), z, hs, _aux(p_known))
 
     def step(state: State, prm: Params, t_stop=None):
         TRACES["step"] += 1  # runs only while tracing: counts compilations in tests
         x, v, active = state.x, state.v, state.active
         p_prev = state.p
+        p_aux = state.p_aux
         hs = state.hyb
         h_status = jnp.int32(0)
         force = jnp.array(False)
@@ -444,6 +452,9 @@ def make_step(cfg: StepConfig):
                 lambda: (x, v, p_prev, active, hs, jnp.int32(0), jnp.array(False)))
             hs = hs._replace(moves=hs.moves + moved)
             force = moved > 0
+            if p_aux is not None:
+                # slots were reassigned: the passes' warm starts fall back to the moved pressure
+                p_aux = jnp.where(force, jnp.broadcast_to(p_prev, p_aux.shape), p_aux)
             h_status = jnp.where(over, HYBRID_OVERFLOW, 0)
         rebuild = neighbors.needs_rebuild(spec, state.nbr, x, active) | force
         nl = jax.lax.cond(rebuild, lambda: neighbors.build(spec, x, active), lambda: state.nbr)
@@ -512,26 +523,38 @@ def make_step(cfg: StepConfig):
             source = source + jnp.where(deep, cfg.density_relaxation * prm.rho * (sigma - cfg.sigma_ref)
                                         / (cfg.sigma_ref * dt * dt), 0.0)
         s_ax = cfg.conduit.axial(x)
-        plain = lambda src, pk, guess: pressure.solve(
-            *pressure.assemble(coef, geo.nb_src, nb_off, unknown, pk, src), guess, prm.cg_tol,
-            cfg.max_cg_iter, s=s_ax, coarse_nodes=cfg.coarse_nodes, coarse_min_width=4.0 * cfg.H)
-        if hspec is None:
-            solve = plain
-        else:
+        pc_kw = dict(s=s_ax, coarse_nodes=cfg.coarse_nodes, coarse_min_width=4.0 * cfg.H)
+
+        # the passes change only the right-hand side: one operator, one preconditioner per step
+        def plain_solver():
+            sys0, _ = pressure.assemble(coef, geo.nb_src, nb_off, unknown, p_known, source)
+            pc = pressure.preconditioner(sys0, **pc_kw)
+
+            def solve(src, pk, guess):
+                sys_, rhs = pressure.assemble(coef, geo.nb_src, nb_off, unknown, pk, src)
+                return pressure.solve(sys_, rhs, guess, prm.cg_tol, cfg.max_cg_iter, precond=pc)
+            return solve
+
+        if hspec is not None:
             # boundary layers get the rows of Eq. (A6) instead of Poisson rows
             probes, strip_n = hybrid.strips(hspec, cfg.conduit, x, s_ax, active & ~surface, x_t, x_f, cfg.H,
                                             prm.rho, prm.g, cfg.has("gravity"))
             c_rows, c_src, c_w, c_rhs, layer_n, band_n, support_n = hybrid.coupling_rows(
                 hspec, cfg.conduit, x, bt, bf, probes, x_t, x_f, cfg.H, cfg.V, spec.max_neighbors)
 
-            def coupled(src, pk, guess):
-                sys, rhs = pressure.assemble(coef, geo.nb_src, nb_off, unknown & ~cut, pk, src, unknown_cols=cut)
-                scale = jnp.sum(jnp.where(sys.unknown, sys.diag, 0.0)) / jnp.maximum(jnp.sum(sys.unknown), 1)
+            def coupled_solver():
+                asm = lambda pk, src: pressure.assemble(coef, geo.nb_src, nb_off, unknown & ~cut, pk, src,
+                                                        unknown_cols=cut)
+                sys0, _ = asm(p_known, source)
+                scale = jnp.sum(jnp.where(sys0.unknown, sys0.diag, 0.0)) / jnp.maximum(jnp.sum(sys0.unknown), 1)
                 cpl = pressure.CouplingRows(c_rows, c_src, c_w, c_rhs, scale)
-                return pressure.solve_coupled(sys, cpl, rhs, guess, prm.cg_tol, cfg.max_cg_iter, s=s_ax,
-                                              coarse_nodes=cfg.coarse_nodes, coarse_min_width=4.0 * cfg.H)
+                pc = pressure.preconditioner(sys0, **pc_kw)
 
-            solve = lambda src, pk, guess: jax.lax.cond(engaged, coupled, plain, src, pk, guess)
+                def solve(src, pk, guess):
+                    sys_, rhs = asm(pk, src)
+                    return pressure.solve_coupled(sys_, cpl, rhs, guess, prm.cg_tol, cfg.max_cg_iter, precond=pc)
+                return solve
+
             over_b = ((layer_n > hspec.b_capacity) | (strip_n > hspec.strip_capacity)
                       | (band_n > hspec.band_capacity))
             # a probe support wider than a neighbour list: grow the lists (as for a particle's)
@@ -539,22 +562,44 @@ def make_step(cfg: StepConfig):
                                                                neighbors.OVERFLOW_NEIGHBORS, 0).astype(jnp.int32),
                              needed=nl.needed.at[0].max(jnp.where(engaged, support_n, 0)))
             h_status = h_status | jnp.where(engaged & over_b, HYBRID_OVERFLOW, 0)
-        p, iters, res = solve(source, p_known, p_prev)
-        hit_cap = iters >= cfg.max_cg_iter
+
         if cfg.pressure_corrections:
             depth = _surface_depth(cfg, geo, x, surface, normal)
             m_i = jnp.einsum("nk,nka->na", coef, -geo.pairs.dx)
-        for _ in range(cfg.pressure_corrections):
-            g = _pressure_gradient(geo, p, _with_ghosts(p, nl, n), nb_off, cfg.V)
+
+        def corrected_problem(p_):
+            """Right-hand side and Dirichlet values corrected with the gradient of ``p_``."""
+            g = _pressure_gradient(geo, p_, _with_ghosts(p_, nl, n), nb_off, cfg.V)
             # Dirichlet value at the particle, not at the outer layer: p = P - delta (grad p . n),
             # on the upstream surface only. The tail face is Rayleigh-Taylor unstable under the
             # drive and needs it; on the (stable) front, a particle ahead of the face would make
             # its neighbours "deeper", raise their pressure and push itself further out.
-            p_known_k = jnp.where(upstream, p_known - depth * jnp.sum(g * normal, axis=-1), p_known)
+            pk = jnp.where(upstream, p_known - depth * jnp.sum(g * normal, axis=-1), p_known)
             # first-order defect of the Laplacian where the support is truncated
-            p, it_k, res = solve(source - jnp.sum(m_i * g, axis=-1), p_known_k, p)
-            iters = iters + it_k
-            hit_cap = hit_cap | (it_k >= cfg.max_cg_iter)
+            return source - jnp.sum(m_i * g, axis=-1), pk
+
+        # each solve starts from its own result of the previous step: a pass moves the pressure
+        # far from the previous solve's (about 50 CG iterations from there), but little from
+        # the same pass one step earlier
+        warm = [p_aux[k] for k in range(cfg.pressure_corrections)] + [p_prev]
+
+        def passes(solve):
+            p_, iters_, res_ = solve(source, p_known, warm[0])
+            cap = iters_ >= cfg.max_cg_iter
+            seen = []
+            for k in range(cfg.pressure_corrections):
+                seen.append(p_)
+                src_k, pk_k = corrected_problem(p_)
+                p_, it_k, res_ = solve(src_k, pk_k, warm[k + 1])
+                iters_ = iters_ + it_k
+                cap = cap | (it_k >= cfg.max_cg_iter)
+            return p_, iters_, res_, cap, (jnp.stack(seen) if seen else None)
+
+        if hspec is None:
+            p, iters, res, hit_cap, p_aux = passes(plain_solver())
+        else:
+            p, iters, res, hit_cap, p_aux = jax.lax.cond(engaged, lambda: passes(coupled_solver()),
+                                                         lambda: passes(plain_solver()))
         cg_failed = (res > prm.cg_tol * 10.0) | (hit_cap & (res > prm.cg_tol))
 
         # (6) accelerations with the corrected gradient
@@ -602,7 +647,7 @@ def make_step(cfg: StepConfig):
         status, fault = _check(cfg, state, nl, x_new, v_new, p, active, cg_failed, cfl, h_status, extra_bad)
         fatal = status != 0
         new = State(x_new, v_new, p, active, surface, upstream, state.t + dt, state.step + 1, nl,
-                    status, fault, state.rebuilds + rebuild.astype(jnp.int32), hs)
+                    status, fault, state.rebuilds + rebuild.astype(jnp.int32), hs, p_aux)
         keep = state._replace(status=status, fault=fault)
         out = jax.tree_util.tree_map(lambda a_, b_: jnp.where(fatal, a_, b_), keep, new)
         # what a failed build needed survives the freeze, so the host can size the reallocation

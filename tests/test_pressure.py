@@ -159,6 +159,30 @@ def test_coarse_preconditioner_spd_with_more_nodes_than_particle_columns(which, 
                                atol=1e-7 * float(jnp.max(jnp.abs(p0))))
 
 
+def test_coarse_matrix_is_the_galerkin_product(short_slug):
+    """coarse_space's matrix (reduced per row, then scattered) equals Z^T A Z built densely."""
+    cfg, prm, s0 = short_slug
+    S = _system(cfg, prm, s0, s0.v)
+    sys_ = S["sys"]
+    s = cfg.conduit.axial(s0.x)
+    m = 8
+    # min_width 0: the width is then set by the widest coupling, two nodes per coupling at most
+    a, w, z0, L = jax.jit(lambda sy, s_: pressure.coarse_space(sy, s_, m, 0.0))(sys_, s)
+    n = s.shape[0]
+    a, w, z0 = np.asarray(a), np.asarray(w), np.asarray(z0)
+    Z = np.zeros((n, m))
+    Z[np.arange(n), a] += z0
+    Z[np.arange(n), a + 1] += w
+    assert len(np.unique(a[np.asarray(sys_.unknown)])) >= 3  # couplings span several nodes
+    A = jax.jit(jax.vmap(lambda col: pressure.matvec(sys_, col), in_axes=1, out_axes=1))
+    unk = np.asarray(sys_.unknown)
+    AZ = np.array(A(jnp.asarray(Z)))
+    AZ[~unk] = 0.0  # identity rows do not belong to the Poisson block (Z is zero there)
+    E = Z.T @ AZ
+    Lm = np.asarray(L)
+    np.testing.assert_allclose(Lm @ Lm.T, E, rtol=0, atol=1e-9 * np.max(np.abs(E)))
+
+
 def _divergent_field(x, W, depth, rng, K=2, M=1, amp=0.05):
     """A smooth random field with v.n = 0 on the walls (x = 0, x = W, y = 0) and nonzero divergence."""
     X, Y = x[:, 0] / W, x[:, 1] / depth
