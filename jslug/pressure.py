@@ -47,21 +47,26 @@ class PoissonSystem(NamedTuple):
     unknown: jax.Array     # (N,) bool
 
 
-def assemble(coef, nb_src, nb_offset, unknown, p_known, source, unknown_cols=None):
-    """Build the operator and right-hand side.
+class RhsParts(NamedTuple):
+    """The parts of the right-hand side that do not change between a step's PPE passes."""
+
+    c_known: jax.Array     # (N, K) c_ij of neighbours with known pressure (Dirichlet), else 0
+    offset: jax.Array      # (N,) sum_j c_ij offset_j (the wall Neumann term), Pa/m^2
+
+
+def operator(coef, nb_src, nb_offset, unknown, unknown_cols=None):
+    """The operator of Eq. (5) and the fixed parts of its right-hand side.
 
     Args:
         coef: (N, K) Laplacian coefficients c_ij.
         nb_src: (N, K) fluid index of each neighbour's source; N for the pad.
         nb_offset: (N, K) pressure offset of each neighbour (0 for fluid), Pa.
         unknown: (N,) bool rows solved for.
-        p_known: (N,) Dirichlet values (free surface P or 0; 0 for empty slots), Pa.
-        source: (N,) right-hand side -(rho/dt) div v*, Pa/m^2.
         unknown_cols: (N,) bool pressures that stay in the operator as columns (default:
             ``unknown``). The hybrid model's boundary particles are unknown columns whose
             rows are not Poisson rows (they get Eq. (A6) rows, see :func:`solve_coupled`).
     Returns:
-        (PoissonSystem, rhs (N,)).
+        (PoissonSystem, RhsParts); :func:`rhs` completes the right-hand side.
     """
     n = unknown.shape[0]
     self_img = nb_src == jnp.arange(n, dtype=nb_src.dtype)[:, None]
@@ -70,13 +75,30 @@ def assemble(coef, nb_src, nb_offset, unknown, p_known, source, unknown_cols=Non
     unknown = unknown & (diag > 0)
     cols = unknown if unknown_cols is None else (unknown | unknown_cols)
     unk_pad = jnp.concatenate([cols, jnp.zeros((1,), bool)])
-    pk_pad = jnp.concatenate([p_known, jnp.zeros((1,), p_known.dtype)])
     known_nb = ~unk_pad[nb_src]
-    rhs_unknown = (source + jnp.sum(jnp.where(known_nb, c_eff * pk_pad[nb_src], 0.0), axis=1)
-                   + jnp.sum(coef * nb_offset, axis=1))
-    rhs = jnp.where(unknown, rhs_unknown, p_known)
-    c_unk = jnp.where(known_nb, 0.0, c_eff)
-    return PoissonSystem(nb_src, c_unk, diag, unknown), rhs
+    parts = RhsParts(jnp.where(known_nb, c_eff, 0.0), jnp.sum(coef * nb_offset, axis=1))
+    return PoissonSystem(nb_src, jnp.where(known_nb, 0.0, c_eff), diag, unknown), parts
+
+
+def rhs(sys: PoissonSystem, parts: RhsParts, p_known, source):
+    """Right-hand side (N,) for Dirichlet values ``p_known`` (Pa) and source (Pa/m^2)."""
+    pk_pad = jnp.concatenate([p_known, jnp.zeros((1,), p_known.dtype)])
+    rhs_unknown = source + jnp.sum(parts.c_known * pk_pad[sys.nb_src], axis=1) + parts.offset
+    return jnp.where(sys.unknown, rhs_unknown, p_known)
+
+
+def assemble(coef, nb_src, nb_offset, unknown, p_known, source, unknown_cols=None):
+    """Build the operator and right-hand side (:func:`operator` then :func:`rhs`).
+
+    Args:
+        coef, nb_src, nb_offset, unknown, unknown_cols: as for :func:`operator`.
+        p_known: (N,) Dirichlet values (free surface P or 0; 0 for empty slots), Pa.
+        source: (N,) right-hand side -(rho/dt) div v*, Pa/m^2.
+    Returns:
+        (PoissonSystem, rhs (N,)).
+    """
+    sys, parts = operator(coef, nb_src, nb_offset, unknown, unknown_cols)
+    return sys, rhs(sys, parts, p_known, source)
 
 
 def matvec(sys: PoissonSystem, p):

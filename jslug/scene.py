@@ -463,7 +463,8 @@ class Scene:
         V = self.volume_per_particle
         radius = self.H + s.skin * self.d
         per_area = 1.0 / V
-        k_auto = int(math.ceil(1.3 * math.pi * radius**2 * per_area)) + 4
+        # 15 % above the area estimate: a denser spot overflows, and simulate() grows the lists
+        k_auto = int(math.ceil(1.15 * math.pi * radius**2 * per_area)) + 4
         col_auto = int(math.ceil(1.5 * 3 * radius**2 * per_area)) + 4
         conduit = self.get_conduit()
         n_near = 0

@@ -527,12 +527,12 @@ def make_step(cfg: StepConfig):
 
         # the passes change only the right-hand side: one operator, one preconditioner per step
         def plain_solver():
-            sys0, _ = pressure.assemble(coef, geo.nb_src, nb_off, unknown, p_known, source)
+            sys0, parts = pressure.operator(coef, geo.nb_src, nb_off, unknown)
             pc = pressure.preconditioner(sys0, **pc_kw)
 
             def solve(src, pk, guess):
-                sys_, rhs = pressure.assemble(coef, geo.nb_src, nb_off, unknown, pk, src)
-                return pressure.solve(sys_, rhs, guess, prm.cg_tol, cfg.max_cg_iter, precond=pc)
+                return pressure.solve(sys0, pressure.rhs(sys0, parts, pk, src), guess, prm.cg_tol,
+                                      cfg.max_cg_iter, precond=pc)
             return solve
 
         if hspec is not None:
@@ -543,16 +543,14 @@ def make_step(cfg: StepConfig):
                 hspec, cfg.conduit, x, bt, bf, probes, x_t, x_f, cfg.H, cfg.V, spec.max_neighbors)
 
             def coupled_solver():
-                asm = lambda pk, src: pressure.assemble(coef, geo.nb_src, nb_off, unknown & ~cut, pk, src,
-                                                        unknown_cols=cut)
-                sys0, _ = asm(p_known, source)
+                sys0, parts = pressure.operator(coef, geo.nb_src, nb_off, unknown & ~cut, unknown_cols=cut)
                 scale = jnp.sum(jnp.where(sys0.unknown, sys0.diag, 0.0)) / jnp.maximum(jnp.sum(sys0.unknown), 1)
                 cpl = pressure.CouplingRows(c_rows, c_src, c_w, c_rhs, scale)
                 pc = pressure.preconditioner(sys0, **pc_kw)
 
                 def solve(src, pk, guess):
-                    sys_, rhs = asm(pk, src)
-                    return pressure.solve_coupled(sys_, cpl, rhs, guess, prm.cg_tol, cfg.max_cg_iter, precond=pc)
+                    return pressure.solve_coupled(sys0, cpl, pressure.rhs(sys0, parts, pk, src), guess,
+                                                  prm.cg_tol, cfg.max_cg_iter, precond=pc)
                 return solve
 
             over_b = ((layer_n > hspec.b_capacity) | (strip_n > hspec.strip_capacity)
