@@ -16,8 +16,10 @@ from .scene import Block, Scene, SceneError, Solver, load_scene  # noqa: E402
 from .simulate import Result, SimulationError, load, simulate  # noqa: E402
 from . import scenes  # noqa: E402
 from . import holdup, oned  # noqa: E402
+from . import gradients  # noqa: E402
+from .sweep import SweepResult, load_sweep, sweep  # noqa: E402
 
 
 __all__ = ["Block", "Scene", "SceneError", "Solver", "load_scene", "scenes", "simulate", "Result",
-           "SimulationError", "load", "oned", "holdup"]
+           "SimulationError", "load", "oned", "holdup", "gradients", "sweep", "SweepResult", "load_sweep"]
 __version__ = "0.1.0"

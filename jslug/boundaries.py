@@ -16,13 +16,16 @@ surface, so the split falls in the gap between the tail and front surfaces.
 from __future__ import annotations
 
 import jax.numpy as jnp
+from .effects import scoped
 
 
+@scoped("gravity")
 def ghost_pressure_offset(x_ghost, x_src, rho, g):
     """rho g.(x_ghost - x_src) (G,), Pa."""
     return rho * jnp.sum((x_ghost - x_src) * g, axis=-1)
 
 
+@scoped("bends")
 def centripetal_offset(d, k, ut2, rho):
     """2 d rho k u_t^2 (G,), Pa: the curved-wall part of p_ghost - p_src.
 
@@ -36,6 +39,7 @@ def centripetal_offset(d, k, ut2, rho):
     return 2.0 * d * rho * k * ut2
 
 
+@scoped("drive")
 def split_position(s, active, surface):
     """Axial position separating upstream from downstream free surface, m."""
     interior = active & ~surface
@@ -44,6 +48,7 @@ def split_position(s, active, surface):
     return jnp.sum(w * s) / jnp.maximum(jnp.sum(w), 1.0)
 
 
+@scoped("drive")
 def surface_pressure(s, active, surface, P, split=None):
     """Dirichlet values (N,): P on the upstream surface, 0 elsewhere; and the upstream mask.
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from .operators import Pairs
+from .effects import scoped
 
 LAMBDA_SURFACE = 0.2
 LAMBDA_INTERIOR = 0.75
@@ -42,6 +43,7 @@ def surface_normal(pairs: Pairs, Ginv, V):
     return jnp.where(ok[:, None], nu / jnp.where(ok, norm, 1.0)[:, None], 0.0)
 
 
+@scoped("free_surface")
 def detect(pairs: Pairs, x, x_all, G, Ginv, V, hs):
     """Classify particles (Marrone et al. 2010).
 

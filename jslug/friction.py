@@ -10,8 +10,10 @@ replaced by the mean speed of the parked inner particles: issue 4.)
 from __future__ import annotations
 
 import jax.numpy as jnp
+from .effects import scoped
 
 
+@scoped("friction")
 def friction_acceleration(v, tangent, f, D):
     """Friction acceleration (N, 2), m/s^2, for velocities v (N, 2) and unit tangents (N, 2)."""
     u = jnp.sum(v * tangent, axis=-1)

@@ -59,6 +59,7 @@ import jax
 import jax.numpy as jnp
 
 from .kernels import wendland
+from .effects import scoped
 
 HYBRID_OVERFLOW = 256
 
@@ -123,6 +124,7 @@ def separation_points(s, active, surface, upstream):
     return x_t, x_f
 
 
+@scoped("hybrid")
 def inner_window(spec: HybridSpec, x_t, x_f, margin, conduit=None):
     """(engaged, lo, hi): the open interval (lo, hi) of Eq. (A1) and whether it is used.
 
@@ -138,6 +140,7 @@ def inner_window(spec: HybridSpec, x_t, x_f, margin, conduit=None):
     return engaged, jnp.where(engaged, lo, big), jnp.where(engaged, hi, -big)
 
 
+@scoped("hybrid")
 def layers(spec: HybridSpec, s, active, x_t, x_f, engaged):
     """Boundary layers (A2): (B_t, B_f) masks over the active buffer."""
     reach = spec.delta_omega + spec.delta_b
@@ -156,6 +159,7 @@ def _move(mover, dst_free, cap):
     return dest.astype(jnp.int32), over
 
 
+@scoped("hybrid")
 def repartition(x, v, p, active, hs: HybridState, to_park, to_active):
     """Move particles between the active and parked buffers (fixed shapes).
 
@@ -193,6 +197,7 @@ class Probes(NamedTuple):
     off: jax.Array     # (E,) pressure offset of the entry (wall Neumann term), Pa
 
 
+@scoped("hybrid")
 def strips(spec: HybridSpec, conduit, x, s, active, x_t, x_f, H, rho, g, gravity: bool):
     """Particles (and their wall images) within H of the two probe strips.
 
@@ -226,6 +231,7 @@ def strips(spec: HybridSpec, conduit, x, s, active, x_t, x_f, H, rho, g, gravity
     return tuple(out), jnp.maximum(counts[0], counts[1]).astype(jnp.int32)
 
 
+@scoped("hybrid")
 def coupling_rows(spec: HybridSpec, conduit, x, bt, bf, probes, x_t, x_f, H, V, k_max):
     """Rows of Eq. (A6) for the boundary particles.
 
@@ -298,6 +304,7 @@ def coupling_rows(spec: HybridSpec, conduit, x, bt, bf, probes, x_t, x_f, H, V, 
             jnp.maximum(kernel[0], kernel[1]).astype(jnp.int32))
 
 
+@scoped("hybrid")
 def layer_fit(y, u, mask, method: str):
     """(eta, zeta, ok) of u = eta y + zeta over the masked layer (A7)."""
     n = jnp.sum(mask)

@@ -40,6 +40,7 @@ import jax
 import jax.numpy as jnp
 
 from . import boundaries, free_surface, hybrid, neighbors, operators, pressure
+from .effects import scope, scoped
 from .friction import friction_acceleration
 from .geometry import Conduit
 from .kernels import wendland
@@ -278,6 +279,7 @@ def _ghost_wall_data(cfg, nl, x):
     return d, k, nrm
 
 
+@scoped("bends")
 def _ghost_area_factor(cfg, nl, x):
     """Area of each mirror image relative to its source (G,): (1 + k d) / (1 - k d) across a
     wall of curvature k (r_m / r_i in an arc), 1 for a straight wall and for double images."""
@@ -321,6 +323,7 @@ def _ghost_offsets(cfg, nl, x, geo, prm, v=None):
     return operators.gather(off_all, nl.idx)
 
 
+@scoped("monitors")
 def monitor_pressure(cfg: StepConfig, nl, geo, x, p, active, off_g, parked=None):
     """Eq. (14): <p_m> = sum_j p_j K(x_m - x_j, h) V_j at each monitor point (M,), Pa.
 
@@ -479,7 +482,8 @@ def make_step(cfg: StepConfig):
         # (4) auxiliary velocity: gravity and wall friction (3) as body forces
         acc = jnp.zeros_like(v)
         if cfg.has("gravity"):
-            acc = acc + prm.g
+            with scope("gravity"):
+                acc = acc + prm.g
         if cfg.has("friction"):
             tang = cfg.conduit.tangent(x)
             a_fric = friction_acceleration(v, tang, prm.f, prm.D)
@@ -497,17 +501,19 @@ def make_step(cfg: StepConfig):
         if cfg.has("viscosity"):
             # laminar viscosity (Morris et al. 1997) with the PPE's Laplacian coefficients;
             # mirror ghosts carry free-slip velocities, so walls exert no shear
-            _, vg0 = neighbors.ghost_positions(spec, nl, x, v)
-            v_nb = operators.gather(jnp.concatenate([v, vg0]), nl.idx)
-            acc = acc - prm.nu * jnp.einsum("nk,nka->na", coef, v[:, None, :] - v_nb)
+            with scope("viscosity"):
+                _, vg0 = neighbors.ghost_positions(spec, nl, x, v)
+                v_nb = operators.gather(jnp.concatenate([v, vg0]), nl.idx)
+                acc = acc - prm.nu * jnp.einsum("nk,nka->na", coef, v[:, None, :] - v_nb)
         v_star = jnp.where(active[:, None], v + acc * dt, 0.0)
 
         # (5) pressure Poisson equation
         # ghosts mirror v^n and the wall-parallel accelerations; gravity is not mirrored,
         # its normal part is carried by the pressure offset of the Neumann condition
         if cfg.has("gravity"):
-            _, vg = neighbors.ghost_positions(spec, nl, x, v_star - prm.g * dt)
-            vg = vg + prm.g * dt
+            with scope("gravity"):
+                _, vg = neighbors.ghost_positions(spec, nl, x, v_star - prm.g * dt)
+                vg = vg + prm.g * dt
         else:
             _, vg = neighbors.ghost_positions(spec, nl, x, v_star)
         div = operators.divergence(geo.pairs, v_star, jnp.concatenate([v_star, vg]), geo.Ginv, cfg.V)
@@ -610,17 +616,18 @@ def make_step(cfg: StepConfig):
 
         limited = jnp.int32(0)
         if cfg.has("shifting"):
-            dr, limited = shift_displacement(geo.pairs, v_new, lam, normal, cfg.V, cfg.h, cfg.d,
-                                             dt, prm.shift_A, max_fraction=cfg.shift_max_fraction)
-            dr = jnp.where(active[:, None], dr, 0.0)
-            if hspec is not None:
-                # a cut face is not a surface: its one-sided support would shift it into the gap
-                dr = jnp.where(cut[:, None], 0.0, dr)
-            _, vgn = neighbors.ghost_positions(spec, nl, x, v_new)
-            gv = operators.corrected_vector_gradient(geo.pairs, v_new, jnp.concatenate([v_new, vgn]),
-                                                     geo.Ginv, cfg.V)
-            v_new = v_new + jnp.einsum("nab,nb->na", gv, dr)
-            x_new = x_new + dr
+            with scope("shifting"):
+                dr, limited = shift_displacement(geo.pairs, v_new, lam, normal, cfg.V, cfg.h, cfg.d,
+                                                 dt, prm.shift_A, max_fraction=cfg.shift_max_fraction)
+                dr = jnp.where(active[:, None], dr, 0.0)
+                if hspec is not None:
+                    # a cut face is not a surface: its one-sided support would shift it into the gap
+                    dr = jnp.where(cut[:, None], 0.0, dr)
+                _, vgn = neighbors.ghost_positions(spec, nl, x, v_new)
+                gv = operators.corrected_vector_gradient(geo.pairs, v_new, jnp.concatenate([v_new, vgn]),
+                                                         geo.Ginv, cfg.V)
+                v_new = v_new + jnp.einsum("nab,nb->na", gv, dr)
+                x_new = x_new + dr
 
         x_new, v_new, collisions = boundaries.wall_collisions(cfg.conduit.walls, x_new, v_new, active,
                                                               cfg.wall_gap * cfg.d)
@@ -655,6 +662,7 @@ def make_step(cfg: StepConfig):
         info = StepInfo(out.t, dt, iters, res, cfl, rebuild, limited, collisions, mon, inner_u)
         return out, info
 
+    @scoped("hybrid")
     def _advance_parked(hs, x_new, v_new, p, s_ax, bt, bf, engaged, x_t, x_f, lo, hi, prm, dt):
         """(A7)-(A9) and Eq. (8) for the parked particles; output pressure; volume bookkeeping."""
         axis = jnp.asarray(cfg.conduit.axis, x_new.dtype)
@@ -681,6 +689,7 @@ def make_step(cfg: StepConfig):
     return init, step
 
 
+@scoped("monitors")
 def _inner_velocity(cfg, x, v, active, surface, upstream, hs=None):
     """Mean axial velocity of the inner slug (between the separation points), m/s.
 

@@ -320,6 +320,7 @@ def test_slug_coasts_round_a_bend_with_free_vortex_pressure():
     assert gamma == pytest.approx(U * D / math.log(rout / rin), rel=0.1)
 
 
+@pytest.mark.xdist_group("bozkus")
 def test_bozkus_layout_runs_through_both_bends(bozkus_coarse, tmp_path):
     """The coarse Sec. 5 run: dip, lower bend, main pipe with the hybrid model, elbow.
 

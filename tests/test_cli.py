@@ -142,6 +142,7 @@ def test_slug_figure_without_snapshots(tmp_path):
     assert (tmp_path / "g.png").is_file()
 
 
+@pytest.mark.xdist_group("p1e6")
 def test_fit_beta_prints_beta_and_draws_figs_4_and_6(p1e6_run, tmp_path, capsys):
     _, h5 = p1e6_run
     png = tmp_path / "holdup.png"

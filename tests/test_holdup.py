@@ -152,6 +152,7 @@ def test_bad_input_gets_clear_errors(rng):
         holdup.beta_from_length(x[:2], x[:2])
 
 
+@pytest.mark.xdist_group("p1e6")
 def test_beta_from_a_real_sph_run(p1e6_run):
     """The coarse P = 1e6 Pa run (conftest): about 1.6 m of travel, holdup forming behind the tail."""
     r, _ = p1e6_run

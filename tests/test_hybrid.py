@@ -186,6 +186,7 @@ def _hausdorff(a, b):
     return max(d.min(axis=1).max(), d.min(axis=0).max())
 
 
+@pytest.mark.xdist_group("sec32")
 def test_hybrid_matches_full_on_sec32(sec32_pair):
     full, hyb, _, _ = sec32_pair
     d = full.scene.d

@@ -14,9 +14,16 @@ import pytest
 from nbclient import NotebookClient
 
 NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
+# with pytest-xdist, a notebook runs in the worker that holds its session fixture
+GROUPS = {"02_holdup": "p1e6", "03_hybrid": "sec32", "04_inclined": "bozkus"}
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
+def _param(path):
+    group = next((g for prefix, g in GROUPS.items() if path.name.startswith(prefix)), None)
+    return pytest.param(path, id=path.name, marks=[pytest.mark.xdist_group(group)] if group else [])
+
+
+@pytest.mark.parametrize("path", [_param(p) for p in NOTEBOOKS])
 def test_notebook_runs(path, tmp_path, request, monkeypatch):
     if path.name.startswith("02_holdup"):
         _, h5 = request.getfixturevalue("p1e6_run")

@@ -45,6 +45,7 @@ def test_slug_p1e5_follows_b1_over_one_length():
     assert d["inner_length"][-1] < d["inner_length"][0] - 0.01
 
 
+@pytest.mark.xdist_group("p1e6")
 def test_slug_p1e6_follows_b1_over_one_length(p1e6_run):
     r, _ = p1e6_run  # conftest: the same scene to t = 0.07 s, shared with the holdup tests
     _check(r.scene, t_min=0.001, result=r)

@@ -1,0 +1,383 @@
+"""Batch parameter sweeps: one scene over arrays of physical scalars, vmapped, compiled once.
+
+:func:`sweep` runs the members of a sweep side by side as one batched program: the
+step is built once for the scene's structure, ``jax.vmap`` adds a batch axis to the
+state and to the traced parameters (P, f, theta, rho, nu), and every chunk of steps
+runs the whole batch. Capacities are shared: they are sized for the scene and grow
+for the batch when any member overflows (that chunk is redone for every member).
+A member that fails (NaN, wall crossing, CFL, CG) freezes at its last good state,
+is marked failed with its diagnosis, and the others run on.
+
+Members run in batches of ``batch_size`` (all at once by default). With several
+local devices (GPUs, or ``XLA_FLAGS=--xla_force_host_platform_device_count=2`` on a
+CPU) the batch axis is sharded over them with ``jax.sharding`` (a batch is padded
+to a multiple of the device count); the compiled program is the same.
+
+Not in sweeps yet: the hybrid model (its buffers are repacked per member on
+reallocation) and particle snapshots (only diagnostics and summaries are kept).
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import diagnostics as diag_mod
+from .scene import Scene, SceneError
+from .simulate import _grow, _runner
+from .step import OVERFLOW_MASK, describe_fault
+
+SWEEP_AXES = ("P", "f", "theta", "rho", "nu")
+
+
+@dataclass
+class SweepResult:
+    """Outcomes of a sweep.
+
+    axes: name -> (B,) the swept values.  diagnostics: name -> (M, B) at the output times
+    (``diagnostics['time']`` is (M, B) too; frozen members repeat their last state).
+    status: (B,) 'completed' or 'failed'; faults: (B,) diagnosis text ('' if none).
+    summary: name -> (B,) per-member figures (see :func:`sweep`).  timing: wall times, s.
+    """
+
+    scene: Scene
+    axes: dict
+    diagnostics: dict
+    status: list
+    faults: list
+    summary: dict
+    units: dict = field(default_factory=lambda: dict(diag_mod.UNITS))
+    timing: dict = field(default_factory=dict)
+    reallocations: list = field(default_factory=list)
+    monitors: dict = field(default_factory=dict)
+
+    def table(self) -> str:
+        """The per-member summary as a markdown table."""
+        keys = list(self.summary)
+        lines = ["| member | " + " | ".join(keys) + " | status |", "|---" * (len(keys) + 2) + "|"]
+        for b in range(len(self.status)):
+            vals = [_fmt(self.summary[k][b]) for k in keys]
+            lines.append(f"| {b} | " + " | ".join(vals) + f" | {self.status[b]}"
+                         + (f": {self.faults[b]}" if self.faults[b] else "") + " |")
+        return "\n".join(lines)
+
+    def save(self, path):
+        """One HDF5 file: attributes scene_toml, units; groups axes, diagnostics (M, B),
+        summary (B,), monitors; datasets status and faults (B,)."""
+        import h5py
+        from . import __version__
+        with h5py.File(str(path), "w") as f:
+            f.attrs["scene_toml"] = self.scene.to_toml()
+            f.attrs["units"] = json.dumps(self.units)
+            f.attrs["jslug_version"] = __version__
+            f.attrs["timing"] = json.dumps(self.timing)
+            f.attrs["reallocations"] = json.dumps(self.reallocations)
+            for name, group in (("axes", self.axes), ("diagnostics", self.diagnostics), ("summary", self.summary),
+                                ("monitors", self.monitors)):
+                g = f.create_group(name)
+                for k, val in group.items():
+                    g.create_dataset(k, data=np.asarray(val))
+            f.create_dataset("status", data=np.asarray(self.status, dtype="S"))
+            f.create_dataset("faults", data=np.asarray(self.faults, dtype="S"))
+        return path
+
+
+def load_sweep(path) -> SweepResult:
+    """Read a file written by :meth:`SweepResult.save`."""
+    import h5py
+    import tomllib
+    with h5py.File(str(path), "r") as f:
+        scene = Scene.from_dict(tomllib.loads(f.attrs["scene_toml"]))
+        grp = lambda name: {k: np.asarray(f[name][k]) for k in f[name]} if name in f else {}
+        return SweepResult(scene=scene, axes=grp("axes"), diagnostics=grp("diagnostics"),
+                           status=[s.decode() for s in f["status"][()]], faults=[s.decode() for s in f["faults"][()]],
+                           summary=grp("summary"), units=json.loads(f.attrs["units"]),
+                           timing=json.loads(f.attrs["timing"]), reallocations=json.loads(f.attrs["reallocations"]),
+                           monitors=grp("monitors"))
+
+
+def _fmt(v):
+    v = float(v)
+    return "nan" if not math.isfinite(v) else f"{v:.5g}"
+
+
+def _axes(scene, axes):
+    if not axes:
+        raise ValueError(f"give at least one axis to sweep, from {SWEEP_AXES} (e.g. P=[1e5, 2e5])")
+    out = {}
+    for k, val in axes.items():
+        if k not in SWEEP_AXES:
+            raise ValueError(f"cannot sweep {k!r}: the axes that keep the step's shapes are {SWEEP_AXES}")
+        a = np.atleast_1d(np.asarray(val, float))
+        if a.ndim != 1 or len(a) == 0 or not np.all(np.isfinite(a)):
+            raise ValueError(f"axis {k} must be a non-empty 1D array of finite values, got {val!r}")
+        out[k] = a
+    lengths = {k: len(a) for k, a in out.items()}
+    if len(set(lengths.values())) != 1:
+        raise ValueError(f"swept axes must have equal lengths (members are zipped), got {lengths}; "
+                         "use numpy.meshgrid(...).ravel() for a grid")
+    return out
+
+
+def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = None, travel: float | None = None,
+          validate_members: bool = True, progress: bool = False, out=None, **axes) -> SweepResult:
+    """Run ``scene`` for every member of the swept axes, batched with ``vmap``.
+
+    Args:
+        scene: the base scene (fixed or adaptive dt; not the hybrid model yet).
+        axes: arrays of equal length B for any of ``SWEEP_AXES`` (P in Pa, f, theta in rad,
+            rho in kg/m^3, nu in m^2/s); axes not given keep the scene's value.
+        t_end: end time, s (default the scene's).
+        batch_size: members per batch (default all B); each batch reuses the compiled chunk.
+        travel: front travel (m) at which the summary reports the front velocity
+            (default: the velocity at the last output).
+        validate_members: check every member as a scene of its own first (errors name the member).
+        progress: one progress bar over the whole sweep.  out: HDF5 path for :meth:`SweepResult.save`.
+    Returns:
+        :class:`SweepResult`; ``summary`` holds the axes, ``final_time``, ``front_travel``,
+        ``front_velocity`` (at ``travel`` or at the end), ``inner_length`` at the end,
+        ``volume_change`` (relative), ``steps`` and, with monitors, ``peak_monitor_p``
+        (largest Eq. (15) average at the first monitor point, Pa).
+    """
+    scene.validate()
+    if "hybrid" in scene.effects:
+        raise SceneError("sweeps do not take the hybrid model yet: remove 'hybrid' from effects "
+                         "(or run the members with jslug.simulate)")
+    ax = _axes(scene, axes)
+    B = len(next(iter(ax.values())))
+    if validate_members:
+        for b in range(B):
+            try:
+                scene.replace(**{k: float(a[b]) for k, a in ax.items()}).validate()
+            except SceneError as e:
+                raise SceneError(f"sweep member {b} ({', '.join(f'{k} = {a[b]:g}' for k, a in ax.items())}): {e}") from None
+    t_end = scene.t_end if t_end is None else float(t_end)
+    if not (math.isfinite(t_end) and t_end > 0):
+        raise ValueError(f"t_end must be a positive time in s, got {t_end}")
+    bs = B if batch_size is None else int(batch_size)
+    if bs < 1:
+        raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
+    devices = jax.local_devices()
+    n_dev = len(devices)
+    bs_dev = int(math.ceil(bs / n_dev)) * n_dev
+    t0 = time.perf_counter()
+    cfg, prm, x0, v0, act = scene.build(validate=False)
+    n_out = int(math.ceil(t_end / scene.output_interval - 1e-9))
+    bar = _Bar(progress, B * n_out)
+    diags = None
+    status = ["completed"] * B
+    faults = [""] * B
+    reallocs, mon_t, mon_p = [], [], []
+    timing = {"compile_and_first_chunk_s": 0.0, "run_s": 0.0, "batches": 0, "devices": n_dev}
+    sigma_ref = None
+    for start in range(0, B, bs):
+        members = list(range(start, min(start + bs, B)))
+        pad = members + [members[-1]] * (bs_dev - len(members))
+        prm_b = _batched_params(scene, prm, ax, pad)
+        sharding = None
+        if n_dev > 1:
+            from jax.sharding import Mesh, NamedSharding, PartitionSpec
+            sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
+            prm_b = jax.device_put(prm_b, sharding)
+        runner = _runner(cfg)
+        vinit = jax.jit(jax.vmap(runner.init, in_axes=(None, None, None, 0)))
+        state = vinit(x0, v0, act, prm_b)
+        while _any_overflow(state):
+            grow = _grow_batch(cfg, state)
+            reallocs.append({"time": 0.0, "batch_start": start, **grow})
+            cfg, prm, x0, v0, act = scene.build(grow=grow, validate=False)
+            runner = _runner(cfg)
+            vinit = jax.jit(jax.vmap(runner.init, in_axes=(None, None, None, 0)))
+            state = vinit(x0, v0, act, prm_b)
+        if sigma_ref is None:
+            first = jax.tree_util.tree_map(lambda a: a[0], state)
+            sigma_ref = diag_mod.reference_kernel_sum(cfg, first)
+        vdiag = jax.jit(jax.vmap(diag_mod.make_diagnostics(cfg, sigma_ref)))
+        rows = [jax.device_get(vdiag(state, prm_b))]
+        failed = np.zeros(len(pad), bool)
+        mt, mp = [], []
+        k = 1
+        first_chunk = True
+        while k <= n_out:
+            t_target = min(k * scene.output_interval, t_end)
+            c0 = time.perf_counter()
+            new, mon = _chunk(runner, cfg, scene, state, prm_b, t_target)
+            codes = np.asarray(new.status)
+            if np.any((codes & OVERFLOW_MASK) != 0):
+                grow = _grow_batch(cfg, new)
+                reallocs.append({"time": float(np.max(np.asarray(state.t))), "batch_start": start, **grow})
+                cfg, prm, _, _, _ = scene.build(grow=grow, validate=False)
+                runner = _runner(cfg)
+                vinit = jax.jit(jax.vmap(runner.init, in_axes=(None, None, None, 0)))
+                state = _reinit_batch(vinit, state, prm_b)
+                vdiag = jax.jit(jax.vmap(diag_mod.make_diagnostics(cfg, sigma_ref)))
+                first_chunk = True
+                continue
+            wall = time.perf_counter() - c0
+            timing["compile_and_first_chunk_s" if first_chunk else "run_s"] += wall
+            first_chunk = False
+            state = new
+            rows.append(jax.device_get(vdiag(state, prm_b)))
+            if mon is not None:
+                mt.append(mon[0])
+                mp.append(mon[1])
+            for i, b in enumerate(members):
+                if codes[i] != 0 and not failed[i]:
+                    status[b] = "failed"
+                    faults[b] = describe_fault(np.asarray(new.fault)[i])
+            failed = codes != 0
+            bar.update(len(members))
+            if np.all(failed[:len(members)]):
+                break
+            k += 1
+        timing["batches"] += 1
+        d = {name: np.stack([np.asarray(r[name]) for r in rows])[:, :len(members)] for name in rows[0]}
+        if len(rows) < n_out + 1:  # every member stopped: repeat the frozen state
+            d = {name: np.concatenate([a, np.repeat(a[-1:], n_out + 1 - len(rows), axis=0)]) for name, a in d.items()}
+        diags = d if diags is None else {name: np.concatenate([diags[name], d[name]], axis=1) for name in diags}
+        if mt:
+            mon_t.append(np.concatenate(mt, axis=1)[:len(members)])
+            mon_p.append(np.concatenate(mp, axis=1)[:len(members)])
+    bar.close()
+    timing["total_s"] = time.perf_counter() - t0
+    monitors = {}
+    if mon_t:
+        monitors = {"t": np.concatenate(mon_t), "p": np.concatenate(mon_p)}
+    summary = _summary(scene, ax, diags, travel, monitors)
+    res = SweepResult(scene=scene, axes=ax, diagnostics=diags, status=status, faults=faults, summary=summary,
+                      timing=timing, reallocations=reallocs, monitors=monitors)
+    if out is not None:
+        res.save(out)
+    return res
+
+
+def _batched_params(scene, prm, ax, members):
+    n = len(members)
+    pb = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (n,) + jnp.shape(a)), prm)
+    dt = prm.P.dtype
+    vals = {k: jnp.asarray(a[members], dt) for k, a in ax.items()}
+    if "P" in vals:
+        pb = pb._replace(P=vals["P"])
+    if "f" in vals:
+        pb = pb._replace(f=vals["f"])
+    if "rho" in vals:
+        pb = pb._replace(rho=vals["rho"])
+    if "nu" in vals:
+        pb = pb._replace(nu=vals["nu"])
+    if "theta" in vals:
+        th = vals["theta"]
+        pb = pb._replace(g=scene.g * jnp.stack([-jnp.sin(th), -jnp.cos(th)], axis=-1))
+    return pb
+
+
+def _chunk(runner, cfg, scene, state, prm_b, t_target):
+    """One output interval for the whole batch; returns (state, monitor samples or None)."""
+    has_mon = cfg.has("monitors")
+    if cfg.adaptive_dt:
+        fn = _vmapped(runner, "adaptive", None)
+        new, acc = fn(state, prm_b, jnp.asarray(t_target, state.t.dtype))
+        mon = None
+        if has_mon:
+            m_int = np.asarray(acc[6][0])
+            span = np.asarray(new.t) - np.asarray(state.t)
+            mon = (np.asarray(new.t)[:, None], (m_int / np.maximum(span, 1e-300)[:, None])[:, None, :])
+        return new, mon
+    n_steps = int(round((t_target - float(np.max(np.asarray(state.t)))) / scene.dt))
+    n_steps = max(n_steps, 1)
+    fn = _vmapped(runner, "fixed", n_steps)
+    new, info = fn(state, prm_b)
+    mon = (np.asarray(info.t), np.asarray(info.monitor_p)) if has_mon else None
+    return new, mon
+
+
+def _vmapped(runner, kind, n_steps):
+    cache = runner.__dict__.setdefault("_vmapped", {})
+    key = (kind, n_steps)
+    if key not in cache:
+        if kind == "fixed":
+            inner = runner.fixed(n_steps)
+            cache[key] = jax.jit(jax.vmap(inner))
+        else:
+            inner = runner.adaptive()
+            cache[key] = jax.jit(jax.vmap(inner, in_axes=(0, 0, None)))
+    return cache[key]
+
+
+def _any_overflow(state):
+    return bool(np.any((np.asarray(state.status) & OVERFLOW_MASK) != 0))
+
+
+def _grow_batch(cfg, state):
+    """Capacities for every member: the largest of the members' needs."""
+    out = None
+    for i in range(int(np.asarray(state.status).shape[0])):
+        member = jax.tree_util.tree_map(lambda a: a[i], state)
+        g = _grow(cfg, member)
+        out = g if out is None else {k: max(out[k], g[k]) for k in g}
+    return out
+
+
+def _reinit_batch(vinit, state, prm_b):
+    fresh = vinit(state.x, state.v, state.active, prm_b)
+    return fresh._replace(p=state.p, p_aux=state.p_aux, t=state.t, step=state.step, rebuilds=state.rebuilds,
+                          status=jnp.where(state.status & OVERFLOW_MASK, fresh.status, state.status),
+                          fault=state.fault)
+
+
+def _summary(scene, ax, d, travel, monitors):
+    B = d["time"].shape[1]
+    s = {k: np.asarray(a, float) for k, a in ax.items()}
+    fp = d["front_position"]
+    trav = fp - fp[0]
+    s["final_time"] = d["time"][-1]
+    s["front_travel"] = trav[-1]
+    if travel is None:
+        s["front_velocity"] = d["front_velocity"][-1]
+    else:
+        u = np.full(B, np.nan)
+        for b in range(B):
+            ok = np.nonzero(trav[:, b] >= travel)[0]
+            if len(ok) and ok[0] > 0:
+                k = ok[0]
+                w = (travel - trav[k - 1, b]) / max(trav[k, b] - trav[k - 1, b], 1e-300)
+                u[b] = d["front_velocity"][k - 1, b] + w * (d["front_velocity"][k, b] - d["front_velocity"][k - 1, b])
+        s[f"front_velocity_at_{travel:g}m"] = u
+    s["inner_length"] = d["inner_length"][-1]
+    s["volume_change"] = d["fluid_volume"][-1] / d["fluid_volume"][0] - 1.0
+    s["steps"] = d["steps"][-1] if "steps" in d else np.zeros(B)
+    if monitors:
+        t = monitors["t"]
+        p = monitors["p"]
+        peak = np.full(B, np.nan)
+        for b in range(B):
+            tb = t[b].reshape(-1)
+            dtb = np.diff(np.concatenate([[0.0], tb]))
+            pb = p[b].reshape(len(tb), -1)[:, 0]
+            _, avg = diag_mod.moving_average(tb, dtb, pb, scene.solver.monitor_window)
+            peak[b] = np.max(avg) if len(avg) else np.nan
+        s["peak_monitor_p"] = peak
+    return s
+
+
+class _Bar:
+    def __init__(self, enabled, total):
+        self.enabled, self.total, self.done, self.t0 = enabled, total, 0, time.perf_counter()
+
+    def update(self, n):
+        self.done += n
+        if self.enabled:
+            frac = min(self.done / max(self.total, 1), 1.0)
+            el = time.perf_counter() - self.t0
+            sys.stderr.write(f"\r[{'#' * int(30 * frac)}{'-' * (30 - int(30 * frac))}] "
+                             f"{self.done}/{self.total} member-outputs | {el:6.1f} s ")
+            sys.stderr.flush()
+
+    def close(self):
+        if self.enabled:
+            sys.stderr.write("\n")

@@ -1,0 +1,101 @@
+"""Gradients of whole SPH runs (jslug.gradients) against central finite differences.
+
+A short slug (L0 = 0.1 m, D = 0.01 m, 7 rows, 420 particles) under P = 2 kPa, with
+friction and gravity on a slight incline and a monitor point inside it, runs 160
+steps in checkpointed chunks. The derivatives in P, f and theta of four outcomes must
+match central differences, and checkpointing must not change them. The outcomes are
+the front velocity after 8 mm of travel, the final inner length, the final monitor
+pressure (Eq. 14) and the final kinetic energy.
+
+The run has discrete events (free-surface flags, the particles that are the front).
+A difference step must stay below the perturbation that flips one. Here that is
+about 4 Pa in P: at 4 Pa the front-velocity difference is 9 times the derivative.
+f and theta agree to 1e-8 at steps of 1e-5 to 1e-4.
+"""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jslug
+from jslug import gradients
+
+
+EFFECTS = ("gravity", "free_surface", "shifting", "drive", "friction", "viscosity", "monitors")
+
+
+def _scene(**kw):
+    kw.setdefault("f", 0.05)
+    return jslug.scenes.horizontal_slug("coarse", L0=0.1, P=2e3, theta=0.05, dt=2.5e-4, t_end=0.04,
+                                        output_interval=0.005, monitors=[(0.05, 0.002)], effects=EFFECTS, **kw)
+
+
+@pytest.fixture(scope="module")
+def run():
+    sc = _scene()
+    fn, q0 = gradients.run_function(sc, chunk=20)
+
+    def both(q):
+        h = fn(q)
+        return h, _outcomes(h)
+    return sc, jax.jit(both), fn, q0
+
+
+def _outcomes(h):
+    return jnp.stack([gradients.front_velocity_at_travel(h, 0.008), h.inner_length[-1], h.monitor_p[-1, 0],
+                      h.kinetic_energy[-1]])
+
+
+def test_run_is_real_and_healthy(run):
+    sc, fn, _, q0 = run
+    h, out = fn(q0)
+    gradients.check(h)
+    travel = float(h.front_position[-1] - h.front_position[0])
+    assert travel > 0.01  # the crossing at 8 mm lies inside the run
+    assert np.all(np.diff(np.asarray(h.t)) > 0)
+    assert np.all(np.isfinite(np.asarray(out)))
+    assert float(h.monitor_p[-1, 0]) > 0.5 * sc.P  # the monitor sits in the driven slug
+
+
+@pytest.fixture(scope="module")
+def jacobian(run):
+    _, _, raw, q0 = run
+    return jax.jit(jax.jacrev(lambda q: _outcomes(raw(q))))(q0)
+
+
+def test_jacobian_matches_central_differences(run, jacobian):
+    sc, fn, raw, q0 = run
+    jac = jacobian
+    steps = {"P": 1.5, "f": 4e-5, "theta": 4e-5}
+    rtol = {"P": 2e-2, "f": 1e-5, "theta": 1e-5}
+    for nm in ("P", "f", "theta"):
+        qp, qm = dict(q0), dict(q0)
+        qp[nm] += steps[nm]
+        qm[nm] -= steps[nm]
+        fd = (np.asarray(fn(qp)[1]) - np.asarray(fn(qm)[1])) / (2 * steps[nm])
+        ad = np.asarray(jac[nm])
+        assert np.all(np.isfinite(ad)), nm
+        np.testing.assert_allclose(ad, fd, rtol=rtol[nm], err_msg=nm)
+    # signs that physics fixes: more drive is faster and raises the pressure in the slug;
+    # friction and a steeper rise slow the slug
+    assert float(jac["P"][0]) > 0 and float(jac["P"][2]) > 0
+    assert float(jac["f"][0]) < 0 and float(jac["theta"][0]) < 0
+
+
+def test_checkpointing_does_not_change_the_gradient(run, jacobian):
+    sc, _, _, q0 = run
+    raw_nc, _ = gradients.run_function(sc, chunk=20, checkpoint=False)
+    jac_nc = jax.jit(jax.jacrev(lambda q: _outcomes(raw_nc(q))))(q0)
+    for nm in q0:
+        np.testing.assert_allclose(np.asarray(jac_nc[nm]), np.asarray(jacobian[nm]), rtol=1e-7, atol=0, err_msg=nm)
+
+
+def test_run_function_rejects_bad_settings():
+    sc = _scene()
+    with pytest.raises(ValueError, match="chunk"):
+        gradients.run_function(sc, chunk=7)
+    with pytest.raises(ValueError, match="adaptive_dt"):
+        gradients.run_function(sc.replace(solver=dict(adaptive_dt=True)))
+    fn, q0 = gradients.run_function(sc, t_end=0.005, chunk=20)
+    with pytest.raises(ValueError, match="unknown parameter"):
+        fn({"rho": 1000.0})

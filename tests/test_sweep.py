@@ -1,0 +1,99 @@
+"""Batch sweeps (jslug.sweep): members equal single runs, capacities grow for the batch,
+failed members are marked while the others finish, bad input is named, HDF5 round trip,
+and the batch axis shards over two host devices."""
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import jslug
+
+P_AXIS = [2e3, 3e3, 4e3]
+
+
+def _scene(**kw):
+    kw.setdefault("solver", jslug.Solver(max_neighbors=24))  # too small: the batch must grow it
+    return jslug.scenes.horizontal_slug("coarse", L0=0.1, P=2e3, f=0.02, dt=2.5e-4, t_end=0.01,
+                                        output_interval=0.0025, **kw)
+
+
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory):
+    sc = _scene()
+    res = jslug.sweep(sc, P=P_AXIS, travel=0.001)
+    path = tmp_path_factory.mktemp("sweep") / "sweep.h5"
+    res.save(path)
+    return sc, res, path
+
+
+def test_members_equal_single_runs(swept):
+    sc, res, _ = swept
+    assert res.status == ["completed"] * 3
+    for b in (0, 2):
+        single = jslug.simulate(sc.replace(P=P_AXIS[b]))
+        for key in ("front_position", "front_velocity", "kinetic_energy", "fluid_volume"):
+            np.testing.assert_allclose(res.diagnostics[key][:, b], single.diagnostics[key], rtol=1e-9, atol=1e-12,
+                                       err_msg=key)
+    # physics: more drive, faster front, at every output after the start
+    u = res.diagnostics["front_velocity"][1:]
+    assert np.all(np.diff(u, axis=1) > 0)
+
+
+def test_capacities_grew_for_the_batch(swept):
+    _, res, _ = swept
+    assert res.reallocations and res.reallocations[0]["max_neighbors"] > 24
+
+
+def test_summary_table_and_hdf5_round_trip(swept):
+    _, res, path = swept
+    assert "front_velocity_at_0.001m" in res.summary
+    assert np.all(np.isfinite(res.summary["front_velocity_at_0.001m"]))
+    tab = res.table()
+    assert tab.count("\n") == 2 + 3 - 1 and "completed" in tab
+    back = jslug.load_sweep(path)
+    assert back.status == res.status
+    np.testing.assert_array_equal(back.axes["P"], np.asarray(P_AXIS))
+    np.testing.assert_array_equal(back.diagnostics["front_position"], res.diagnostics["front_position"])
+
+
+def test_failed_member_is_marked_and_the_others_finish():
+    sc = _scene(solver=jslug.Solver())
+    res = jslug.sweep(sc, P=[2e3, 5e7], validate_members=False)
+    assert res.status == ["completed", "failed"]
+    assert "CFL" in res.faults[1] and res.faults[0] == ""
+    assert res.diagnostics["time"][-1, 0] == pytest.approx(sc.t_end)
+    assert res.diagnostics["time"][-1, 1] < sc.t_end
+
+
+def test_bad_sweeps_are_named():
+    sc = _scene(solver=jslug.Solver())
+    with pytest.raises(ValueError, match="cannot sweep 'd'"):
+        jslug.sweep(sc, d=[1e-3])
+    with pytest.raises(ValueError, match="equal lengths"):
+        jslug.sweep(sc, P=[1e3, 2e3], f=[0.02])
+    with pytest.raises(jslug.SceneError, match="member 1"):
+        jslug.sweep(sc, f=[0.02, -1.0])
+    with pytest.raises(jslug.SceneError, match="hybrid"):
+        jslug.sweep(jslug.scenes.horizontal_slug("coarse", L0=0.5, hybrid=True), P=[1e3])
+
+
+def test_batch_shards_over_two_host_devices(swept):
+    sc, res, _ = swept
+    code = textwrap.dedent(f"""
+        import json, numpy as np, jax, jslug
+        assert len(jax.local_devices()) == 2
+        sc = jslug.scenes.horizontal_slug("coarse", L0=0.1, P=2e3, f=0.02, dt=2.5e-4, t_end=0.01,
+                                          output_interval=0.0025, solver=jslug.Solver(max_neighbors=24))
+        r = jslug.sweep(sc, P={P_AXIS!r})
+        print(json.dumps({{"devices": r.timing["devices"], "fp": r.diagnostics["front_position"].tolist()}}))
+    """)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["devices"] == 2
+    np.testing.assert_allclose(np.asarray(got["fp"]), res.diagnostics["front_position"], rtol=1e-9)
