@@ -13,7 +13,7 @@ jax.config.update("jax_enable_x64", True)
 
 
 from .scene import Block, Scene, SceneError, Solver, load_scene  # noqa: E402
-from .simulate import Result, SimulationError, load, simulate  # noqa: E402
+from .simulate import Result, SimulationError, load, resume, simulate  # noqa: E402
 from . import scenes  # noqa: E402
 from . import holdup, oned  # noqa: E402
 from . import gradients  # noqa: E402
@@ -21,5 +21,5 @@ from .sweep import SweepResult, load_sweep, sweep  # noqa: E402
 
 
 __all__ = ["Block", "Scene", "SceneError", "Solver", "load_scene", "scenes", "simulate", "Result",
-           "SimulationError", "load", "oned", "holdup", "gradients", "sweep", "SweepResult", "load_sweep"]
+           "SimulationError", "load", "resume", "oned", "holdup", "gradients", "sweep", "SweepResult", "load_sweep"]
 __version__ = "0.1.0"

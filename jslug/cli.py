@@ -70,7 +70,18 @@ def cmd_run(args) -> int:
     import jslug
     from jslug.plot import last_output, pipe_figure, slug_figure
 
-    if args.scene is None:
+    resume = getattr(args, "resume", None)
+    if resume is not None:
+        if args.scene is not None:
+            _err("give either SCENE.toml or --resume RESULT.h5, not both")
+            return EXIT_BAD_INPUT
+        try:
+            scene = jslug.load(resume).scene
+        except (OSError, KeyError, ValueError) as e:
+            _err(f"--resume: cannot read {resume!r} as a jslug result: {type(e).__name__}: {e}")
+            return EXIT_BAD_INPUT
+        source = f"the last output of {resume} (resumed)"
+    elif args.scene is None:
         scene, source = jslug.scenes.default_scene(), "default scene (jslug.scenes.default_scene())"
     else:
         scene, msg = _load_scene_file(args.scene)
@@ -91,19 +102,22 @@ def cmd_run(args) -> int:
         _err(f"invalid scene{where}: {type(e).__name__}: {e}")
         return EXIT_BAD_INPUT
 
-    out = Path(args.out)
+    out = Path(args.out) if resume is None else Path(resume).parent
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         _err(f"cannot create output folder {str(out)!r}: {e}")
         return EXIT_BAD_INPUT
-    h5, png = out / "result.h5", out / "slug.png"
+    h5, png = (out / "result.h5", out / "slug.png") if resume is None else (Path(resume), out / "slug.png")
     n0 = len(scene.particles()[0])
     print(f"jslug: running {scene.name!r} from {source}: {n0} particles, t_end = {scene.t_end:g} s, "
           f"dt = {scene.dt:g} s -> {h5}", flush=True)
 
     t0 = time.perf_counter()
-    result = jslug.simulate(scene, out=str(h5), progress=not args.no_progress, throw=False)
+    if resume is None:
+        result = jslug.simulate(scene, out=str(h5), progress=not args.no_progress, throw=False)
+    else:
+        result = jslug.resume(str(h5), t_end=args.t_end, progress=not args.no_progress, throw=False)
     wall = time.perf_counter() - t0
 
     code = EXIT_OK if result.status == "completed" else EXIT_FAILED
@@ -285,6 +299,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="out", metavar="DIR", help="output folder (default: out)")
     r.add_argument("--t-end", type=float, default=None, metavar="T", help="end time in s (default: the scene's)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--resume", default=None, metavar="RESULT.h5",
+                   help="continue a stopped or interrupted run from the last output in its file; "
+                        "outputs are appended to it, the picture goes next to it")
     r.set_defaults(func=cmd_run)
 
     s = sub.add_parser("scenes", help="list preset scenes and variants")

@@ -55,6 +55,18 @@ class ResultWriter:
         for g in ("snapshots", "diagnostics", "steps", "chunks"):
             self.f.create_group(g)
 
+    @classmethod
+    def append(cls, path):
+        """Reopen a result file to append outputs to it (a resumed run)."""
+        self = cls.__new__(cls)
+        self.path = str(path)
+        self.f = h5py.File(self.path, "a")
+        self.f.attrs["status"] = "running"
+        self.f.attrs["fault"] = ""
+        for g in ("snapshots", "diagnostics", "steps", "chunks"):
+            self.f.require_group(g)
+        return self
+
     def output(self, snapshot: dict | None, diagnostics: dict, units: dict):
         if snapshot is not None:
             for k, val in snapshot.items():

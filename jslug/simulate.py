@@ -269,6 +269,87 @@ def _reinit(runner, cfg, old_cfg, state, prm):
     return fresh._replace(t=state.t, step=state.step, rebuilds=state.rebuilds, hyb=hyb)
 
 
+def resume(path, *, t_end: float | None = None, progress: bool = False, throw: bool = True) -> Result:
+    """Continue a stopped or interrupted run from the last output in its HDF5 file.
+
+    The file must come from ``simulate(scene, out=path)`` (it holds the scene, the particle
+    snapshots and the diagnostics). The run restarts from its last output, the last good
+    state of a failed run, with the capacities of its last reallocation, and appends its
+    outputs to the same file. Returns the :class:`Result` of the whole run (earlier and new
+    outputs). The neighbour list is rebuilt and the correction passes' warm starts begin
+    from the stored pressure, so the continuation matches an uninterrupted run to the CG
+    tolerance, not bit for bit. A failed run resumed unchanged fails again where it failed;
+    ``t_end`` (s) may extend a completed one.
+    """
+    import tomllib
+    raw = io.read_result(path)
+    a = raw["attrs"]
+    scene = Scene.from_dict(tomllib.loads(a["scene_toml"]))
+    snaps, diags = raw["snapshots"], raw["diagnostics"]
+    if not snaps or len(snaps.get("x", [])) == 0:
+        raise ValueError(f"{path}: the file holds no particle snapshots (run with snapshots=True to be able to resume)")
+    n = min(len(snaps["x"]), len(diags["time"]))
+    last = {k: np.asarray(v[n - 1]) for k, v in snaps.items()}
+    t_last = float(diags["time"][n - 1])
+    t_end = scene.t_end if t_end is None else float(t_end)
+    if t_end > scene.t_end:
+        scene = scene.replace(t_end=t_end)
+    if t_last >= t_end * (1 - 1e-12):
+        return load(path)
+    # outputs beyond the last complete one (an interrupted write) are dropped from the file
+    _truncate(path, n, t_last)
+    reallocs = json.loads(a["reallocations"]) if "reallocations" in a else []
+    grow = None
+    for r in reallocs:
+        grow = {k: v for k, v in r.items() if k not in ("time", "shrink")}
+    if "sigma_ref" in a:
+        sigma_ref = float(a["sigma_ref"])
+    else:  # an interrupted run (killed before its last attributes): the scene's initial state
+        cfg0, prm0, x0, v0, act0 = scene.build(grow=grow, validate=False)
+        sigma_ref = diag_mod.reference_kernel_sum(cfg0, _runner(cfg0).init(x0, v0, act0, prm0))
+    step_count = int(round(float(diags["steps"][n - 1]))) if "steps" in diags else 0
+    rebuilds = int(round(float(diags["rebuilds"][n - 1]))) if "rebuilds" in diags else 0
+
+    def make_state(runner, cfg, prm):
+        dtype = jnp.float64 if scene.solver.dtype == "float64" else jnp.float32
+        x = jnp.asarray(last["x"], dtype)
+        v = jnp.asarray(last["v"], dtype)
+        p = jnp.asarray(last["p"], dtype)
+        if cfg.hybrid is None:
+            st = runner.init(x, v, jnp.asarray(last["active"]), prm)
+            st = st._replace(p=jnp.where(st.active, p, st.p))
+            if st.p_aux is not None:
+                st = st._replace(p_aux=jnp.broadcast_to(st.p, st.p_aux.shape))
+        else:
+            x_sep = (jnp.asarray(diags["x_t"][n - 1], dtype), jnp.asarray(diags["x_f"][n - 1], dtype))
+            st = runner.init(x, v, jnp.asarray(last["active"] | last["parked"]), prm,
+                             jnp.asarray(last["parked"]), x_sep)
+        return st._replace(t=jnp.asarray(t_last, dtype), step=jnp.int32(step_count),
+                           rebuilds=jnp.int32(rebuilds))
+
+    out_k = int(math.floor(t_last / scene.output_interval * (1 + 1e-9) + 1e-9)) + 1
+    return simulate(scene, t_end=t_end, progress=progress, throw=throw,
+                    _resume={"path": str(path), "grow": grow, "sigma_ref": sigma_ref, "make_state": make_state,
+                             "next_output": out_k, "reallocations": reallocs})
+
+
+def _truncate(path, n_out, t_last):
+    """Drop what an interrupted write left beyond the last complete output (n_out outputs, t_last s)."""
+    import h5py
+    with h5py.File(str(path), "a") as f:
+        keep = {"snapshots": n_out, "diagnostics": n_out, "chunks": n_out - 1}
+        for g, m in keep.items():
+            for k in f.get(g, {}):
+                if f[g][k].shape[0] > m:
+                    f[g][k].resize(m, axis=0)
+        for g in ("steps", "monitors"):
+            if g in f and "t" in f[g]:
+                m = int(np.sum(f[g]["t"][()] <= t_last * (1 + 1e-12)))
+                for k in f[g]:
+                    if f[g][k].shape[0] > m:
+                        f[g][k].resize(m, axis=0)
+
+
 class _Progress:
     def __init__(self, t_end, enabled):
         self.t_end, self.enabled, self.t0 = t_end, enabled, time.perf_counter()
@@ -289,7 +370,7 @@ class _Progress:
 
 
 def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progress: bool = False,
-             throw: bool = True, snapshots: bool = True) -> Result:
+             throw: bool = True, snapshots: bool = True, _resume: dict | None = None) -> Result:
     """Run a scene and return its :class:`Result`.
 
     Args:
@@ -308,21 +389,30 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
     if not (math.isfinite(t_end) and t_end > 0):
         raise ValueError(f"t_end must be a positive time in s, got {t_end}")
     t_start = time.perf_counter()
-    cfg, prm, x0, v0, act = scene.build(validate=False)
+    grow0 = _resume["grow"] if _resume else None
+    cfg, prm, x0, v0, act = scene.build(grow=grow0, validate=False)
     runner = _runner(cfg)
     state = runner.init(x0, v0, act, prm)
-    reallocations = []
+    # sigma_ref (the volume diagnostic's reference) always comes from the scene's initial state
+    sigma_ref = diag_mod.reference_kernel_sum(cfg, state) if not _resume else _resume["sigma_ref"]
+    reallocations = list(_resume["reallocations"]) if _resume else []
+    if _resume:
+        state = _resume["make_state"](runner, cfg, prm)
     while int(state.status) & OVERFLOW_MASK:
         grow = _grow(cfg, state)
-        reallocations.append({"time": 0.0, **grow})
+        reallocations.append({"time": float(state.t), **grow})
         cfg, prm, x0, v0, act = scene.build(grow=grow, validate=False)
         runner = _runner(cfg)
-        state = runner.init(x0, v0, act, prm)
-    sigma_ref = diag_mod.reference_kernel_sum(cfg, state)
+        state = runner.init(x0, v0, act, prm) if not _resume else _resume["make_state"](runner, cfg, prm)
+    if not _resume:
+        sigma_ref = diag_mod.reference_kernel_sum(cfg, state)
     diag_fn = jax.jit(diag_mod.make_diagnostics(cfg, sigma_ref))
 
     from . import __version__
-    writer = io.ResultWriter(out, scene.to_toml(), diag_mod.UNITS, __version__) if out else None
+    if _resume:
+        writer = io.ResultWriter.append(_resume["path"])
+    else:
+        writer = io.ResultWriter(out, scene.to_toml(), diag_mod.UNITS, __version__) if out else None
     snaps = {k: [] for k in io.SNAPSHOT_FIELDS}
     diags: dict = {}
     steps = {k: [] for k in STEP_FIELDS}
@@ -350,8 +440,9 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
         if writer:
             writer.output(snap, d, diag_mod.UNITS)
 
-    record(state, {"cg_iters": 0.0, "cg_residual": 0.0, "cg_iters_max": 0.0, "cfl_max": 0.0,
-                   "rebuilds": 0.0, "steps": 0.0})
+    if not _resume:
+        record(state, {"cg_iters": 0.0, "cg_residual": 0.0, "cg_iters_max": 0.0, "cfl_max": 0.0,
+                       "rebuilds": 0.0, "steps": 0.0})
     compile_s = time.perf_counter() - t_start
     bar = _Progress(t_end, progress)
     status, fault_text = "completed", ""
@@ -359,7 +450,7 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
     run_s, realloc_s, run_steps, compiling = 0.0, 0.0, 0, False
     first_chunk_s = None
     try:
-        k = 1
+        k = _resume["next_output"] if _resume else 1
         while k <= n_out:
             t_target = min(k * scene.output_interval, t_end)
             c0 = time.perf_counter()
@@ -460,8 +551,14 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
                     last_state=state, monitors={k: np.concatenate(v) for k, v in mons.items()})
     if writer:
         writer.finish(status, fault_text, {"timing": json.dumps(timing),
-                                           "reallocations": json.dumps(reallocations)})
+                                           "reallocations": json.dumps(reallocations),
+                                           "sigma_ref": float(sigma_ref)})
         writer.close()
+    if _resume:
+        # the whole run: the file's earlier outputs and this continuation's
+        whole = load(_resume["path"])
+        whole.timing, whole.last_state = timing, state
+        result = whole
     if status == "failed" and throw:
         raise SimulationError(f"simulation of {scene.name!r} stopped at t = {float(state.t):.6g} s: "
                               f"{fault_text}. The last good state is kept in the result "

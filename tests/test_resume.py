@@ -1,0 +1,63 @@
+"""Resuming a stopped run (jslug.resume, `jslug run --resume`) reproduces the uninterrupted run,
+and a run that goes unstable keeps its last good state in its file."""
+import numpy as np
+import pytest
+
+import jslug
+import jslug.cli
+
+
+def _scene(**kw):
+    kw.setdefault("t_end", 0.02)
+    return jslug.scenes.horizontal_slug("coarse", L0=0.1, P=2e3, f=0.02, dt=2.5e-4,
+                                        output_interval=0.0025, **kw)
+
+
+def test_resumed_run_reproduces_the_uninterrupted_one(tmp_path):
+    sc = _scene()
+    whole = jslug.simulate(sc)
+    path = tmp_path / "r.h5"
+    first = jslug.simulate(sc, t_end=0.01, out=path)  # stops half way, as an interrupted run would
+    assert first.diagnostics["time"][-1] == pytest.approx(0.01)
+    res = jslug.resume(path)
+    assert res.status == "completed"
+    d, w = res.diagnostics, whole.diagnostics
+    assert len(d["time"]) == len(w["time"]) == 9
+    np.testing.assert_allclose(d["time"], w["time"], rtol=0, atol=1e-12)
+    for key in ("front_position", "front_velocity", "kinetic_energy", "fluid_volume", "inner_length"):
+        np.testing.assert_allclose(d[key], w[key], rtol=1e-6, err_msg=key)
+    assert res.snapshots["x"].shape == whole.snapshots["x"].shape
+    np.testing.assert_allclose(res.snapshots["x"][-1], whole.snapshots["x"][-1], rtol=0, atol=1e-9)
+    assert len(res.steps["t"]) == len(whole.steps["t"]) == 80
+    # the file now holds the whole run
+    again = jslug.load(path)
+    assert again.status == "completed" and len(again.diagnostics["time"]) == 9
+
+
+def test_cli_resume_and_a_failed_run_keeps_its_last_good_state(tmp_path, capsys):
+    path = tmp_path / "r.h5"
+    jslug.simulate(_scene(), t_end=0.005, out=path)
+    assert jslug.cli.main(["run", "--resume", str(path), "--no-progress"]) == 0
+    assert "resumed" in capsys.readouterr().out
+    r = jslug.load(path)
+    assert r.diagnostics["time"][-1] == pytest.approx(0.02)
+    assert (tmp_path / "slug.png").is_file()
+    with pytest.raises(FileNotFoundError):
+        jslug.resume(tmp_path / "missing.h5")
+    # an unstable run: one particle at 3e4 m/s makes the adaptive step collapse at once
+    sc = _scene(t_end=0.005)
+    x, v = sc.particles()
+    v = v.copy()
+    v[0] = (3e4, 0.0)
+    bad = sc.replace(positions=x, velocities=v, blocks=[], solver=dict(adaptive_dt=True))
+    bad_path = tmp_path / "bad.h5"
+    with pytest.raises(jslug.SimulationError, match="collapsed"):
+        jslug.simulate(bad, out=bad_path)
+    kept = jslug.load(bad_path)
+    assert kept.status == "failed" and "collapsed" in kept.fault
+    last = kept.snapshots["x"][-1]
+    assert np.all(np.isfinite(last))
+    np.testing.assert_array_equal(last, x)  # the last good state is the initial one
+    # resumed unchanged, it fails again where it failed
+    with pytest.raises(jslug.SimulationError, match="collapsed"):
+        jslug.resume(bad_path)
