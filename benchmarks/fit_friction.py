@@ -50,17 +50,17 @@ def main():
     one_d = holdup.fit_beta(x, u, t=t, P=sc.P, L0=0.1, f=a.f_start, D=sc.D, rho=sc.rho, theta=sc.theta,
                             free=("beta", "f"), against="t")
     res = {"f_true": a.f_true, "f_start": a.f_start, "sph_fit_f": fit["values"]["f"],
-           "sph_fit_iterations": fit["iterations"], "sph_fit_loss": fit["loss"], "sph_fit_wall_s": wall,
+           "sph_fit_iterations": fit["iterations"], "sph_fit_loss_start": fit["loss_start"],
+           "sph_fit_loss": fit["loss"], "sph_fit_wall_s": wall,
            "sph_fit_grad_norm": fit["grad_norm"],
-           "oned_fit": {k: (float(v) if np.ndim(v) == 0 else np.asarray(v).tolist())
-                        for k, v in one_d._asdict().items() if np.ndim(v) <= 1} if hasattr(one_d, "_asdict") else str(one_d)}
+           "oned_fit": {k: (v if isinstance(v, (str, tuple, bool)) else float(v)) for k, v in one_d._asdict().items()}}
     OUT.mkdir(exist_ok=True)
     (OUT / "fit_friction.json").write_text(json.dumps(res, indent=1, default=str))
     lines = ["Recovering f from an SPH front history (float64, this machine)", "",
              f"- target: SPH run with f = {a.f_true}; start f = {a.f_start}",
              f"- fit through the SPH solver (jaxopt LBFGS, {fit['iterations']} iterations, {wall:.1f} s "
              f"including compilation): f = {fit['values']['f']:.6f} "
-             f"(relative error {fit['values']['f'] / a.f_true - 1:+.2e}), final loss {fit['loss'][-1]:.3e}",
+             f"(relative error {fit['values']['f'] / a.f_true - 1:+.2e}), loss {fit['loss_start']:.3e} -> {fit['loss']:.3e}",
              f"- 1D model (the ODE with holdup, through jslug.holdup.fit_beta) fitted to the same front history "
              f"for (beta, f): beta = {one_d.beta:.4f}, f = {one_d.f:.5f} +- {one_d.f_stderr:.1e} "
              f"(relative error {one_d.f / a.f_true - 1:+.2e}), residual rms {one_d.residual_rms:.3g} m/s"]

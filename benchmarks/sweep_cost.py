@@ -15,6 +15,7 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -22,7 +23,8 @@ import jax
 import numpy as np
 
 import jslug
-from jslug import simulate as sim_mod
+
+sim_mod = sys.modules["jslug.simulate"]
 
 OUT = Path(__file__).parent / "results"
 

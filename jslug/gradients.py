@@ -171,7 +171,8 @@ def fit(scene, target: History, names=("f",), *, t_end=None, chunk: int = 25, x0
         names: parameters to fit, from ``PARAMETERS``.
         x0: start values {name: value} (default the scene's).
     Returns:
-        dict with the fitted values, the loss history, iterations and the final History.
+        dict: ``values`` (fitted), ``loss_start`` and ``loss`` (final), ``iterations``,
+        ``grad_norm`` and ``history`` (the final run's :class:`History`).
     """
     import jaxopt
     for nm in names:
@@ -184,27 +185,21 @@ def fit(scene, target: History, names=("f",), *, t_end=None, chunk: int = 25, x0
     if not bool(jnp.all(jnp.isfinite(y_t))):
         raise ValueError(f"target.{key} has non-finite samples: choose another key or t_end")
     norm = jnp.maximum(jnp.mean(y_t * y_t), jnp.finfo(y_t.dtype).tiny)
-    losses = []
-
     def loss(z):
         h = fn({nm: z[i] * sc[nm] for i, nm in enumerate(names)})
         y = getattr(h, key)[1:]
         return jnp.mean((y - y_t) ** 2) / norm
 
-    vg = jax.jit(jax.value_and_grad(loss))
-    solver = jaxopt.LBFGS(fun=vg, value_and_grad=True, maxiter=maxiter, tol=tol, jit=False)
-    z = jnp.asarray([start[nm] / sc[nm] for nm in names])
-    state = solver.init_state(z)
-    it = 0
-    for it in range(maxiter):
-        z, state = solver.update(z, state)
-        losses.append(float(state.value))
-        if float(state.error) <= tol:
-            break
+    # the whole minimisation is one compiled program (outside jit every jaxopt step would
+    # trace the SPH gradient again)
+    solver = jaxopt.LBFGS(fun=loss, maxiter=maxiter, tol=tol)
+    z0 = jnp.asarray([start[nm] / sc[nm] for nm in names])
+    loss0 = float(jax.jit(loss)(z0))
+    z, state = jax.jit(solver.run)(z0)
     fitted = {nm: float(z[i] * sc[nm]) for i, nm in enumerate(names)}
     final = jax.jit(fn)(fitted)
-    return {"values": fitted, "loss": losses, "iterations": it + 1, "history": final,
-            "grad_norm": float(state.error)}
+    return {"values": fitted, "loss_start": loss0, "loss": float(state.value), "iterations": int(state.iter_num),
+            "history": final, "grad_norm": float(state.error)}
 
 
 def n_chunks(scene, t_end=None, chunk=25) -> int:
