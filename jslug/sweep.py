@@ -199,7 +199,8 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
             first = jax.tree_util.tree_map(lambda a: a[0], state)
             sigma_ref = diag_mod.reference_kernel_sum(cfg, first)
         vdiag = jax.jit(jax.vmap(diag_mod.make_diagnostics(cfg, sigma_ref)))
-        rows = [jax.device_get(vdiag(state, prm_b))]
+        sample = lambda st: {**jax.device_get(vdiag(st, prm_b)), "steps": np.asarray(st.step)}
+        rows = [sample(state)]
         failed = np.zeros(len(pad), bool)
         mt, mp = [], []
         k = 1
@@ -223,7 +224,7 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
             timing["compile_and_first_chunk_s" if first_chunk else "run_s"] += wall
             first_chunk = False
             state = new
-            rows.append(jax.device_get(vdiag(state, prm_b)))
+            rows.append(sample(state))
             if mon is not None:
                 mt.append(mon[0])
                 mp.append(mon[1])
@@ -350,7 +351,7 @@ def _summary(scene, ax, d, travel, monitors):
         s[f"front_velocity_at_{travel:g}m"] = u
     s["inner_length"] = d["inner_length"][-1]
     s["volume_change"] = d["fluid_volume"][-1] / d["fluid_volume"][0] - 1.0
-    s["steps"] = d["steps"][-1] if "steps" in d else np.zeros(B)
+    s["steps"] = d["steps"][-1].astype(float)
     if monitors:
         t = monitors["t"]
         p = monitors["p"]

@@ -51,6 +51,7 @@ def test_capacities_grew_for_the_batch(swept):
 def test_summary_table_and_hdf5_round_trip(swept):
     _, res, path = swept
     assert "front_velocity_at_0.001m" in res.summary
+    np.testing.assert_array_equal(res.summary["steps"], 40)  # 0.01 s at dt = 2.5e-4 s
     assert np.all(np.isfinite(res.summary["front_velocity_at_0.001m"]))
     tab = res.table()
     assert tab.count("\n") == 2 + 3 - 1 and "completed" in tab
