@@ -351,18 +351,24 @@ def _truncate(path, n_out, t_last):
 
 
 class _Progress:
+    """One-line progress bar on stderr: a fraction done and a status text."""
+
     def __init__(self, t_end, enabled):
         self.t_end, self.enabled, self.t0 = t_end, enabled, time.perf_counter()
 
-    def update(self, t, steps, cg):
+    def show(self, frac, text):
         if not self.enabled:
             return
-        el = time.perf_counter() - self.t0
-        frac = min(t / self.t_end, 1.0) if self.t_end > 0 else 1.0
+        frac = min(max(frac, 0.0), 1.0)
         bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
-        sys.stderr.write(f"\r[{bar}] t = {t:.4g}/{self.t_end:.4g} s | {steps / max(el, 1e-9):6.1f} steps/s"
-                         f" | CG {cg:5.1f} it/step ")
+        sys.stderr.write(f"\r[{bar}] {text} | {time.perf_counter() - self.t0:6.1f} s ")
         sys.stderr.flush()
+
+    def update(self, t, steps, cg):
+        """Simulated time t (s), steps taken and CG iterations per step of a run."""
+        el = max(time.perf_counter() - self.t0, 1e-9)
+        self.show(t / self.t_end if self.t_end > 0 else 1.0,
+                  f"t = {t:.4g}/{self.t_end:.4g} s | {steps / el:6.1f} steps/s | CG {cg:5.1f} it/step")
 
     def close(self):
         if self.enabled:
@@ -389,23 +395,20 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
     if not (math.isfinite(t_end) and t_end > 0):
         raise ValueError(f"t_end must be a positive time in s, got {t_end}")
     t_start = time.perf_counter()
-    grow0 = _resume["grow"] if _resume else None
-    cfg, prm, x0, v0, act = scene.build(grow=grow0, validate=False)
+    # a resumed run starts from its file's last output (resume() makes that state)
+    start = _resume["make_state"] if _resume else (lambda rn, c, p: rn.init(x0, v0, act, p))
+    cfg, prm, x0, v0, act = scene.build(grow=_resume["grow"] if _resume else None, validate=False)
     runner = _runner(cfg)
-    state = runner.init(x0, v0, act, prm)
-    # sigma_ref (the volume diagnostic's reference) always comes from the scene's initial state
-    sigma_ref = diag_mod.reference_kernel_sum(cfg, state) if not _resume else _resume["sigma_ref"]
+    state = start(runner, cfg, prm)
     reallocations = list(_resume["reallocations"]) if _resume else []
-    if _resume:
-        state = _resume["make_state"](runner, cfg, prm)
     while int(state.status) & OVERFLOW_MASK:
         grow = _grow(cfg, state)
         reallocations.append({"time": float(state.t), **grow})
         cfg, prm, x0, v0, act = scene.build(grow=grow, validate=False)
         runner = _runner(cfg)
-        state = runner.init(x0, v0, act, prm) if not _resume else _resume["make_state"](runner, cfg, prm)
-    if not _resume:
-        sigma_ref = diag_mod.reference_kernel_sum(cfg, state)
+        state = start(runner, cfg, prm)
+    # the volume diagnostic's reference always comes from the scene's initial state
+    sigma_ref = _resume["sigma_ref"] if _resume else diag_mod.reference_kernel_sum(cfg, state)
     diag_fn = jax.jit(diag_mod.make_diagnostics(cfg, sigma_ref))
 
     from . import __version__

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 
@@ -30,7 +29,7 @@ import numpy as np
 
 from . import diagnostics as diag_mod
 from .scene import Scene, SceneError
-from .simulate import _grow, _runner
+from .simulate import _grow, _Progress, _runner
 from .step import OVERFLOW_MASK, describe_fault
 
 SWEEP_AXES = ("P", "f", "theta", "rho", "nu")
@@ -169,7 +168,8 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
     t0 = time.perf_counter()
     cfg, prm, x0, v0, act = scene.build(validate=False)
     n_out = int(math.ceil(t_end / scene.output_interval - 1e-9))
-    bar = _Bar(progress, B * n_out)
+    bar = _Progress(B * n_out, progress)
+    done = 0
     diags = None
     status = ["completed"] * B
     faults = [""] * B
@@ -186,20 +186,19 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
             sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
             prm_b = jax.device_put(prm_b, sharding)
         runner = _runner(cfg)
-        vinit = jax.jit(jax.vmap(runner.init, in_axes=(None, None, None, 0)))
-        state = vinit(x0, v0, act, prm_b)
+        state = _vmapped(runner, "init")(x0, v0, act, prm_b)
         while _any_overflow(state):
             grow = _grow_batch(cfg, state)
             reallocs.append({"time": 0.0, "batch_start": start, **grow})
             cfg, prm, x0, v0, act = scene.build(grow=grow, validate=False)
             runner = _runner(cfg)
-            vinit = jax.jit(jax.vmap(runner.init, in_axes=(None, None, None, 0)))
-            state = vinit(x0, v0, act, prm_b)
+            state = _vmapped(runner, "init")(x0, v0, act, prm_b)
         if sigma_ref is None:
             first = jax.tree_util.tree_map(lambda a: a[0], state)
             sigma_ref = diag_mod.reference_kernel_sum(cfg, first)
-        vdiag = jax.jit(jax.vmap(diag_mod.make_diagnostics(cfg, sigma_ref)))
-        sample = lambda st: {**jax.device_get(vdiag(st, prm_b)), "steps": np.asarray(st.step)}
+        # runner is rebound on reallocation: sample reads the current one
+        sample = lambda st: {**jax.device_get(_vmapped(runner, "diag", sigma_ref)(st, prm_b)),
+                             "steps": np.asarray(st.step)}
         rows = [sample(state)]
         failed = np.zeros(len(pad), bool)
         mt, mp = [], []
@@ -215,9 +214,7 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
                 reallocs.append({"time": float(np.max(np.asarray(state.t))), "batch_start": start, **grow})
                 cfg, prm, _, _, _ = scene.build(grow=grow, validate=False)
                 runner = _runner(cfg)
-                vinit = jax.jit(jax.vmap(runner.init, in_axes=(None, None, None, 0)))
-                state = _reinit_batch(vinit, state, prm_b)
-                vdiag = jax.jit(jax.vmap(diag_mod.make_diagnostics(cfg, sigma_ref)))
+                state = _reinit_batch(_vmapped(runner, "init"), state, prm_b)
                 first_chunk = True
                 continue
             wall = time.perf_counter() - c0
@@ -233,7 +230,8 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
                     status[b] = "failed"
                     faults[b] = describe_fault(np.asarray(new.fault)[i])
             failed = codes != 0
-            bar.update(len(members))
+            done += len(members)
+            bar.show(done / (B * n_out), f"{done}/{B * n_out} member-outputs")
             if np.all(failed[:len(members)]):
                 break
             k += 1
@@ -281,7 +279,7 @@ def _chunk(runner, cfg, scene, state, prm_b, t_target):
     """One output interval for the whole batch; returns (state, monitor samples or None)."""
     has_mon = cfg.has("monitors")
     if cfg.adaptive_dt:
-        fn = _vmapped(runner, "adaptive", None)
+        fn = _vmapped(runner, "adaptive")
         new, acc = fn(state, prm_b, jnp.asarray(t_target, state.t.dtype))
         mon = None
         if has_mon:
@@ -297,16 +295,20 @@ def _chunk(runner, cfg, scene, state, prm_b, t_target):
     return new, mon
 
 
-def _vmapped(runner, kind, n_steps):
+def _vmapped(runner, kind, arg=None):
+    """Batched init, diagnostics (arg: sigma_ref) or chunk (arg: steps) of a runner, compiled
+    once per runner: batches and repeated sweeps of a scene reuse them."""
     cache = runner.__dict__.setdefault("_vmapped", {})
-    key = (kind, n_steps)
+    key = (kind, arg)
     if key not in cache:
-        if kind == "fixed":
-            inner = runner.fixed(n_steps)
-            cache[key] = jax.jit(jax.vmap(inner))
+        if kind == "init":
+            cache[key] = jax.jit(jax.vmap(runner.init, in_axes=(None, None, None, 0)))
+        elif kind == "diag":
+            cache[key] = jax.jit(jax.vmap(diag_mod.make_diagnostics(runner.cfg, arg)))
+        elif kind == "fixed":
+            cache[key] = jax.jit(jax.vmap(runner.fixed(arg)))
         else:
-            inner = runner.adaptive()
-            cache[key] = jax.jit(jax.vmap(inner, in_axes=(0, 0, None)))
+            cache[key] = jax.jit(jax.vmap(runner.adaptive(), in_axes=(0, 0, None)))
     return cache[key]
 
 
@@ -364,21 +366,3 @@ def _summary(scene, ax, d, travel, monitors):
             peak[b] = np.max(avg) if len(avg) else np.nan
         s["peak_monitor_p"] = peak
     return s
-
-
-class _Bar:
-    def __init__(self, enabled, total):
-        self.enabled, self.total, self.done, self.t0 = enabled, total, 0, time.perf_counter()
-
-    def update(self, n):
-        self.done += n
-        if self.enabled:
-            frac = min(self.done / max(self.total, 1), 1.0)
-            el = time.perf_counter() - self.t0
-            sys.stderr.write(f"\r[{'#' * int(30 * frac)}{'-' * (30 - int(30 * frac))}] "
-                             f"{self.done}/{self.total} member-outputs | {el:6.1f} s ")
-            sys.stderr.flush()
-
-    def close(self):
-        if self.enabled:
-            sys.stderr.write("\n")
