@@ -26,7 +26,6 @@ velocity, mean axial velocity, kinetic energy, inner length (Sec. 4) and, with t
 """
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import jax
@@ -182,27 +181,26 @@ def fit(scene, target: History, names=("f",), *, t_end=None, chunk: int = 25, x0
     start = {nm: float((x0 or {}).get(nm, q0[nm])) for nm in names}
     sc = {nm: (abs(start[nm]) if start[nm] != 0 else 1.0) for nm in names} if scale is None else dict(scale)
     y_t = jnp.asarray(getattr(target, key))[1:]
+    n_run = int(round((scene.t_end if t_end is None else float(t_end)) / scene.dt)) // chunk
+    if y_t.shape[0] != n_run:
+        raise ValueError(f"target has {y_t.shape[0]} samples after t = 0 but this run records {n_run}: "
+                         "give a target with the same t_end and chunk")
     if not bool(jnp.all(jnp.isfinite(y_t))):
         raise ValueError(f"target.{key} has non-finite samples: choose another key or t_end")
     norm = jnp.maximum(jnp.mean(y_t * y_t), jnp.finfo(y_t.dtype).tiny)
+    misfit = lambda h: jnp.mean((getattr(h, key)[1:] - y_t) ** 2) / norm
+
     def loss(z):
-        h = fn({nm: z[i] * sc[nm] for i, nm in enumerate(names)})
-        y = getattr(h, key)[1:]
-        return jnp.mean((y - y_t) ** 2) / norm
+        return misfit(fn({nm: z[i] * sc[nm] for i, nm in enumerate(names)}))
 
     # the whole minimisation is one compiled program (outside jit every jaxopt step would
     # trace the SPH gradient again)
     solver = jaxopt.LBFGS(fun=loss, maxiter=maxiter, tol=tol)
     z0 = jnp.asarray([start[nm] / sc[nm] for nm in names])
-    loss0 = float(jax.jit(loss)(z0))
     z, state = jax.jit(solver.run)(z0)
     fitted = {nm: float(z[i] * sc[nm]) for i, nm in enumerate(names)}
-    final = jax.jit(fn)(fitted)
+    forward = jax.jit(fn)  # one compiled forward run for the start and the fitted values
+    loss0 = float(misfit(forward(start)))
+    final = forward(fitted)
     return {"values": fitted, "loss_start": loss0, "loss": float(state.value), "iterations": int(state.iter_num),
             "history": final, "grad_norm": float(state.error)}
-
-
-def n_chunks(scene, t_end=None, chunk=25) -> int:
-    """Samples after t = 0 that :func:`run_function` records."""
-    t_end = scene.t_end if t_end is None else float(t_end)
-    return int(round(t_end / scene.dt)) // chunk if math.isfinite(t_end) else 0
