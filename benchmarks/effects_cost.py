@@ -82,7 +82,7 @@ def main():
     # the free-surface detection alone, on the base state
     def detect(state):
         geo = _geometry(cfg, state.nbr, state.x)
-        return free_surface.detect(geo.pairs, state.x, geo.x_all, geo.G, geo.Ginv, cfg.V, 0.5 * cfg.H)
+        return free_surface.detect(geo.pairs, geo.G, geo.Ginv, cfg.V, 0.5 * cfg.H)
     geo_only = jax.jit(lambda state: _geometry(cfg, state.nbr, state.x))
     det = jax.jit(detect)
     jax.block_until_ready(det(st))

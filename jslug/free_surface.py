@@ -44,13 +44,11 @@ def surface_normal(pairs: Pairs, Ginv, V):
 
 
 @scoped("free_surface")
-def detect(pairs: Pairs, x, x_all, G, Ginv, V, hs):
+def detect(pairs: Pairs, G, Ginv, V, hs):
     """Classify particles (Marrone et al. 2010).
 
     Args:
-        pairs: neighbour kernel data. x: (N, 2) fluid positions, m.
-        x_all: (n_all, 2) fluid and ghost positions, m (the test reads them from
-            ``pairs.dx``; both stay in the signature for callers and symmetry with the step).
+        pairs: neighbour kernel data (the scan test reads x_j - x_i from ``pairs.dx``).
         G, Ginv: (N, 2, 2) Gamma of Eq. (9) and its regularised inverse.
         V: particle volume, m^2. hs: scan-region length, m.
     Returns:

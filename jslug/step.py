@@ -220,8 +220,7 @@ def classify(cfg: StepConfig, geo: Geometry, x, active, P, exclude=None, split=N
     upstream/downstream split position where ``use`` is true (the middle of the gap).
     """
     if cfg.has("free_surface"):
-        surface, lam, normal = free_surface.detect(geo.pairs, x, geo.x_all, geo.G, geo.Ginv,
-                                                   cfg.V, 0.5 * cfg.H)
+        surface, lam, normal = free_surface.detect(geo.pairs, geo.G, geo.Ginv, cfg.V, 0.5 * cfg.H)
         surface = surface & active
         if exclude is not None:
             surface = surface & ~exclude

@@ -223,7 +223,7 @@ def _classify_impl(cfg, xj):
     nl = neighbors.build(cfg.neighbors, xj, act)
     geo = step._geometry(cfg, nl, xj)
     surface, upstream, p_known, lam, normal = step.classify(cfg, geo, xj, act, jnp.asarray(0.0))
-    s2, lam2, n2 = free_surface.detect(geo.pairs, xj, geo.x_all, geo.G, geo.Ginv, cfg.V, 0.5 * cfg.H)
+    s2, lam2, n2 = free_surface.detect(geo.pairs, geo.G, geo.Ginv, cfg.V, 0.5 * cfg.H)
     return surface, lam, normal, s2
 
 

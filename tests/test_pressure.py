@@ -42,7 +42,7 @@ def _system_impl(cfg, prm, state, v):
     pairs = operators.pair_geometry(x, x_all, nl.idx, spec.n_all, cfg.H)
     G = operators.gamma_matrix(pairs, cfg.V)
     Ginv, _ = operators.regularized_inverse(G)
-    surface, _, _ = free_surface.detect(pairs, x, x_all, G, Ginv, cfg.V, 0.5 * cfg.H)
+    surface, _, _ = free_surface.detect(pairs, G, Ginv, cfg.V, 0.5 * cfg.H)
     surface = surface & act
     v_star = jnp.where(act[:, None], v + g * dt, 0.0)
     _, vg = neighbors.ghost_positions(spec, nl, x, v_star - g * dt)
