@@ -18,10 +18,8 @@ import jax.numpy as jnp
 from .free_surface import LAMBDA_INTERIOR
 from .kernels import SUPPORT_PER_H, wendland
 from .operators import Pairs
-from .effects import scoped
 
 
-@scoped("shifting")
 def shift_displacement(pairs: Pairs, v, lam, normal, V, h, d, dt, A, R=0.2, n=4, max_fraction=0.1):
     """Shifting displacement (N, 2) in m and the number of particles whose shift was limited."""
     w_d = wendland(jnp.asarray(d, v.dtype), SUPPORT_PER_H * h)
