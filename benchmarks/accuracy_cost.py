@@ -1,20 +1,35 @@
-"""What accuracy costs in time (issue 6), a first, small study.
+"""What accuracy costs in time (issue 6).
 
-A 0.2 m slug in a D = 0.01 m pipe (P = 1e4 Pa, f = 0.02) runs to t = 0.03 s, while its
-front travels well under L0, where (B1) holds (Sec. 4.1). Each run varies one setting
-from the base (D/d = 8, CFL 0.25, cg_tol 1e-8, float64, shifting on, full model):
-particle spacing D/d in {6.06, 8, 12, 16, 24}, CFL number in {0.1, 0.25, 0.45}, cg_tol in
-{1e-4, 1e-6, 1e-8}, float32, shifting off, hybrid model on. For each run it records:
+A 0.1 m slug in a D = 0.01 m pipe (P = 1e4 Pa, f = 0.02) runs to t = 0.05 s; its front
+travels about 1.5 L0, so the run covers the early phase, where (B1) holds (Sec. 4.1),
+and the holdup phase, where the corrected (B2) with a fitted beta does (Sec. 4.3,
+PHYSICS.md). Every run has the same viscosity, nu = 1.68e-4 m^2/s (the presets' value
+NU_ALPHA h sqrt(2 P / rho) at D/d = 8), so that all resolutions discretise one equation;
+with the presets' nu, which shrinks with h, the D/d = 32 run stopped on the CFL check at
+t = 9 ms (a jet at the front's wall corner; noted in the README). Each run varies one
+setting from a base:
+- particle spacing D/d in {8, 12, 16, 24, 32, 40} (the rest at their defaults:
+  CFL 0.25, cg_tol 1e-8, two correction passes, float64, shifting on, full model);
+- at D/d = 12: CFL number 0.1 and 0.45, float32, shifting off, hybrid model on, and the
+  three solver presets (jslug.SOLVER_PRESETS); the presets also at D/d = 24; with --dt8,
+  CFL 0.1 and 0.45 at D/d = 8 (the order in dt there, where a D/d = 12 run stopped).
+For each run it records:
 - the wall time (compile separate);
-- the largest relative error of the front velocity against (B1) for t >= 5 ms;
-- the RMS difference of the front velocity from the finest run (D/d = 24) at the
-  common output times.
+- err_b1: the largest relative error of the front velocity against (B1) for
+  5 ms <= t and front travel <= L0 / 2 (early phase);
+- err_b2: the largest relative error against (B2) with beta fitted to the finest run
+  (D/d = 40), for travel > L0 / 2 (holdup phase); and the run's own fitted beta;
+- err_u: the RMS difference of the front velocity from the finest run over t >= 5 ms,
+  over the finest run's largest velocity;
+- err_inner: the RMS difference of the straight inner length from the finest run, over L0.
 
-It reports the observed order in d and in dt (the slope of log-error against
-log-resolution). It writes benchmarks/results/accuracy_cost.{json,md} and a Pareto plot
-of error against time, accuracy_cost.png.
+It reports the observed order in d and in dt (slope of log-error against log-resolution)
+and writes benchmarks/results/accuracy_cost.{json,md} and a Pareto plot of error
+against time, accuracy_cost.png.
 
-    python benchmarks/accuracy_cost.py
+    python benchmarks/accuracy_cost.py            # about 15 minutes on 2 cores
+    python benchmarks/accuracy_cost.py --report   # table and plot again from the json
+    python benchmarks/accuracy_cost.py --dt8      # add the CFL pair at D/d = 8 (order in dt)
 """
 from __future__ import annotations
 
@@ -22,6 +37,8 @@ import json
 import math
 import os
 import platform
+import sys
+import time
 from pathlib import Path
 
 import jax
@@ -32,113 +49,167 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 import jslug  # noqa: E402
-from jslug.oned import tanh_velocity  # noqa: E402
+from jslug.oned import holdup_velocity, tanh_velocity  # noqa: E402
 
 OUT = Path(__file__).parent / "results"
-D, L0, P, F, T_END, DT_OUT = 0.01, 0.2, 1e4, 0.02, 0.03, 0.0025
+D, L0, P, F, T_END, DT_OUT, RHO = 0.01, 0.1, 1e4, 0.02, 0.05, 0.00125, 1000.0
+RESOLUTIONS = (8.0, 12.0, 16.0, 24.0, 32.0, 40.0)
+VARIANT_AT = 12.0
+NU = jslug.scenes.NU_ALPHA * 1.5 * (D / 8.0) * math.sqrt(2 * P / RHO)
 
 
-def scene(D_over_d=8.0, cfl=0.25, cg_tol=1e-8, dtype="float64", shifting=True, hybrid=False):
+def scene(D_over_d=8.0, cfl=0.25, solver=None, dtype="float64", shifting=True, hybrid=False):
     d = D / D_over_d
     h = 1.5 * d
-    U = math.sqrt(2 * P / 1000.0)
+    U = math.sqrt(2 * P / RHO)
     # dt from the CFL number, rounded down to a whole number of steps per output
     n = math.ceil(DT_OUT / (cfl * h / U))
     dt = DT_OUT / n
     effects = ["gravity", "free_surface", "drive", "friction", "viscosity"] + (["shifting"] if shifting else [])
-    solver = jslug.Solver(cg_tol=cg_tol, dtype=dtype)
+    sv = jslug.Solver(dtype=dtype) if solver is None else jslug.Solver.from_preset(solver, dtype=dtype)
     return jslug.scenes.horizontal_slug("coarse", L0=L0, D=D, d=d, P=P, f=F, dt=dt, t_end=T_END,
                                         output_interval=DT_OUT, effects=tuple(effects), hybrid=hybrid,
-                                        solver=solver), dt
+                                        solver=sv, nu=NU), dt
 
 
 def run(label, **kw):
     sc, dt = scene(**kw)
+    t0 = time.perf_counter()
     r = jslug.simulate(sc, throw=False, snapshots=False)
-    d = r.diagnostics
-    t, u = d["time"], d["front_velocity"]
-    ub1 = np.asarray(tanh_velocity(t, P=P, L0=L0, f=F, D=D, rho=1000.0))
-    sel = t >= 0.005
-    err_b1 = float(np.max(np.abs(u[sel] / ub1[sel] - 1.0))) if r.status == "completed" else float("nan")
+    wall = time.perf_counter() - t0
+    dg = r.diagnostics
+    t, u = np.asarray(dg["time"]), np.asarray(dg["front_velocity"])
+    xf = np.asarray(dg["front_position"]) - dg["front_position"][0]
     tm = r.timing
-    return {"label": label, **kw, "dt": dt, "particles": int(len(sc.particles()[0])), "status": r.status,
-            "fault": r.fault, "wall_s": tm.get("run_s", 0.0) + tm.get("first_chunk_s", 0.0) + tm.get("setup_and_compile_s", 0.0),
-            "compile_s": tm.get("setup_and_compile_s", 0.0) + tm.get("first_chunk_s", 0.0),
-            "run_s": tm.get("run_s", 0.0), "err_b1": err_b1, "t": t.tolist(), "u": u.tolist()}
+    rec = {"label": label, **kw, "dt": dt, "particles": int(len(sc.particles()[0])), "status": r.status,
+           "fault": r.fault, "wall_s": wall, "run_s": tm.get("run_s", 0.0),
+           "compile_s": tm.get("setup_and_compile_s", 0.0) + tm.get("first_chunk_s", 0.0),
+           "steps": int(tm.get("steps", 0)), "t": t.tolist(), "u": u.tolist(), "x": xf.tolist(),
+           "inner": np.asarray(dg["inner_length"]).tolist(),
+           "cg_iters_mean": float(np.nanmean(dg["cg_iters"][1:])) if "cg_iters" in dg else float("nan")}
+    early = (t >= 0.005) & (xf <= 0.5 * L0)
+    ub1 = np.asarray(tanh_velocity(t, P=P, L0=L0, f=F, D=D, rho=RHO))
+    rec["err_b1"] = float(np.max(np.abs(u[early] / ub1[early] - 1.0))) if r.status == "completed" else float("nan")
+    rec["beta"] = float("nan")
+    if r.status == "completed":
+        fit = jslug.holdup.fit_beta(xf[t >= 0.005], u[t >= 0.005], P=P, L0=L0, f=F, D=D, rho=RHO)
+        rec["beta"] = fit.beta
+    print(f"{label}: {r.status}, {rec['particles']} particles, {rec['steps']} steps, run {rec['run_s']:.1f} s, "
+          f"compile {rec['compile_s']:.1f} s, B1 {rec['err_b1']:.4f}, beta {rec['beta']:.4f}", flush=True)
+    return rec
+
+
+def _rms_diff(r, ref, key, scale):
+    t, y = np.asarray(r["t"]), np.asarray(r[key], float)
+    tr, yr = np.asarray(ref["t"]), np.asarray(ref[key], float)
+    m = (t >= 0.005) & np.isfinite(y)
+    ok = np.isfinite(yr)
+    yi = np.interp(t[m], tr[ok], yr[ok])
+    return float(np.sqrt(np.mean((y[m] - yi) ** 2)) / scale)
+
+
+def _order(hs, errs):
+    hs, errs = np.asarray(hs, float), np.asarray(errs, float)
+    ok = np.isfinite(errs) & (errs > 0)
+    return float(np.polyfit(np.log(hs[ok]), np.log(errs[ok]), 1)[0]) if ok.sum() >= 2 else float("nan")
+
+
+def analyse(runs):
+    by = {r["label"]: r for r in runs}
+    finest = by[f"D/d = {RESOLUTIONS[-1]:g}"]
+    beta_ref = finest["beta"]
+    umax = float(np.max(np.abs(finest["u"])))
+    for r in runs:
+        if r["status"] != "completed":
+            r.update(err_u=float("nan"), err_inner=float("nan"), err_b2=float("nan"))
+            continue
+        u, x = np.asarray(r["u"]), np.asarray(r["x"])
+        late = x > 0.5 * L0
+        ub2 = np.asarray(holdup_velocity(x, P=P, L0=L0, f=F, D=D, beta=beta_ref, rho=RHO))
+        ok = late & np.isfinite(ub2)
+        r["err_b2"] = float(np.max(np.abs(u[ok] / ub2[ok] - 1.0))) if ok.any() else float("nan")
+        r["err_u"] = 0.0 if r is finest else _rms_diff(r, finest, "u", umax)
+        r["err_inner"] = 0.0 if r is finest else _rms_diff(r, finest, "inner", L0)
+    res = [by[f"D/d = {q:g}"] for q in RESOLUTIONS[:-1]]
+    order_d = _order([D / r["D_over_d"] for r in res], [r["err_u"] for r in res])
+    order_d_inner = _order([D / r["D_over_d"] for r in res], [r["err_inner"] for r in res])
+    # time: against CFL 0.1 at the same spacing; at D/d = 8 (the --dt8 runs) where a run
+    # at D/d = 12 stopped
+    order_dt, dt_at = float("nan"), None
+    for q, sfx in ((VARIANT_AT, ""), (8.0, ", D/d = 8")):
+        labs = [f"CFL 0.1{sfx}", f"D/d = {q:g}", f"CFL 0.45{sfx}"]
+        if not all(lab in by and by[lab]["status"] == "completed" for lab in labs):
+            continue
+        ref = by[labs[0]]
+        order_dt = _order([by[lab]["dt"] for lab in labs[1:]], [_rms_diff(by[lab], ref, "u", umax) for lab in labs[1:]])
+        dt_at = q
+        break
+    return {"beta_finest": beta_ref, "order_in_d": order_d, "order_in_d_inner": order_d_inner,
+            "order_in_dt": order_dt, "order_in_dt_at": dt_at, "u_max_finest": umax}
 
 
 def main():
-    import sys
-    if "--report" in sys.argv:
+    if "--report" in sys.argv or "--dt8" in sys.argv:
         data = json.loads((OUT / "accuracy_cost.json").read_text())
-        return report(data["meta"], data["runs"])
-    runs = []
-    for q in (6.06, 8.0, 12.0, 16.0, 24.0):
-        runs.append(run(f"D/d = {q:g}", D_over_d=q))
-        print(runs[-1]["label"], runs[-1]["status"], f"{runs[-1]['wall_s']:.1f} s", f"B1 {runs[-1]['err_b1']:.4f}", flush=True)
-    for c in (0.1, 0.45):
-        runs.append(run(f"CFL {c:g}", cfl=c))
-    for tol in (1e-4, 1e-6):
-        runs.append(run(f"cg_tol {tol:g}", cg_tol=tol))
-    runs.append(run("float32 (cg_tol 1e-5)", dtype="float32", cg_tol=1e-5))
-    runs.append(run("shifting off", shifting=False))
-    runs.append(run("hybrid on", hybrid=True))
-    finest = runs[4]
-    tf, uf = np.asarray(finest["t"]), np.asarray(finest["u"])
-    for r in runs:
-        t, u = np.asarray(r["t"]), np.asarray(r["u"])
-        if r["status"] != "completed" or r is finest:
-            r["err_finest"] = float("nan") if r is not finest else 0.0
-            continue
-        m = (t >= 0.005)
-        r["err_finest"] = float(np.sqrt(np.mean((u[m] - np.interp(t[m], tf, uf)) ** 2)) / np.max(np.abs(uf)))
-    by_d = [r for r in runs[:4] if r["status"] == "completed"]
-    order_d = (float(np.polyfit(np.log([D / r["D_over_d"] for r in by_d]), np.log([r["err_finest"] for r in by_d]), 1)[0])
-               if len(by_d) >= 2 else float("nan"))
-    base = runs[1]
-    by_dt = [r for r in (runs[5], base, runs[6]) if r["status"] == "completed"]
-    order_dt = float("nan")
-    if len(by_dt) >= 3:
-        # against the smallest dt (CFL 0.1) as the reference of the time discretisation
-        ref = by_dt[0]
-        tr, ur = np.asarray(ref["t"]), np.asarray(ref["u"])
-        e = [float(np.sqrt(np.mean((np.asarray(r["u"]) - np.interp(np.asarray(r["t"]), tr, ur)) ** 2))) for r in by_dt[1:]]
-        if all(x > 0 for x in e):
-            order_dt = float(np.polyfit(np.log([r["dt"] for r in by_dt[1:]]), np.log(e), 1)[0])
+        runs, meta = data["runs"], data["meta"]
+        if "--dt8" in sys.argv:  # the time-step pair at D/d = 8, added to a finished study
+            runs = [r for r in runs if not r["label"].endswith(", D/d = 8")]
+            runs += [run("CFL 0.1, D/d = 8", D_over_d=8.0, cfl=0.1), run("CFL 0.45, D/d = 8", D_over_d=8.0, cfl=0.45)]
+            meta.update(analyse(runs))
+            (OUT / "accuracy_cost.json").write_text(json.dumps({"meta": meta, "runs": runs}, indent=1))
+        return report(meta, runs)
+    runs = [run(f"D/d = {q:g}", D_over_d=q) for q in RESOLUTIONS]
+    q = VARIANT_AT
+    runs += [run("CFL 0.1", D_over_d=q, cfl=0.1), run("CFL 0.45", D_over_d=q, cfl=0.45),
+             run("float32 (fast preset)", D_over_d=q, dtype="float32", solver="fast"),
+             run("shifting off", D_over_d=q, shifting=False), run("hybrid on", D_over_d=q, hybrid=True)]
+    for qq in (q, 24.0):
+        for name in jslug.SOLVER_PRESETS:
+            runs.append(run(f"{name}, D/d = {qq:g}", D_over_d=qq, solver=name))
+    meta = analyse(runs)
     dev = jax.devices()[0]
-    meta = {"device": f"{dev.platform}", "cpus": os.cpu_count(), "jax": jax.__version__, "machine": platform.machine(),
-            "scene": {"D": D, "L0": L0, "P": P, "f": F, "t_end": T_END}, "order_in_d": order_d, "order_in_dt": order_dt}
+    meta.update({"device": f"{dev.platform}", "cpus": os.cpu_count(), "jax": jax.__version__,
+                 "machine": platform.machine(),
+                 "scene": {"D": D, "L0": L0, "P": P, "f": F, "t_end": T_END, "output_interval": DT_OUT}})
     OUT.mkdir(exist_ok=True)
     (OUT / "accuracy_cost.json").write_text(json.dumps({"meta": meta, "runs": runs}, indent=1))
     report(meta, runs)
 
 
 def report(meta, runs):
-    order_d, order_dt = meta["order_in_d"], meta["order_in_dt"]
-    lines = [f"Accuracy against cost ({meta['device']}, {meta['cpus']} cores, jax {meta['jax']}; 0.2 m slug, "
-             f"D = 0.01 m, P = 1e4 Pa, to t = 0.03 s)", "",
-             "| run | particles | dt s | status | run s (compile excluded) | setup + first chunk s | "
-             "max rel. error vs B1, t >= 5 ms | RMS diff. from D/d = 24, of max u |", "|---|---|---|---|---|---|---|---|"]
+    f4 = lambda v: "n/a" if v != v else f"{v:.4f}"
+    e2 = lambda v: "n/a" if v != v else f"{v:.2e}"
+    lines = [f"Accuracy against cost ({meta['device']}, {meta['cpus']} cores, jax {meta['jax']}; "
+             f"{L0:g} m slug, D = {D:g} m, P = {P:g} Pa, f = {F:g}, nu = {NU:.3g} m^2/s, to t = {T_END:g} s)", "",
+             "| run | particles | dt s | steps | status | run s | compile + first chunk s | CG it./step | "
+             "err B1 (early) | err B2, fitted beta (late) | fitted beta | err u vs finest | err inner length vs finest |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in runs:
-        lines.append(f"| {r['label']} | {r['particles']} | {r['dt']:.3g} | {r['status']} | {r['run_s']:.1f} | "
-                     f"{r['compile_s']:.1f} | {r['err_b1']:.4f} | {r['err_finest']:.2e} |")
+        lines.append(f"| {r['label']} | {r['particles']} | {r['dt']:.3g} | {r['steps']} | {r['status']} | "
+                     f"{r['run_s']:.1f} | {r['compile_s']:.1f} | {r['cg_iters_mean']:.1f} | {f4(r['err_b1'])} | "
+                     f"{f4(r['err_b2'])} | {f4(r['beta'])} | {e2(r['err_u'])} | {e2(r['err_inner'])} |")
     failed = [f"{r['label']}: {r['fault']}" for r in runs if r["status"] != "completed"]
-    lines += ["", f"Observed order in d (RMS difference from D/d = 24, over the completed runs with D/d <= 16): "
-              f"{order_d:.2f}. Observed order in dt (against CFL 0.1, from CFL 0.25 and 0.45): {order_dt:.2f}.",
-              "", "Run time excludes compilation and the first chunk; runs that differ only in traced "
-              "parameters (cg_tol) reuse the compiled step, so their setup is short.",
-              "The error against (B1) stays at 2-3 % at every resolution: it is the model's, not the "
-              "discretisation's (B1 has no holdup and no 2D start-up)."] + (["", "Failed: " + "; ".join(failed)] if failed else [])
+    lines += ["", f"Fitted beta of the finest run (D/d = 40): {meta['beta_finest']:.4f}; (B2) uses it for every run.",
+              f"Observed order in d: {meta['order_in_d']:.2f} (front velocity), {meta['order_in_d_inner']:.2f} "
+              f"(inner length), from D/d = 8 to 32 against D/d = 40.",
+              f"Observed order in dt: {meta['order_in_dt']:.2f} (front velocity at D/d = "
+              f"{meta.get('order_in_dt_at') or VARIANT_AT:g}, CFL 0.25 and 0.45 against CFL 0.1).", "",
+              "err B1: max |u/u_B1 - 1| for t >= 5 ms and travel <= L0/2. err B2: max |u/u_B2 - 1| for travel > "
+              "L0/2. err u: RMS(u - u_finest) / max u_finest over t >= 5 ms. err inner: RMS(inner length - "
+              "finest's) / L0. Run time excludes compilation and the first chunk."] + \
+        (["", "Failed: " + "; ".join(failed)] if failed else [])
     (OUT / "accuracy_cost.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    fig, ax = plt.subplots(figsize=(6.5, 4.5))
-    for r in runs:
-        if r["status"] == "completed" and r["err_finest"] > 0:
-            ax.loglog(r["run_s"], r["err_finest"], "o")
-            ax.annotate(r["label"], (r["run_s"], r["err_finest"]), fontsize=7, xytext=(3, 3), textcoords="offset points")
-    ax.set_xlabel("run time, s (2 CPU cores, compile excluded)")
-    ax.set_ylabel("RMS front-velocity difference from D/d = 24")
-    ax.set_title("What accuracy costs: 0.2 m slug, P = 1e4 Pa, t <= 0.03 s")
+    fig, axs = plt.subplots(1, 2, figsize=(12, 4.8))
+    for ax, key, name in ((axs[0], "err_u", "front velocity"), (axs[1], "err_inner", "inner length")):
+        for r in runs:
+            if r["status"] == "completed" and r[key] > 0:
+                mk = "s" if r["label"].startswith("D/d") else "o"
+                ax.loglog(r["run_s"], r[key], mk)
+                ax.annotate(r["label"], (r["run_s"], r[key]), fontsize=7, xytext=(3, 3), textcoords="offset points")
+        ax.set_xlabel(f"run time, s ({meta['cpus']} CPU cores, compile excluded)")
+        ax.set_ylabel(f"RMS {name} difference from D/d = 40")
+        ax.set_title(f"What accuracy costs: {name}")
     fig.tight_layout()
     fig.savefig(OUT / "accuracy_cost.png", dpi=120)
 

@@ -12,7 +12,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 
-from .scene import Block, Scene, SceneError, Solver, load_scene  # noqa: E402
+from .scene import SOLVER_PRESETS, Block, Scene, SceneError, Solver, load_scene  # noqa: E402
 from .simulate import Result, SimulationError, load, resume, simulate  # noqa: E402
 from . import scenes  # noqa: E402
 from . import holdup, oned  # noqa: E402
@@ -20,6 +20,6 @@ from . import gradients  # noqa: E402
 from .sweep import SweepResult, load_sweep, sweep  # noqa: E402
 
 
-__all__ = ["Block", "Scene", "SceneError", "Solver", "load_scene", "scenes", "simulate", "Result",
+__all__ = ["SOLVER_PRESETS", "Block", "Scene", "SceneError", "Solver", "load_scene", "scenes", "simulate", "Result",
            "SimulationError", "load", "resume", "oned", "holdup", "gradients", "sweep", "SweepResult", "load_sweep"]
 __version__ = "0.1.0"

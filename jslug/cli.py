@@ -91,6 +91,17 @@ def cmd_run(args) -> int:
         source = f"scene file {args.scene}"
     if args.t_end is not None:
         scene = scene.replace(t_end=float(args.t_end))
+    preset = getattr(args, "solver", None)
+    if preset is not None:
+        if resume is not None:
+            _err("--solver cannot change a resumed run (it continues with its own settings): drop --solver")
+            return EXIT_BAD_INPUT
+        try:
+            scene = scene.replace(solver=preset)
+        except jslug.SceneError as e:
+            _err(f"--solver: {e}")
+            return EXIT_BAD_INPUT
+        source += f", solver preset {preset!r}"
     try:
         scene.validate()
     except jslug.SceneError as e:
@@ -183,6 +194,12 @@ def cmd_scenes(args) -> int:
         for v, params in variants.items():
             mark = "  [default scene of `jslug run`]" if default_name == f"horizontal_slug[{v}]" else ""
             print(f"  {v:<{vw}}  {_variant_text(params)}{mark}")
+    sp = jslug.SOLVER_PRESETS
+    pw = max(len(n) for n in sp)
+    print("\nSolver presets (jslug run --solver NAME, or solver = \"NAME\" in a scene file):")
+    for name, spec in sp.items():
+        kv = ", ".join(f"{k} = {v:g}" for k, v in spec["fields"].items())
+        print(f"  {name:<{pw}}  {spec['summary']} ({kv})")
     return EXIT_OK
 
 
@@ -302,6 +319,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--resume", default=None, metavar="RESULT.h5",
                    help="continue a stopped or interrupted run from the last output in its file; "
                         "outputs are appended to it, the picture goes next to it")
+    r.add_argument("--solver", default=None, metavar="PRESET",
+                   help="solver preset set over the scene's solver settings: fast, balanced or accurate "
+                        "(see `jslug scenes`)")
     r.set_defaults(func=cmd_run)
 
     s = sub.add_parser("scenes", help="list preset scenes and variants")

@@ -52,14 +52,19 @@ def model_parameters(result) -> dict:
     block: its length); a scene without blocks uses N V / D. Raises HoldupError when
     the scene has no conduit diameter D.
     """
-    sc = result.scene
+    return scene_parameters(result.scene, result.snapshots)
+
+
+def scene_parameters(sc, snapshots=None) -> dict:
+    """1D-model parameters of a scene (as :func:`model_parameters`); a scene without blocks
+    needs ``snapshots`` (a result's) for its initial particle count."""
     effects = tuple(sc.effects)
     if sc.D is None:
         raise HoldupError(f"scene {sc.name!r} has no conduit diameter D: the 1D model needs one")
     if sc.blocks and sc.positions is None:
         L0 = float(sum(b.length for b in sc.blocks))
     else:
-        snaps = result.snapshots or {}
+        snaps = snapshots or {}
         if "active" not in snaps or len(snaps["active"]) == 0:
             raise HoldupError("cannot tell the initial slug length L0: the scene has no blocks and the "
                               "result no snapshots; pass L0= explicitly")

@@ -69,6 +69,10 @@ def hex_block(block: Block, d: float):
 class Solver:
     """Numerical settings. Capacities left at 0 are sized automatically.
 
+    Named presets (:data:`SOLVER_PRESETS`: 'fast', 'balanced', 'accurate'):
+    ``Solver.from_preset('fast')``, ``solver.with_preset('fast')``, ``Scene(solver='fast')``,
+    ``solver = "fast"`` in a scene file, ``jslug run --solver fast``.
+
     cg_tol: relative PPE residual; max_cg_iter: CG iteration cap.
     coarse_nodes: axial coarse-space size of the CG preconditioner (0: Jacobi only).
     pressure_corrections: extra PPE passes (surface depth, Laplacian defect); 0: plain scheme.
@@ -115,6 +119,35 @@ class Solver:
     hybrid_velocity_fit: str = "extremes"
     monitor_window: float = 5e-3
 
+    @classmethod
+    def from_preset(cls, name: str, **overrides) -> "Solver":
+        """Default settings with the named preset (:data:`SOLVER_PRESETS`) and then ``overrides`` applied."""
+        return cls().with_preset(name, **overrides)
+
+    def with_preset(self, name: str, **overrides) -> "Solver":
+        """A copy with the preset's fields set (the others kept), then ``overrides``."""
+        if name not in SOLVER_PRESETS:
+            raise SceneError(f"unknown solver preset {name!r}; known presets: {', '.join(SOLVER_PRESETS)}")
+        known = {f.name for f in fields(Solver)}
+        for key in overrides:
+            if key not in known:
+                raise SceneError(f"unknown solver key {key!r}; known keys: {', '.join(sorted(known))}")
+        return replace(self, **{**SOLVER_PRESETS[name]["fields"], **overrides})
+
+
+# Named solver settings, from the accuracy-cost study (benchmarks/accuracy_cost.py,
+# benchmarks/results/accuracy_cost.md). They set the pressure solve only: the error a run
+# makes is mostly the particle spacing d's and the time step dt's, which are the scene's
+# (the study's table gives their cost). Error and cost are those measured in the study.
+SOLVER_PRESETS = {
+    "fast": {"fields": {"cg_tol": 1e-4, "pressure_corrections": 1},
+             "summary": "loose PPE tolerance, one correction pass"},
+    "balanced": {"fields": {"cg_tol": 1e-6, "pressure_corrections": 2},
+                 "summary": "PPE to 1e-6, both correction passes"},
+    "accurate": {"fields": {"cg_tol": 1e-10, "pressure_corrections": 2, "max_cg_iter": 4000},
+                 "summary": "PPE to 1e-10, both correction passes"},
+}
+
 
 DEFAULT_EFFECTS = ("gravity", "friction", "free_surface", "shifting", "drive")
 
@@ -136,7 +169,8 @@ class Scene:
         dt: time step, s.  t_end: end time, s.  output_interval: time between outputs, s.
         effects: declared effects, from 'gravity', 'friction', 'free_surface',
             'shifting', 'drive', 'viscosity'. Undeclared effects are not computed.
-        solver: :class:`Solver` settings.
+        solver: :class:`Solver` settings, or the name of a preset (:data:`SOLVER_PRESETS`:
+            'fast', 'balanced', 'accurate').
         particle_volume: volume (area) per particle, m^2; default the hexagonal
             lattice's d^2 sqrt(3)/2. Set it for explicit positions on another
             lattice (d^2 for a square one).
@@ -166,6 +200,10 @@ class Scene:
     monitors: list = field(default_factory=list)
 
     # ------------------------------------------------------------------ derived
+    def __post_init__(self):
+        if isinstance(self.solver, str):
+            self.solver = Solver.from_preset(self.solver)
+
     @property
     def h(self) -> float:
         return smoothing_length(self.d)
@@ -286,6 +324,9 @@ class Scene:
         if "friction" in effects and self.f > 0 and self.D is None:
             raise SceneError("'friction' needs the conduit diameter D (Eq. 3): set D or remove 'friction'")
         s = self.solver
+        if not isinstance(s, Solver):
+            raise SceneError(f"solver must be a jslug.Solver or a preset name ({', '.join(SOLVER_PRESETS)}), "
+                             f"got {type(s).__name__}")
         if s.dtype not in ("float64", "float32"):
             raise SceneError(f"solver.dtype must be 'float64' or 'float32', got {s.dtype!r}")
         finite_pos("solver.cg_tol", s.cg_tol)
@@ -544,11 +585,17 @@ class Scene:
             if key not in known:
                 raise SceneError(f"unknown scene key {key!r}; known keys: {', '.join(sorted(known))}")
         if "solver" in d:
+            sv = d["solver"]
+            if isinstance(sv, str):  # solver = "fast"
+                sv = {"preset": sv}
+            sv = dict(sv)
+            preset = sv.pop("preset", None)
             sk = {f.name for f in fields(Solver)}
-            for key in d["solver"]:
+            for key in sv:
                 if key not in sk:
-                    raise SceneError(f"unknown solver key {key!r}; known keys: {', '.join(sorted(sk))}")
-            d["solver"] = Solver(**d["solver"])
+                    raise SceneError(f"unknown solver key {key!r}; known keys: preset, {', '.join(sorted(sk))}")
+            # [solver] preset = "fast" plus keys: the preset first, the keys over it
+            d["solver"] = Solver.from_preset(preset, **sv) if preset is not None else Solver(**sv)
         if "blocks" in d:
             bk = {f.name for f in fields(Block)}
             blocks = []
@@ -573,8 +620,14 @@ class Scene:
         return Scene(**d)
 
     def replace(self, **kw) -> "Scene":
-        """A copy with some fields replaced (``solver`` may be a dict of solver fields)."""
-        if isinstance(kw.get("solver"), dict):
+        """A copy with some fields replaced.
+
+        ``solver`` may be a :class:`Solver`, a dict of solver fields (the others kept), or a
+        preset name (its fields set over the current solver, the others kept).
+        """
+        if isinstance(kw.get("solver"), str):
+            kw["solver"] = self.solver.with_preset(kw["solver"])
+        elif isinstance(kw.get("solver"), dict):
             kw["solver"] = replace(self.solver, **kw["solver"])
         return replace(self, **kw)
 

@@ -41,7 +41,8 @@ def horizontal_slug(variant: str = "coarse", **overrides) -> Scene:
 
     Args:
         variant: one of ``HORIZONTAL_VARIANTS`` (module docstring).
-        overrides: L0, D, P, f, d, dt, t_end, output_interval, theta, effects, solver, name, ...;
+        overrides: L0, D, P, f, d, dt, t_end, output_interval, theta, effects, solver (a
+            :class:`Solver` or a preset name, see :data:`jslug.SOLVER_PRESETS`), name, ...;
             ``hybrid=True`` adds the 'hybrid' effect (Appendix A) to the effects.
     """
     if variant not in HORIZONTAL_VARIANTS:
@@ -65,12 +66,13 @@ def horizontal_slug(variant: str = "coarse", **overrides) -> Scene:
     if use_hybrid and "hybrid" not in effects:
         effects = tuple(effects) + ("hybrid",)
     solver = p.pop("solver", None)
-    if solver is None:
+    if solver is None or isinstance(solver, str):
         # density relaxation only where the hexagonal rows fit the pipe (wall rows dy/2 from the walls)
         dy = p["d"] * math.sqrt(3.0) / 2.0
         rows = math.floor(D / dy + 1e-9)
         fits = abs(D - rows * dy) < 0.05 * dy
-        solver = Solver(density_relaxation=0.05 if fits else 0.0)
+        base = Solver(density_relaxation=0.05 if fits else 0.0)
+        solver = base if solver is None else base.with_preset(solver)  # a preset name: over these defaults
     name = p.pop("name", f"horizontal_slug[{variant}]")
     return Scene(name=name, blocks=[Block(0.0, 0.0, L0, D)], effects=tuple(effects), solver=solver, **p)
 
@@ -210,7 +212,8 @@ def bozkus_pipe(L0: float = 3.0, *, d: float = 0.006, dt: float = 1e-5, P: float
     ``wall_gap = 0.5`` (particles kept d/2 off the walls: the thin holdup film the 5 bar
     drive leaves on 12 m of pipe otherwise sits at d/4, where its own wall images are
     d/2 away; at d = 12.8 mm a 1.5 m slug then got 14 ms further before a run-away).
-    A solver given as a Solver object is used as given. Effects: gravity, friction,
+    A solver given as a Solver object is used as given; a dict or a preset name is set over
+    these defaults. Effects: gravity, friction,
     free surface, shifting, drive, bends, monitors, viscosity (module docstring) and
     hybrid (on the main pipe only).
 
@@ -247,6 +250,8 @@ def bozkus_pipe(L0: float = 3.0, *, d: float = 0.006, dt: float = 1e-5, P: float
               monitors=[list(monitor)] if monitor is not None else [], solver=Solver(wall_gap=0.5))
     if isinstance(overrides.get("solver"), dict):
         overrides["solver"] = Solver(**{"wall_gap": 0.5, **overrides["solver"]})
+    elif isinstance(overrides.get("solver"), str):  # a preset name: over this scene's defaults
+        overrides["solver"] = Solver(wall_gap=0.5).with_preset(overrides["solver"])
     kw.update(overrides)
     return Scene(**kw)
 

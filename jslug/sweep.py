@@ -3,7 +3,9 @@
 :func:`sweep` runs the members of a sweep side by side as one batched program: the
 step is built once for the scene's structure, ``jax.vmap`` adds a batch axis to the
 state and to the traced parameters (P, f, theta, rho, nu), and every chunk of steps
-runs the whole batch. Capacities are shared: they are sized for the scene and grow
+runs the whole batch. The initial slug length L0 can be swept too (a scene with one
+block): every member gets the longest member's particle slots, its own slots beyond
+its particles left inactive, so the shapes stay those of one step. Capacities are shared: they are sized for the scene and grow
 for the batch when any member overflows (that chunk is redone for every member).
 A member that fails (NaN, wall crossing, CFL, CG) freezes at its last good state,
 is marked failed with its diagnosis, and the others run on.
@@ -21,7 +23,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import jax
 import jax.numpy as jnp
@@ -32,7 +34,8 @@ from .scene import Scene, SceneError
 from .simulate import _grow, _Progress, _runner
 from .step import OVERFLOW_MASK, describe_fault
 
-SWEEP_AXES = ("P", "f", "theta", "rho", "nu")
+SWEEP_AXES = ("P", "f", "theta", "rho", "nu", "L0")
+SCALAR_AXES = ("P", "f", "theta", "rho", "nu")
 
 
 @dataclass
@@ -124,25 +127,49 @@ def _axes(scene, axes):
     return out
 
 
+def _member(scene, ax, b):
+    """Member b of a sweep as a scene of its own."""
+    kw = {k: float(a[b]) for k, a in ax.items() if k in SCALAR_AXES}
+    if "L0" in ax:
+        kw["blocks"] = [replace(scene.blocks[0], length=float(ax["L0"][b]))]
+    return scene.replace(**kw)
+
+
+def _padded_particles(member, n):
+    """A member's particles in n slots (the rest inactive at the origin, as Scene.build pads)."""
+    x, v = member.particles()
+    if len(x) > n:  # pragma: no cover - the slots are the longest member's
+        raise ValueError(f"member has {len(x)} particles for {n} slots")
+    xa = np.zeros((n, 2)); va = np.zeros((n, 2)); act = np.zeros(n, bool)
+    xa[: len(x)] = x; va[: len(x)] = v; act[: len(x)] = True
+    return xa, va, act
+
+
 def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = None, travel: float | None = None,
-          validate_members: bool = True, progress: bool = False, out=None, **axes) -> SweepResult:
+          validate_members: bool = True, progress: bool = False, out=None, fit_beta: bool = False,
+          **axes) -> SweepResult:
     """Run ``scene`` for every member of the swept axes, batched with ``vmap``.
 
     Args:
         scene: the base scene (fixed or adaptive dt; not the hybrid model yet).
         axes: arrays of equal length B for any of ``SWEEP_AXES`` (P in Pa, f, theta in rad,
-            rho in kg/m^3, nu in m^2/s); axes not given keep the scene's value.
+            rho in kg/m^3, nu in m^2/s, L0 in m: the length of the scene's one block);
+            axes not given keep the scene's value.
         t_end: end time, s (default the scene's).
         batch_size: members per batch (default all B); each batch reuses the compiled chunk.
         travel: front travel (m) at which the summary reports the front velocity
             (default: the velocity at the last output).
         validate_members: check every member as a scene of its own first (errors name the member).
         progress: one progress bar over the whole sweep.  out: HDF5 path for :meth:`SweepResult.save`.
+        fit_beta: also fit the holdup coefficient beta of the corrected (B2) to every completed
+            member's front history (:func:`jslug.holdup.fit_beta`, all outputs after the first);
+            needs a scene with one block and a diameter D.
     Returns:
         :class:`SweepResult`; ``summary`` holds the axes, ``final_time``, ``front_travel``,
         ``front_velocity`` (at ``travel`` or at the end), ``inner_length`` at the end,
         ``volume_change`` (relative), ``steps`` and, with monitors, ``peak_monitor_p``
-        (largest Eq. (15) average at the first monitor point, Pa).
+        (largest Eq. (15) average at the first monitor point, Pa), with ``fit_beta`` also
+        ``beta`` and ``beta_stderr`` (NaN for failed members).
     """
     scene.validate()
     if "hybrid" in scene.effects:
@@ -150,10 +177,21 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
                          "(or run the members with jslug.simulate)")
     ax = _axes(scene, axes)
     B = len(next(iter(ax.values())))
+    one_block = len(scene.blocks) == 1 and scene.positions is None
+    if "L0" in ax:
+        if not one_block:
+            raise SceneError(f"sweeping L0 needs a scene with exactly one block and no explicit positions; "
+                             f"{scene.name!r} has {len(scene.blocks)} blocks"
+                             f"{' and explicit positions' if scene.positions is not None else ''}")
+        if np.any(ax["L0"] <= 0):
+            raise SceneError(f"L0 (initial slug length, m) must be positive, got {ax['L0'].tolist()}")
+    if fit_beta and not (one_block and scene.D is not None):
+        raise SceneError("fit_beta needs a slug scene with one block and a conduit diameter D "
+                         "(the 1D model's L0 and D)")
     if validate_members:
         for b in range(B):
             try:
-                scene.replace(**{k: float(a[b]) for k, a in ax.items()}).validate()
+                _member(scene, ax, b).validate()
             except SceneError as e:
                 raise SceneError(f"sweep member {b} ({', '.join(f'{k} = {a[b]:g}' for k, a in ax.items())}): {e}") from None
     t_end = scene.t_end if t_end is None else float(t_end)
@@ -166,7 +204,9 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
     n_dev = len(devices)
     bs_dev = int(math.ceil(bs / n_dev)) * n_dev
     t0 = time.perf_counter()
-    cfg, prm, x0, v0, act = scene.build(validate=False)
+    # slots, neighbour and wall capacities for the longest member (all members with an L0 axis)
+    base = _member(scene, ax, int(np.argmax(ax["L0"]))) if "L0" in ax else scene
+    cfg, prm, x0, v0, act = base.build(validate=False)
     n_out = int(math.ceil(t_end / scene.output_interval - 1e-9))
     bar = _Progress(B * n_out, progress)
     done = 0
@@ -186,13 +226,21 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
             sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
             prm_b = jax.device_put(prm_b, sharding)
         runner = _runner(cfg)
-        state = _vmapped(runner, "init")(x0, v0, act, prm_b)
+        if "L0" in ax:  # each member its own particles, in the longest member's slots
+            n_slots = x0.shape[0]
+            xs, vs, acts = zip(*(_padded_particles(_member(scene, ax, b), n_slots) for b in pad))
+            x0, v0, act = (jnp.asarray(np.stack(a), x0.dtype if a is not acts else bool) for a in (xs, vs, acts))
+
+        def init(runner):
+            return _vmapped(runner, "init_each" if "L0" in ax else "init")(x0, v0, act, prm_b)
+
+        state = init(runner)
         while _any_overflow(state):
             grow = _grow_batch(cfg, state)
             reallocs.append({"time": 0.0, "batch_start": start, **grow})
-            cfg, prm, x0, v0, act = scene.build(grow=grow, validate=False)
+            cfg, prm, _, _, _ = base.build(grow=grow, validate=False)
             runner = _runner(cfg)
-            state = _vmapped(runner, "init")(x0, v0, act, prm_b)
+            state = init(runner)
         if sigma_ref is None:
             first = jax.tree_util.tree_map(lambda a: a[0], state)
             sigma_ref = diag_mod.reference_kernel_sum(cfg, first)
@@ -212,7 +260,7 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
             if np.any((codes & OVERFLOW_MASK) != 0):
                 grow = _grow_batch(cfg, new)
                 reallocs.append({"time": float(np.max(np.asarray(state.t))), "batch_start": start, **grow})
-                cfg, prm, _, _, _ = scene.build(grow=grow, validate=False)
+                cfg, prm, _, _, _ = base.build(grow=grow, validate=False)
                 runner = _runner(cfg)
                 state = _reinit_batch(_vmapped(runner, "init"), state, prm_b)
                 first_chunk = True
@@ -249,6 +297,8 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
     if mon_t:
         monitors = {"t": np.concatenate(mon_t), "p": np.concatenate(mon_p)}
     summary = _summary(scene, ax, diags, travel, monitors)
+    if fit_beta:
+        summary.update(_fit_beta(scene, ax, diags, status))
     res = SweepResult(scene=scene, axes=ax, diagnostics=diags, status=status, faults=faults, summary=summary,
                       timing=timing, reallocations=reallocs, monitors=monitors)
     if out is not None:
@@ -303,6 +353,8 @@ def _vmapped(runner, kind, arg=None):
     if key not in cache:
         if kind == "init":
             cache[key] = jax.jit(jax.vmap(runner.init, in_axes=(None, None, None, 0)))
+        elif kind == "init_each":
+            cache[key] = jax.jit(jax.vmap(runner.init))
         elif kind == "diag":
             cache[key] = jax.jit(jax.vmap(diag_mod.make_diagnostics(runner.cfg, arg)))
         elif kind == "fixed":
@@ -366,3 +418,22 @@ def _summary(scene, ax, d, travel, monitors):
             peak[b] = np.max(avg) if len(avg) else np.nan
         s["peak_monitor_p"] = peak
     return s
+
+
+def _fit_beta(scene, ax, d, status):
+    """beta of (B2) fitted to every completed member's front history (NaN otherwise)."""
+    from .holdup import HoldupError, fit_beta, scene_parameters
+    B = d["time"].shape[1]
+    beta, err = np.full(B, np.nan), np.full(B, np.nan)
+    for b in range(B):
+        if status[b] != "completed":
+            continue
+        member = _member(scene, ax, b)
+        prm = scene_parameters(member)
+        fp, u, t = d["front_position"][:, b], d["front_velocity"][:, b], d["time"][:, b]
+        try:
+            fit = fit_beta(fp[1:] - fp[0], u[1:], t=t[1:], **prm)
+        except HoldupError:
+            continue
+        beta[b], err[b] = fit.beta, fit.beta_stderr
+    return {"beta": beta, "beta_stderr": err}

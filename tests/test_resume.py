@@ -61,3 +61,21 @@ def test_cli_resume_and_a_failed_run_keeps_its_last_good_state(tmp_path, capsys)
     # resumed unchanged, it fails again where it failed
     with pytest.raises(jslug.SimulationError, match="collapsed"):
         jslug.resume(bad_path)
+
+
+def test_resumed_hybrid_run_reproduces_the_uninterrupted_one(tmp_path):
+    """A hybrid run stopped while the model is engaged resumes with its inner part parked
+    again and follows the uninterrupted run."""
+    sc = jslug.scenes.horizontal_slug("coarse", L0=0.3, P=2e3, f=0.02, dt=2.5e-4, output_interval=0.0025,
+                                      t_end=0.015, hybrid=True)
+    whole = jslug.simulate(sc)
+    path = tmp_path / "h.h5"
+    first = jslug.simulate(sc, t_end=0.0075, out=path)
+    assert first.diagnostics["hybrid_engaged"][-1] == 1  # stopped with the model on
+    res = jslug.resume(path)
+    assert res.status == "completed"
+    d, w = res.diagnostics, whole.diagnostics
+    assert np.all(d["hybrid_engaged"][3:] == 1)
+    np.testing.assert_allclose(d["time"], w["time"], rtol=0, atol=1e-12)
+    for key in ("front_position", "tail_position", "front_velocity", "kinetic_energy", "fluid_volume", "n_parked"):
+        np.testing.assert_allclose(d[key], w[key], rtol=1e-6, err_msg=key)

@@ -26,7 +26,8 @@ EFFECTS = ("gravity", "free_surface", "shifting", "drive", "friction", "viscosit
 
 def _scene(**kw):
     kw.setdefault("f", 0.05)
-    return jslug.scenes.horizontal_slug("coarse", L0=0.1, P=2e3, theta=0.05, dt=2.5e-4, t_end=0.04,
+    kw.setdefault("t_end", 0.04)
+    return jslug.scenes.horizontal_slug("coarse", L0=0.1, P=2e3, theta=0.05, dt=2.5e-4,
                                         output_interval=0.005, monitors=[(0.05, 0.002)], effects=EFFECTS, **kw)
 
 

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 import jslug
-from conftest import long_run
 from jslug.oned import tanh_velocity
 
 
@@ -38,7 +37,8 @@ def _check(sc, t_min=0.002, result=None):
 
 def test_slug_p1e5_follows_b1_over_one_length():
     # dt = 1/12000 s: CFL 0.48 at the scene's velocity scale sqrt(2P/rho) (validation limit 0.5)
-    sc = long_run(jslug.scenes.horizontal_slug("coarse", t_end=0.17, output_interval=0.005, dt=0.005 / 60))
+    # the fast solver preset (cg_tol 1e-4, one correction pass: benchmarks/accuracy_cost.py)
+    sc = jslug.scenes.horizontal_slug("coarse", t_end=0.17, output_interval=0.005, dt=0.005 / 60, solver="fast")
     r, err = _check(sc)
     # holdup: the inner slug shortens as the front advances (Eq. 13 slope -beta/(1-beta))
     d = r.diagnostics

@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 import textwrap
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -17,8 +18,8 @@ P_AXIS = [2e3, 3e3, 4e3]
 
 def _scene(**kw):
     kw.setdefault("solver", jslug.Solver(max_neighbors=24))  # too small: the batch must grow it
-    return jslug.scenes.horizontal_slug("coarse", L0=0.1, P=2e3, f=0.02, dt=2.5e-4, t_end=0.01,
-                                        output_interval=0.0025, **kw)
+    kw.setdefault("output_interval", 0.0025)
+    return jslug.scenes.horizontal_slug("coarse", L0=0.1, P=2e3, f=0.02, dt=2.5e-4, t_end=0.01, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -70,6 +71,28 @@ def test_failed_member_is_marked_and_the_others_finish():
     assert res.diagnostics["time"][-1, 1] < sc.t_end
 
 
+def test_slug_length_axis_and_fitted_beta():
+    """L0 is swept with each member's particles in the longest member's slots (the rest
+    inactive): members equal their own single runs, and the fitted beta is the one the
+    holdup module gives for the member's history."""
+    sc = _scene(solver=jslug.Solver(), output_interval=0.001)
+    L0s, Ps = [0.06, 0.1], [3e3, 2e3]
+    res = jslug.sweep(sc, L0=L0s, P=Ps, fit_beta=True)
+    assert res.status == ["completed", "completed"]
+    np.testing.assert_array_equal(res.summary["L0"], L0s)
+    # the padded member (the shorter slug) against its own run; the longer one has the base's shapes
+    for b, (L0, P) in list(enumerate(zip(L0s, Ps)))[:1]:
+        member = sc.replace(blocks=[replace(sc.blocks[0], length=L0)], P=P)
+        single = jslug.simulate(member, snapshots=False)
+        for key in ("front_position", "front_velocity", "kinetic_energy"):
+            np.testing.assert_allclose(res.diagnostics[key][:, b], single.diagnostics[key], rtol=1e-8, err_msg=key)
+        fp, u, t = (single.diagnostics[k] for k in ("front_position", "front_velocity", "time"))
+        fit = jslug.holdup.fit_beta(fp[1:] - fp[0], u[1:], t=t[1:], **jslug.holdup.model_parameters(single))
+        assert np.isfinite(fit.beta)
+        assert res.summary["beta"][b] == pytest.approx(fit.beta, rel=1e-6)
+    assert np.all(np.isfinite(res.summary["beta"]))
+
+
 def test_bad_sweeps_are_named():
     sc = _scene(solver=jslug.Solver())
     with pytest.raises(ValueError, match="cannot sweep 'd'"):
@@ -78,6 +101,13 @@ def test_bad_sweeps_are_named():
         jslug.sweep(sc, P=[1e3, 2e3], f=[0.02])
     with pytest.raises(jslug.SceneError, match="member 1"):
         jslug.sweep(sc, f=[0.02, -1.0])
+    two = sc.replace(blocks=[sc.blocks[0], replace(sc.blocks[0], x0=0.2)])
+    with pytest.raises(jslug.SceneError, match="sweeping L0 needs a scene with exactly one block.* 2 blocks"):
+        jslug.sweep(two, L0=[0.05, 0.1])
+    with pytest.raises(jslug.SceneError, match="L0 .* must be positive"):
+        jslug.sweep(sc, L0=[0.05, -0.1])
+    with pytest.raises(jslug.SceneError, match="fit_beta needs a slug scene"):
+        jslug.sweep(jslug.scenes.hydrostatic_tank(t_end=0.01), nu=[0.0], fit_beta=True)
     with pytest.raises(jslug.SceneError, match="hybrid"):
         jslug.sweep(jslug.scenes.horizontal_slug("coarse", L0=0.5, hybrid=True), P=[1e3])
 
