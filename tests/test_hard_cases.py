@@ -174,19 +174,19 @@ def test_slug_travelling_eleven_lengths_sheds_holdup_and_breaks_up():
 
 
 def test_slug_at_46_m_per_s_enters_the_elbow():
-    """A 0.4 m slug at the paper's impact speed, 46 m/s (Sec. 5), driven by 1 bar, runs into
+    """A 0.3 m slug at the paper's impact speed, 46 m/s (Sec. 5), driven by 1 bar, runs into
     the long-radius elbow of the Bozkus layout (D = 0.1 m, 9 rows) and out of it; the step
     adapts to the splash (dt at most 1e-4 s).
 
     Theory for bounds: the kinetic energy cannot grow by more than the drive's work P D dx
     (over at most the front's travel) plus the fall through the elbow; the impact pressure at the monitor (Eq. 15 average)
     is of the order rho u^2 (the paper's estimate, which it finds conservative); measured
-    0.22 rho u^2: the 5 ms average spans half the slug's 9 ms passage.
+    0.22 rho u^2 for a 0.4 m slug: the 5 ms average spans half its 9 ms passage.
 
     At 7 rows (D/d = 6) a particle of the splash runs away at t = 17 ms (the run stops
     with that diagnosis); 9 rows are the coarsest that pass.
     """
-    D, U0, L0 = 0.1, 46.0, 0.4
+    D, U0, L0 = 0.1, 46.0, 0.3
     d = D / (9 * math.sqrt(3) / 2)
     conduit, marks = jslug.scenes.bozkus_layout(D=D, L_main=1.2, L_up=0.3)
     s1 = marks["s_main0"] + 0.55

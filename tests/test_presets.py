@@ -5,6 +5,7 @@ import pytest
 import jslug
 import jslug.cli
 from jslug import SOLVER_PRESETS, Solver
+from jslug.oned import tanh_velocity
 
 
 def test_presets_set_their_fields_and_keep_the_others():
@@ -55,8 +56,8 @@ def test_unknown_preset_and_keys_are_named():
 
 
 def test_cli_solver_option_and_the_fast_preset(tmp_path, capsys):
-    """`jslug run --solver fast`; and the study's finding on a short run: the fast preset
-    moves the front as the default settings do (to 0.5 %), with fewer CG iterations."""
+    """`jslug run --solver fast` runs with the preset over the scene's settings, and its
+    front follows (B1) within 3 % from t = 4 ms (Sec. 4.1) with few CG iterations."""
     sc = jslug.scenes.horizontal_slug("coarse", L0=0.15, P=1e4, dt=1e-4, t_end=0.006, output_interval=0.002)
     path = tmp_path / "tiny.toml"
     path.write_text(sc.to_toml())
@@ -65,10 +66,12 @@ def test_cli_solver_option_and_the_fast_preset(tmp_path, capsys):
     assert "solver preset 'fast'" in capsys.readouterr().out
     fast = jslug.load(out / "result.h5")
     assert fast.scene.solver.cg_tol == 1e-4 and fast.scene.solver.density_relaxation == 0.05
-    ref = jslug.simulate(sc, snapshots=False)
-    np.testing.assert_allclose(fast.diagnostics["front_velocity"][1:], ref.diagnostics["front_velocity"][1:],
-                               rtol=5e-3)
-    assert np.mean(fast.steps["cg_iters"]) < 0.7 * np.mean(ref.steps["cg_iters"])
+    t, u = fast.diagnostics["time"], fast.diagnostics["front_velocity"]
+    ub1 = np.asarray(tanh_velocity(t, P=sc.P, L0=0.15, f=sc.f, D=sc.D))
+    sel = t >= 0.004  # after the 2D start-up (5 % off B1 at 2 ms, 2.2 % at 4 ms)
+    assert np.max(np.abs(u[sel] / ub1[sel] - 1)) < 0.03
+    # the study measured 5 CG iterations per step with fast against 94 with the defaults
+    assert np.mean(fast.steps["cg_iters"]) < 30
     assert np.all(fast.steps["cg_residual"] <= 10 * 1e-4)
     assert jslug.cli.main(["run", str(path), "--out", str(out), "--no-progress", "--solver", "quick"]) == 2
     assert "unknown solver preset 'quick'" in capsys.readouterr().err

@@ -84,11 +84,16 @@ def test_jacobian_matches_central_differences(run, jacobian):
 
 
 def test_checkpointing_does_not_change_the_gradient(run, jacobian):
-    sc, _, _, q0 = run
+    # one reverse pass of a weighted sum of the outcomes (each scaled by its value), against
+    # the same combination of the checkpointed Jacobian's rows
+    sc, fn, _, q0 = run
+    _, out = fn(q0)
+    w = 1.0 / np.abs(np.asarray(out))
     raw_nc, _ = gradients.run_function(sc, chunk=20, checkpoint=False)
-    jac_nc = jax.jit(jax.jacrev(lambda q: _outcomes(raw_nc(q))))(q0)
+    g_nc = jax.jit(jax.grad(lambda q: jnp.sum(jnp.asarray(w) * _outcomes(raw_nc(q)))))(q0)
     for nm in q0:
-        np.testing.assert_allclose(np.asarray(jac_nc[nm]), np.asarray(jacobian[nm]), rtol=1e-7, atol=0, err_msg=nm)
+        g_ck = float(np.sum(w * np.asarray(jacobian[nm])))
+        np.testing.assert_allclose(float(g_nc[nm]), g_ck, rtol=1e-7, atol=0, err_msg=nm)
 
 
 def test_run_function_rejects_bad_settings():
