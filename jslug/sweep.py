@@ -135,16 +135,6 @@ def _member(scene, ax, b):
     return scene.replace(**kw)
 
 
-def _padded_particles(member, n):
-    """A member's particles in n slots (the rest inactive at the origin, as Scene.build pads)."""
-    x, v = member.particles()
-    if len(x) > n:  # pragma: no cover - the slots are the longest member's
-        raise ValueError(f"member has {len(x)} particles for {n} slots")
-    xa = np.zeros((n, 2)); va = np.zeros((n, 2)); act = np.zeros(n, bool)
-    xa[: len(x)] = x; va[: len(x)] = v; act[: len(x)] = True
-    return xa, va, act
-
-
 def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = None, travel: float | None = None,
           validate_members: bool = True, progress: bool = False, out=None, fit_beta: bool = False,
           **axes) -> SweepResult:
@@ -226,13 +216,14 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
             sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
             prm_b = jax.device_put(prm_b, sharding)
         runner = _runner(cfg)
-        if "L0" in ax:  # each member its own particles, in the longest member's slots
-            n_slots = x0.shape[0]
-            xs, vs, acts = zip(*(_padded_particles(_member(scene, ax, b), n_slots) for b in pad))
-            x0, v0, act = (jnp.asarray(np.stack(a), x0.dtype if a is not acts else bool) for a in (xs, vs, acts))
+        if "L0" in ax:  # each member its own particles, in the longest member's slots (as build pads)
+            per = [_member(scene, ax, b).build(n_capacity=x0.shape[0], validate=False)[2:] for b in pad]
+            xb, vb, ab = (jnp.stack(a) for a in zip(*per))
+        else:
+            xb, vb, ab = x0, v0, act
 
         def init(runner):
-            return _vmapped(runner, "init_each" if "L0" in ax else "init")(x0, v0, act, prm_b)
+            return _vmapped(runner, "init_each" if "L0" in ax else "init")(xb, vb, ab, prm_b)
 
         state = init(runner)
         while _any_overflow(state):
@@ -262,7 +253,7 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
                 reallocs.append({"time": float(np.max(np.asarray(state.t))), "batch_start": start, **grow})
                 cfg, prm, _, _, _ = base.build(grow=grow, validate=False)
                 runner = _runner(cfg)
-                state = _reinit_batch(_vmapped(runner, "init"), state, prm_b)
+                state = _reinit_batch(_vmapped(runner, "init_each"), state, prm_b)  # batched particles
                 first_chunk = True
                 continue
             wall = time.perf_counter() - c0
