@@ -77,7 +77,7 @@ def measure(n_target, steps, repeats):
 
     def kernel_and_surface(state):
         geo = _geometry(cfg, state.nbr, state.x)
-        return geo, classify(cfg, geo, state.x, state.active, prm.P)
+        return geo, classify(cfg, geo, state.x, state.active, prm.P, nl=state.nbr)
     t_geo, (geo, cl) = timed(jax.jit(kernel_and_surface), st2, repeats=repeats)
     surface, _, p_known, _, _ = cl
 

@@ -17,9 +17,10 @@ from .simulate import Result, SimulationError, load, resume, simulate  # noqa: E
 from . import scenes  # noqa: E402
 from . import holdup, oned  # noqa: E402
 from . import gradients  # noqa: E402
+from . import stability  # noqa: E402
 from .sweep import SweepResult, load_sweep, sweep  # noqa: E402
 
 
 __all__ = ["SOLVER_PRESETS", "Block", "Scene", "SceneError", "Solver", "load_scene", "scenes", "simulate", "Result",
-           "SimulationError", "load", "resume", "oned", "holdup", "gradients", "sweep", "SweepResult", "load_sweep"]
+           "SimulationError", "load", "resume", "oned", "holdup", "gradients", "stability", "sweep", "SweepResult", "load_sweep"]
 __version__ = "0.1.0"

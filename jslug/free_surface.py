@@ -14,11 +14,31 @@ within 2 h_s of x_i. We take h_s = H / 2 (H the Wendland support radius,
 h_s = 1.42 d, close to Marrone's h = 1.33 d) so that the region is covered by
 the neighbour list exactly. Ghost (mirror) particles count as neighbours, so a
 particle on a wall is not surface.
+
+Dirichlet rows (:func:`dirichlet_rows`). Where the scan test covers a particle with a
+truncated support (a ragged tail, a film on a wall) it gets an interior Poisson row,
+and there the discrete projection v -> v - (dt/rho) G p(D v), with the corrected D
+and G of Eq. (6) and the compact Laplacian of Eq. (5), can have eigenvalues above
+one: measured 1.17 to 1.32 on the ragged tail of a D/d = 8 slug
+(benchmarks/projection_spectrum.py, jslug/stability.py). A velocity field living on
+those particles grows by that factor every step, whatever dt is; the run-away
+particles of earlier versions (p of -20 to -50 times the drive, a smaller dt failing
+sooner) were this mode. The rows that carry it have a wrong-signed self-coupling,
+(D G)_ii >= 0 where the Laplacian's diagonal is positive
+(:func:`projection_self_coupling`); making exactly those (next to the surface, lambda
+<= 0.75) Dirichlet rows brings the largest eigenvalue on the same states to 1.001 to
+1.018, and a D/d = 8 run at CFL 0.1 that ran away at t = 13 ms (one PPE pass) or
+27 ms (three) then completes. A wider band (every lambda <= 0.75 next to the
+surface) gives 1.000 to 1.004 but turns the tail into a mush of Dirichlet particles
+that no longer keep their volume (the slug ran 7 % fast at D/d = 12); a threshold of
+0.05 on the ratio does the same through the wall rows of a lattice that does not fit
+its mirror images (ratio 0.043 at D/d = 12).
 """
 from __future__ import annotations
 
 import jax.numpy as jnp
 
+from .kernels import wendland_grad
 from .operators import Pairs
 from .effects import scoped
 
@@ -41,6 +61,73 @@ def surface_normal(pairs: Pairs, Ginv, V):
     norm = jnp.sqrt(jnp.sum(nu * nu, axis=-1))
     ok = norm > 0
     return jnp.where(ok[:, None], nu / jnp.where(ok, norm, 1.0)[:, None], 0.0)
+
+
+def projection_self_coupling(pairs: Pairs, nb_src, Ginv, V, coef, R_all, x, H, rows=None):
+    """Self-coupling ratio r_i = -(D G)_ii / A_ii of the projection, at ``rows`` (default all).
+
+    (D G)_ii is how a unit pressure at i changes the corrected divergence at i through
+    the corrected gradient (Eq. 6) at i and at its neighbours k, (D G)_ii = sum_k
+    D_ik . G_ki; A_ii is the diagonal of the compact Laplacian of Eq. (5). In the bulk
+    r is about 0.075 (D G is a wide stencil); on a truncated support it can turn
+    negative, and interior rows with a wrong-signed self-coupling carry the velocity
+    fields the projection amplifies. Images enter through their mirror maps; k's entry
+    of an image of i is i's entry of the image of k reflected (grad K_ke = -R_m grad K_im,
+    exact for straight walls). A neighbour and its own image in the same row (a pair next
+    to a wall) add cross terms; the fluid entry's kernel gradient is computed again from
+    the positions at each image entry, so no search of the row is needed. Two images of
+    one neighbour in one row (a pipe narrower than two supports) are not crossed.
+
+    Args:
+        pairs: kernel data; nb_src: (N, K) source index of each entry (N for the pad);
+        Ginv: (N, 2, 2); V: particle volume, m^2; coef: (N, K) Laplacian coefficients;
+        R_all: (n_all + 1, 2, 2) linear map from a source's velocity to each fluid, image
+        and pad particle's (the identity for fluid particles, the mirror for images);
+        x: (N, 2) fluid positions, m; H: support radius, m.
+        rows: optional (C,) particle indices (N: unused slot) to evaluate.
+    Returns:
+        (N,) or (C,) ratios; 1 where A_ii = 0.
+    """
+    n = nb_src.shape[0]
+    if rows is None:
+        rows = jnp.arange(n, dtype=nb_src.dtype)
+    r_ = jnp.minimum(rows, n - 1)
+    idx, mask, gw = pairs.idx[r_], pairs.mask[r_], pairs.gw[r_]
+    src, cf, Gi = nb_src[r_], coef[r_], Ginv[r_]
+    R = R_all[jnp.minimum(idx, R_all.shape[0] - 1)]
+    self_e = mask & (src == r_[:, None])
+    other = mask & ~self_e
+    mv = lambda M, u: M[..., 0] * u[..., 0:1] + M[..., 1] * u[..., 1:2]   # M u over the last axes
+    c = mv(Gi[:, None], gw)                                   # corrected kernel gradient
+    a = R[..., 0, :] * c[..., 0:1] + R[..., 1, :] * c[..., 1:2]   # R^T c: D_i's coefficient of v_src
+    Gk = Ginv[jnp.minimum(src, n - 1)]
+    b = mv(R, gw)
+    term = jnp.sum(a * mv(Gk, b), axis=-1)
+    # cross terms of an image entry with its source's own entry in the row
+    img = other & (idx >= n)
+    dxf = x[r_][:, None, :] - x[jnp.minimum(src, n - 1)]
+    rf = jnp.sqrt(jnp.maximum(jnp.sum(dxf * dxf, axis=-1), 1e-300))
+    gwf = jnp.where((img & (rf < H))[..., None], wendland_grad(dxf, rf, H), 0.0)
+    af = mv(Gi[:, None], gwf)
+    term = term + jnp.where(img, jnp.sum(af * mv(Gk, b), axis=-1) + jnp.sum(a * mv(Gk, gwf), axis=-1), 0.0)
+    term_k = -V * V * jnp.sum(jnp.where(other, term, 0.0), axis=1)
+    D_ii = V * (jnp.sum(jnp.where(self_e[..., None], a, 0.0), axis=1)
+                - jnp.sum(jnp.where(mask[..., None], c, 0.0), axis=1))
+    G_ii = -V * mv(Gi, jnp.sum(jnp.where(other[..., None], gw, 0.0), axis=1))
+    diag_dg = term_k + jnp.sum(D_ii * G_ii, axis=-1)
+    a_ii = jnp.sum(jnp.where(other, cf, 0.0), axis=1)
+    return jnp.where(a_ii > 0, -diag_dg / jnp.where(a_ii > 0, a_ii, 1.0), 1.0)
+
+
+def dirichlet_rows(surface, lam, near_surface, ratio):
+    """Free-surface (Dirichlet) rows of the pressure solve (see the module docstring).
+
+    Marrone's ``surface`` and every particle next to it (``near_surface``: a surface
+    particle or its image within the kernel support) with a truncated support
+    (``lam <= 0.75``) whose projection self-coupling (:func:`projection_self_coupling`)
+    has the wrong sign (``ratio <= 0``).
+    """
+    return surface | (near_surface & (lam <= LAMBDA_INTERIOR) & (ratio <= 0.0))
 
 
 @scoped("free_surface")

@@ -76,6 +76,11 @@ class Solver:
     cg_tol: relative PPE residual; max_cg_iter: CG iteration cap.
     coarse_nodes: axial coarse-space size of the CG preconditioner (0: Jacobi only).
     pressure_corrections: extra PPE passes (surface depth, Laplacian defect); 0: plain scheme.
+    projection_guard: an interior particle next to the free surface with a truncated support
+        (lambda <= 0.75) and a wrong-signed projection self-coupling (D G)_ii becomes a
+        free-surface (Dirichlet) row; False leaves Marrone's classification alone. With
+        interior rows there the discrete projection amplifies velocity fields every step
+        (particles run away at ragged tails); see jslug/free_surface.py, jslug/stability.py.
     density_relaxation: share of a particle's kernel-sum error the PPE removes per step (0: off).
         Only for lattices that fit the walls (rows dy/2 from each wall): a mismatched
         wall row reads as a density error and is pushed violently into place.
@@ -99,6 +104,7 @@ class Solver:
     max_cg_iter: int = 1000
     coarse_nodes: int = 64
     pressure_corrections: int = 2
+    projection_guard: bool = True
     density_relaxation: float = 0.0
     adaptive_dt: bool = False
     cfl_max: float = 0.5
@@ -339,6 +345,9 @@ class Scene:
         finite_pos("solver.skin (in units of d)", s.skin)
         finite_pos("solver.shift_A", s.shift_A, allow_zero=True)
         finite_pos("solver.density_relaxation", s.density_relaxation, allow_zero=True)
+        if not isinstance(s.projection_guard, bool):
+            raise SceneError(f"solver.projection_guard must be true or false (false: Marrone's free-surface "
+                             f"classification alone), got {s.projection_guard!r}")
         if s.density_relaxation > 0.5:
             raise SceneError(f"solver.density_relaxation = {s.density_relaxation} overcorrects (values above "
                              "0.5 oscillate): use a value in [0, 0.5], e.g. 0.05")
@@ -527,6 +536,7 @@ class Scene:
         cfg = StepConfig(neighbors=spec, conduit=conduit, d=self.d, h=self.h, H=self.H, V=V,
                          effects=frozenset(self.effects), max_cg_iter=s.max_cg_iter,
                          coarse_nodes=s.coarse_nodes, pressure_corrections=s.pressure_corrections,
+                         projection_guard=bool(s.projection_guard),
                          density_relaxation=float(s.density_relaxation), sigma_ref=self.lattice_kernel_sum(),
                          adaptive_dt=s.adaptive_dt, cfl_max=s.cfl_max, cfl_target=s.cfl_target,
                          dt_floor=float(s.dt_floor), wall_gap=float(s.wall_gap),

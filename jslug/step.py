@@ -95,6 +95,9 @@ class StepConfig:
         sigma_ref: kernel sum of the undisturbed lattice.
         pressure_corrections: extra PPE passes that move the Dirichlet value to the
             particle's depth and remove the Laplacian's first-order defect (0: the plain scheme).
+        projection_guard: an interior particle next to the surface with a truncated support and a
+            wrong-signed projection self-coupling is a Dirichlet row
+            (:func:`jslug.free_surface.dirichlet_rows`; False: Marrone's classification alone).
         adaptive_dt: choose dt from the CFL limit each step (``Params.dt`` is then the maximum).
         cfl_max: CFL number dt max|v| / h above which a fixed-dt run stops.
         cfl_target: CFL number an adaptive run steps at.
@@ -119,6 +122,7 @@ class StepConfig:
     max_cg_iter: int = 1000
     coarse_nodes: int = 64
     pressure_corrections: int = 2
+    projection_guard: bool = True
     density_relaxation: float = 0.0
     sigma_ref: float = 1.0
     adaptive_dt: bool = False
@@ -212,8 +216,45 @@ def _geometry(cfg: StepConfig, nl, x):
     return Geometry(pairs, nb_src, src_all, x_all, G, Ginv)
 
 
-def classify(cfg: StepConfig, geo: Geometry, x, active, P, exclude=None, split=None):
+def _mirror_table(cfg: StepConfig, nl, x):
+    """(n_all + 1, 2, 2) linear map from each particle's source velocity to its own: the
+    identity for fluid particles (and the pad), the free-slip mirror for images."""
+    spec = cfg.neighbors
+    n = spec.capacity
+    _, ex = neighbors.ghost_positions(spec, nl, x, jnp.broadcast_to(jnp.array([1.0, 0.0], x.dtype), x.shape))
+    _, ey = neighbors.ghost_positions(spec, nl, x, jnp.broadcast_to(jnp.array([0.0, 1.0], x.dtype), x.shape))
+    eye = jnp.broadcast_to(jnp.eye(2, dtype=x.dtype), (n, 2, 2))
+    return jnp.concatenate([eye, jnp.stack([ex, ey], axis=-1), eye[:1]])
+
+
+def _guard_ratio(cfg: StepConfig, geo: Geometry, nl, x, candidates):
+    """Projection self-coupling (N,) at the candidate rows (1 elsewhere). The candidates
+    (a few per cent of the particles) are evaluated in a buffer of N/8 rows; when more
+    are candidates, every row is."""
+    n = cfg.neighbors.capacity
+    coef = operators.laplacian_coefficients(geo.pairs, cfg.V, cfg.h)
+    R_all = _mirror_table(cfg, nl, x)
+    ratio = lambda rows=None: free_surface.projection_self_coupling(geo.pairs, geo.nb_src, geo.Ginv, cfg.V,
+                                                                    coef, R_all, x, cfg.H, rows)
+    cap = max(32, n // 8)
+    if cap >= n:
+        return jnp.where(candidates, ratio(), 1.0)
+    (ids,) = jnp.nonzero(candidates, size=cap, fill_value=n)
+
+    def some():
+        return jnp.ones((n,), x.dtype).at[ids].set(ratio(ids.astype(geo.nb_src.dtype)), mode="drop")
+
+    return jax.lax.cond(jnp.sum(candidates) <= cap, some, lambda: jnp.where(candidates, ratio(), 1.0))
+
+
+def classify(cfg: StepConfig, geo: Geometry, x, active, P, exclude=None, split=None, return_extra=False,
+             nl=None):
     """Free surface and Dirichlet values. Returns (surface, upstream, p_known, lam, normal).
+
+    ``surface`` holds the Dirichlet rows: Marrone's surface and the guarded rows next to it
+    (:func:`jslug.free_surface.dirichlet_rows`, with ``cfg.projection_guard > 0``, which
+    needs the neighbour list ``nl``); with ``return_extra`` a sixth item is the guarded
+    part (N,) bool, rows that lie a layer or more inside the fluid.
 
     ``exclude`` (N,) clears the flag of particles that only look like surface (the
     hybrid model's cut faces); ``split = (use, position)`` overrides the
@@ -224,8 +265,20 @@ def classify(cfg: StepConfig, geo: Geometry, x, active, P, exclude=None, split=N
         surface = surface & active
         if exclude is not None:
             surface = surface & ~exclude
+        marrone = surface
+        if cfg.projection_guard:
+            if nl is None:
+                raise ValueError("classify needs the neighbour list (nl=...) when projection_guard is on")
+            near = near_free_surface(geo, surface)
+            cand = active & ~surface & near & (lam <= free_surface.LAMBDA_INTERIOR)
+            ratio = _guard_ratio(cfg, geo, nl, x, cand)
+            surface = free_surface.dirichlet_rows(surface, lam, near, ratio) & active
+            if exclude is not None:
+                surface = surface & ~exclude
+        extra = surface & ~marrone
     else:
         surface = jnp.zeros_like(active)
+        extra = surface
         lam = jnp.ones(active.shape, x.dtype)
         normal = jnp.zeros_like(x)
     if cfg.has("drive"):
@@ -237,6 +290,8 @@ def classify(cfg: StepConfig, geo: Geometry, x, active, P, exclude=None, split=N
         p_known, upstream = boundaries.surface_pressure(s, active, surface, P, where)
     else:
         p_known, upstream = jnp.zeros(active.shape, x.dtype), jnp.zeros_like(active)
+    if return_extra:
+        return surface, upstream, p_known, lam, normal, extra
     return surface, upstream, p_known, lam, normal
 
 
@@ -378,7 +433,7 @@ def make_step(cfg: StepConfig):
         if hspec is None:
             nl = neighbors.build(spec, x, active)
             geo = _geometry(cfg, nl, x)
-            surface, upstream, p_known, _, _ = classify(cfg, geo, x, active, prm.P)
+            surface, upstream, p_known, _, _ = classify(cfg, geo, x, active, prm.P, nl=nl)
             return State(x, v, p_known, active, surface, upstream,
                          jnp.zeros((), x.dtype), z, nl, nl.overflow, jnp.full((3,), -1, jnp.int32), z,
                          None, _aux(p_known))
@@ -394,7 +449,7 @@ def make_step(cfg: StepConfig):
             cfg_full = replace(cfg, neighbors=spec_full)
             nl_full = neighbors.build(spec_full, x, active)
             geo_full = _geometry(cfg_full, nl_full, x)
-            surf_full, up_full, _, _, _ = classify(cfg_full, geo_full, x, active, prm.P)
+            surf_full, up_full, _, _, _ = classify(cfg_full, geo_full, x, active, prm.P, nl=nl_full)
             x_t, x_f = hybrid.separation_points(s_full, active, surf_full, up_full)
             engaged, lo, hi = hybrid.inner_window(hspec, x_t, x_f, prm.hybrid_margin, cfg.conduit)
             inner = active & (s_full > lo) & (s_full < hi)
@@ -418,7 +473,8 @@ def make_step(cfg: StepConfig):
         nl = neighbors.build(spec, xa, act)
         geo = _geometry(cfg, nl, xa)
         bt, bf, split = _layers_and_split(xa, act, x_t, x_f, engaged, lo, hi)
-        surface, upstream, p_known, _, _ = classify(cfg, geo, xa, act, prm.P, exclude=bt | bf, split=split)
+        surface, upstream, p_known, _, _ = classify(cfg, geo, xa, act, prm.P, exclude=bt | bf, split=split,
+                                                    nl=nl)
         n_out = jnp.sum(outer).astype(jnp.int32)
         hs = hybrid.HybridState(
             pid=jnp.where(va_ok, ia, -1).astype(jnp.int32), xp=pick(x, ip, vp_ok), vp=pick(v, ip, vp_ok),
@@ -464,10 +520,11 @@ def make_step(cfg: StepConfig):
         if hspec is not None:
             bt, bf, split = _layers_and_split(x, active, x_t, x_f, engaged, lo, hi)
             cut = bt | bf
-            surface, upstream, p_known, lam, normal = classify(cfg, geo, x, active, prm.P, exclude=cut,
-                                                               split=split)
+            surface, upstream, p_known, lam, normal, extra = classify(cfg, geo, x, active, prm.P, exclude=cut,
+                                                                      split=split, return_extra=True, nl=nl)
         else:
-            surface, upstream, p_known, lam, normal = classify(cfg, geo, x, active, prm.P)
+            surface, upstream, p_known, lam, normal, extra = classify(cfg, geo, x, active, prm.P,
+                                                                      return_extra=True, nl=nl)
 
         if cfg.adaptive_dt:
             vmax = jnp.sqrt(jnp.max(jnp.sum(v * v, axis=-1)))
@@ -577,7 +634,9 @@ def make_step(cfg: StepConfig):
             # on the upstream surface only. The tail face is Rayleigh-Taylor unstable under the
             # drive and needs it; on the (stable) front, a particle ahead of the face would make
             # its neighbours "deeper", raise their pressure and push itself further out.
-            pk = jnp.where(upstream, p_known - depth * jnp.sum(g * normal, axis=-1), p_known)
+            # The guarded rows of dirichlet_rows lie a layer or more deep: they take the value
+            # at their depth on every surface.
+            pk = jnp.where(upstream | extra, p_known - depth * jnp.sum(g * normal, axis=-1), p_known)
             # first-order defect of the Laplacian where the support is truncated
             return source - jnp.sum(m_i * g, axis=-1), pk
 

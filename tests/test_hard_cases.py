@@ -12,9 +12,9 @@ stated bound, and, where theory exists, agree with it:
   floor, and its ends spread no faster than a dam-break front;
 - a slug shorter than the hybrid model's margin: the model never engages, and the
   run equals the full model's;
-- a short slug that travels 11 times its length: it sheds a holdup film at the rate
+- a short slug that travels 20 times its length: it sheds a holdup film at the rate
   the holdup coefficient of Sec. 4.3 says, and what is left behind breaks up into
-  droplets (20 lengths is not reached: see the test);
+  droplets;
 - a slug at 46 m/s (the paper's Sec. 5 impact speed) entering the elbow;
 - a time step at the pre-run stability limit (CFL 0.5);
 - float32 at P = 1e5 Pa.
@@ -143,51 +143,57 @@ def _moving_length(r):
     return np.asarray(out)
 
 
-def test_slug_travelling_eleven_lengths_sheds_holdup_and_breaks_up():
-    """A 3 cm slug (7 rows) pushed by 2 kPa with wall friction travels 11 times its length.
+def test_slug_travelling_twenty_lengths_sheds_holdup_and_breaks_up():
+    """A 3 cm slug (7 rows) pushed by 2 kPa with wall friction travels 20 times its length.
 
     It leaves a holdup film behind it; by Sec. 4.3 the slug shortens by beta/(1-beta) per
     unit travel, with beta about 0.04 in the paper. Here the loss rate is checked to lie
-    between 0.02 and 0.08 per unit travel (measured 0.044); the liquid left behind breaks
-    up into droplets (detached particles) without blowing up; the step adapts to the
-    accelerating slug (it gets faster as it gets shorter). The particle count is exact
-    (no particle is dropped or made) and no particle leaves the pipe.
+    between 0.02 and 0.08 per unit travel; the liquid left behind breaks up into droplets
+    (detached particles) without blowing up; the step adapts to the accelerating slug (it
+    gets faster as it gets shorter). The particle count is exact (no particle is dropped
+    or made) and no particle leaves the pipe.
 
-    Not 20 lengths: by about 16 lengths the slug is down to a third of its particles,
-    its interior goes into tension (p = -50 P) and a particle runs away; the run stops
-    there with that diagnosis (README, known limitations).
+    At that rate the slug is mostly used up after about 23 lengths (measured: slope 0.041,
+    78 % of the particles detached and 0.2-0.5 L0 of moving liquid left at 21.6 lengths,
+    the last varying between code versions). Before the projection guard (jslug/free_surface.py)
+    this run stopped at about 16 lengths: the worn-down slug's ragged tail carried a mode the projection amplified
+    every step, and a particle ran away.
     """
     L0 = 0.03
-    sc = jslug.scenes.horizontal_slug("coarse", L0=L0, P=2e3, dt=1e-4, t_end=0.095, output_interval=0.005,
+    sc = jslug.scenes.horizontal_slug("coarse", L0=L0, P=2e3, dt=1e-4, t_end=0.12, output_interval=0.005,
                                       solver=jslug.Solver(cg_tol=1e-6, density_relaxation=0.05, adaptive_dt=True))
     r = jslug.simulate(sc)
     _healthy(r, sc.get_conduit().walls, volume_tol=0.01)
     dg = r.diagnostics
     travel = dg["front_position"] - dg["front_position"][0]
-    assert travel[-1] > 11 * L0, travel[-1] / L0
+    assert travel[-1] > 20 * L0, travel[-1] / L0
     n0 = int(r.snapshots["active"][0].sum())
     assert np.all(r.snapshots["active"].sum(axis=1) == n0)
     length = _moving_length(r)
-    slope = -np.polyfit(travel[1:], length[1:], 1)[0]
+    fit = (travel > 0) & (travel <= 20 * L0)
+    slope = -np.polyfit(travel[fit], length[fit], 1)[0]
     assert 0.02 < slope < 0.08, slope
-    assert dg["n_detached"][-1] > 0.15 * n0, dg["n_detached"][-1]
+    # at that rate the slug is mostly used up after about 1 / slope lengths
+    assert length[-1] < 0.75 * L0, length[-1] / L0
+    assert dg["n_detached"][-1] > 0.5 * n0, dg["n_detached"][-1] / n0
 
 
 def test_slug_at_46_m_per_s_enters_the_elbow():
     """A 0.3 m slug at the paper's impact speed, 46 m/s (Sec. 5), driven by 1 bar, runs into
-    the long-radius elbow of the Bozkus layout (D = 0.1 m, 9 rows) and out of it; the step
-    adapts to the splash (dt at most 1e-4 s).
+    the long-radius elbow of the Bozkus layout (D = 0.1 m, 7 rows, D/d = 6) and out of it;
+    the step adapts to the splash (dt at most 1e-4 s).
 
     Theory for bounds: the kinetic energy cannot grow by more than the drive's work P D dx
     (over at most the front's travel) plus the fall through the elbow; the impact pressure at the monitor (Eq. 15 average)
     is of the order rho u^2 (the paper's estimate, which it finds conservative); measured
     0.22 rho u^2 for a 0.4 m slug: the 5 ms average spans half its 9 ms passage.
 
-    At 7 rows (D/d = 6) a particle of the splash runs away at t = 17 ms (the run stops
-    with that diagnosis); 9 rows are the coarsest that pass.
+    Before the projection guard (jslug/free_surface.py) a particle of the splash ran away
+    at t = 17 ms at 7 rows, and 9 rows were the coarsest that passed; measured now at 7
+    rows: monitor peak 0.23 rho u^2.
     """
     D, U0, L0 = 0.1, 46.0, 0.3
-    d = D / (9 * math.sqrt(3) / 2)
+    d = D / (7 * math.sqrt(3) / 2)
     conduit, marks = jslug.scenes.bozkus_layout(D=D, L_main=1.2, L_up=0.3)
     s1 = marks["s_main0"] + 0.55
     pos = jslug.scenes.pipe_lattice(conduit.centreline, D, s1 - L0, s1, d)

@@ -52,10 +52,11 @@ def test_slug_p1e6_follows_b1_over_one_length(p1e6_run):
 
 
 def test_inviscid_scheme_without_pressure_corrections_fails_on_the_tail():
-    # the paper's plain scheme at this resolution: the tail face goes unstable (README);
-    # this guards the claim that the corrections are what keeps the run alive
+    # the paper's plain scheme at this resolution, with Marrone's classification alone: the
+    # tail face goes unstable (README); this guards the claim that the corrections (or the
+    # projection guard, with which this run completes its 20 ms) are what keeps it alive
     sc = jslug.scenes.horizontal_slug("coarse", t_end=0.02, output_interval=0.001,
                                       effects=("gravity", "free_surface", "drive", "friction"),
-                                      solver=jslug.Solver(pressure_corrections=0))
+                                      solver=jslug.Solver(pressure_corrections=0, projection_guard=False))
     with pytest.raises(jslug.SimulationError):
         jslug.simulate(sc)

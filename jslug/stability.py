@@ -1,0 +1,97 @@
+"""Stability of the discrete projection (the PPE step, Eqs. 5-7), as a dense matrix.
+
+One step projects the auxiliary velocity v* onto (discretely) divergence-free fields:
+
+    A q = -D v*  on the interior rows, q = 0 on the Dirichlet rows,   v = v* - G q,
+
+with q = (dt/rho) p, D the corrected divergence, G the corrected gradient (Eq. 6) and
+A the compact Laplacian of Eq. (5). The map v* -> v is linear, Pi = I + G A^-1 D,
+independent of dt. An exact projection has eigenvalues 0 and 1. This one is an
+approximate projection (A is not D G), and on particles with a truncated support
+it can have eigenvalues above one: a velocity field living there grows by that
+factor every step, whatever dt is, until the particles run away. Smaller steps fail
+sooner, as observed.
+
+:func:`projection_matrix` builds Pi for a state by forward-mode differentiation of
+the step's own operators (neighbour list, ghosts, Gamma, classification), so it is
+the operator the solver applies. It is for diagnosis of small scenes (the matrix is
+2N x 2N): benchmarks/projection_spectrum.py and tests/test_stability.py use it.
+The hybrid model's coupled rows are not included (its cut faces would count as
+surface).
+"""
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import neighbors, operators, pressure
+from .step import StepConfig, _geometry, _pressure_gradient, _with_ghosts, classify
+
+
+def projection_matrix(cfg: StepConfig, prm, x, active, projection_guard=None):
+    """Dense projection matrix Pi (2n, 2n) over the n active particles, and the Dirichlet mask.
+
+    Args:
+        cfg, prm: a built scene's step configuration and parameters (``Scene.build``).
+        x: (N, 2) positions, m; active: (N,) bool slots in use.
+        projection_guard: overrides ``cfg.projection_guard`` (False: Marrone's classification alone).
+    Returns:
+        (Pi as a numpy array, ordered (particle, component) over the active particles;
+        (n,) bool Dirichlet rows of those particles).
+    """
+    if cfg.hybrid is not None:
+        raise ValueError("projection_matrix does not model the hybrid model's coupled rows; "
+                         "build the scene without the 'hybrid' effect")
+    if projection_guard is not None:
+        cfg = dataclasses.replace(cfg, projection_guard=bool(projection_guard))
+    x = jnp.asarray(x)
+    active = jnp.asarray(active)
+    nl = neighbors.build(cfg.neighbors, x, active)
+    if int(nl.overflow):
+        raise ValueError("the neighbour capacities of this configuration are too small for the state; "
+                         "build the scene with larger solver.max_neighbors / column_capacity / ghost_capacity")
+    Pi, surface = _projection(cfg, prm, x, active, nl)
+    keep = np.repeat(np.asarray(active), 2)
+    return np.asarray(Pi)[np.ix_(keep, keep)], np.asarray(surface)[np.asarray(active)]
+
+
+@partial(jax.jit, static_argnums=0)
+def _projection(cfg: StepConfig, prm, x, active, nl):
+    spec = cfg.neighbors
+    geo = _geometry(cfg, nl, x)
+    surface, _, _, _, _ = classify(cfg, geo, x, active, prm.P, nl=nl)
+    unknown = active & ~surface
+    coef = operators.laplacian_coefficients(geo.pairs, cfg.V, cfg.h)
+    zero = jnp.zeros_like(coef)
+    sys0, _ = pressure.operator(coef, geo.nb_src, zero, unknown)
+    n = x.shape[0]
+    A = jax.vmap(lambda e: pressure.matvec(sys0, e))(jnp.eye(n, dtype=x.dtype)).T
+
+    def project(vflat):
+        v = vflat.reshape(n, 2)
+        _, vg = neighbors.ghost_positions(spec, nl, x, v)
+        div = operators.divergence(geo.pairs, v, jnp.concatenate([v, vg]), geo.Ginv, cfg.V)
+        q = jnp.linalg.solve(A, jnp.where(sys0.unknown, -div, 0.0))
+        g = _pressure_gradient(geo, q, _with_ghosts(q, nl, n), zero, cfg.V)
+        return (v - jnp.where(active[:, None], g, 0.0)).reshape(-1)
+
+    return jax.jacfwd(project)(jnp.zeros(2 * n, x.dtype)), surface
+
+
+def spectral_radius(cfg: StepConfig, prm, x, active, projection_guard=None):
+    """Largest |eigenvalue| of :func:`projection_matrix`, and the particle (slot) index
+    where its eigenvector is largest."""
+    Pi, _ = projection_matrix(cfg, prm, x, active, projection_guard)
+    return radius_of(Pi, active)
+
+
+def radius_of(Pi, active):
+    """(largest |eigenvalue| of Pi, slot index of the peak of its eigenvector)."""
+    ev, vec = np.linalg.eig(Pi)
+    k = int(np.argmax(np.abs(ev)))
+    slots = np.nonzero(np.asarray(active))[0]
+    return float(np.abs(ev[k])), int(slots[int(np.argmax(np.abs(vec[:, k]).reshape(-1, 2).sum(axis=1)))])
