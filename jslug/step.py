@@ -252,7 +252,7 @@ def classify(cfg: StepConfig, geo: Geometry, x, active, P, exclude=None, split=N
     """Free surface and Dirichlet values. Returns (surface, upstream, p_known, lam, normal).
 
     ``surface`` holds the Dirichlet rows: Marrone's surface and the guarded rows next to it
-    (:func:`jslug.free_surface.dirichlet_rows`, with ``cfg.projection_guard > 0``, which
+    (:func:`jslug.free_surface.dirichlet_rows`, with ``cfg.projection_guard`` on, which
     needs the neighbour list ``nl``); with ``return_extra`` a sixth item is the guarded
     part (N,) bool, rows that lie a layer or more inside the fluid.
 
