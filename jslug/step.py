@@ -229,22 +229,27 @@ def _mirror_table(cfg: StepConfig, nl, x):
 
 def _guard_ratio(cfg: StepConfig, geo: Geometry, nl, x, candidates):
     """Projection self-coupling (N,) at the candidate rows (1 elsewhere). The candidates
-    (a few per cent of the particles) are evaluated in a buffer of N/8 rows; when more
-    are candidates, every row is."""
+    (a few per cent of the particles) are evaluated in a buffer of N/32 rows, or of N/8
+    rows when more are candidates, or at every row when even more are."""
     n = cfg.neighbors.capacity
     coef = operators.laplacian_coefficients(geo.pairs, cfg.V, cfg.h)
     R_all = _mirror_table(cfg, nl, x)
     ratio = lambda rows=None: free_surface.projection_self_coupling(geo.pairs, geo.nb_src, geo.Ginv, cfg.V,
                                                                     coef, R_all, x, cfg.H, rows)
-    cap = max(32, n // 8)
-    if cap >= n:
-        return jnp.where(candidates, ratio(), 1.0)
-    (ids,) = jnp.nonzero(candidates, size=cap, fill_value=n)
+    caps = [c for c in sorted({max(32, n // 32), max(32, n // 8)}) if c < n]
 
-    def some():
-        return jnp.ones((n,), x.dtype).at[ids].set(ratio(ids.astype(geo.nb_src.dtype)), mode="drop")
+    def some(cap):
+        def f():
+            (ids,) = jnp.nonzero(candidates, size=cap, fill_value=n)
+            return jnp.ones((n,), x.dtype).at[ids].set(ratio(ids.astype(geo.nb_src.dtype)), mode="drop")
+        return f
 
-    return jax.lax.cond(jnp.sum(candidates) <= cap, some, lambda: jnp.where(candidates, ratio(), 1.0))
+    branches = [some(c) for c in caps] + [lambda: jnp.where(candidates, ratio(), 1.0)]
+    if len(branches) == 1:
+        return branches[0]()
+    count = jnp.sum(candidates)
+    which = sum((count > c).astype(jnp.int32) for c in caps)
+    return jax.lax.switch(which, branches)
 
 
 def classify(cfg: StepConfig, geo: Geometry, x, active, P, exclude=None, split=None, return_extra=False,
