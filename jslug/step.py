@@ -227,12 +227,13 @@ def _mirror_table(cfg: StepConfig, nl, x):
     return jnp.concatenate([eye, jnp.stack([ex, ey], axis=-1), eye[:1]])
 
 
-def _guard_ratio(cfg: StepConfig, geo: Geometry, nl, x, candidates):
+def _guard_ratio(cfg: StepConfig, geo: Geometry, nl, x, candidates, coef=None):
     """Projection self-coupling (N,) at the candidate rows (1 elsewhere). The candidates
     (a few per cent of the particles) are evaluated in a buffer of N/32 rows, or of N/8
     rows when more are candidates, or at every row when even more are."""
     n = cfg.neighbors.capacity
-    coef = operators.laplacian_coefficients(geo.pairs, cfg.V, cfg.h)
+    if coef is None:
+        coef = operators.laplacian_coefficients(geo.pairs, cfg.V, cfg.h)
     R_all = _mirror_table(cfg, nl, x)
     ratio = lambda rows=None: free_surface.projection_self_coupling(geo.pairs, geo.nb_src, geo.Ginv, cfg.V,
                                                                     coef, R_all, x, cfg.H, rows)
@@ -253,13 +254,14 @@ def _guard_ratio(cfg: StepConfig, geo: Geometry, nl, x, candidates):
 
 
 def classify(cfg: StepConfig, geo: Geometry, x, active, P, exclude=None, split=None, return_extra=False,
-             nl=None):
+             nl=None, coef=None):
     """Free surface and Dirichlet values. Returns (surface, upstream, p_known, lam, normal).
 
     ``surface`` holds the Dirichlet rows: Marrone's surface and the guarded rows next to it
     (:func:`jslug.free_surface.dirichlet_rows`, with ``cfg.projection_guard`` on, which
     needs the neighbour list ``nl``); with ``return_extra`` a sixth item is the guarded
-    part (N,) bool, rows that lie a layer or more inside the fluid.
+    part (N,) bool, rows that lie a layer or more inside the fluid. ``coef``: the step's
+    Laplacian coefficients, when it has them (else the guard computes them).
 
     ``exclude`` (N,) clears the flag of particles that only look like surface (the
     hybrid model's cut faces); ``split = (use, position)`` overrides the
@@ -276,7 +278,7 @@ def classify(cfg: StepConfig, geo: Geometry, x, active, P, exclude=None, split=N
                 raise ValueError("classify needs the neighbour list (nl=...) when projection_guard is on")
             near = near_free_surface(geo, surface)
             cand = active & ~surface & near & (lam <= free_surface.LAMBDA_INTERIOR)
-            ratio = _guard_ratio(cfg, geo, nl, x, cand)
+            ratio = _guard_ratio(cfg, geo, nl, x, cand, coef)
             surface = free_surface.dirichlet_rows(surface, lam, near, ratio) & active
             if exclude is not None:
                 surface = surface & ~exclude
@@ -522,14 +524,16 @@ def make_step(cfg: StepConfig):
         rebuild = neighbors.needs_rebuild(spec, state.nbr, x, active) | force
         nl = jax.lax.cond(rebuild, lambda: neighbors.build(spec, x, active), lambda: state.nbr)
         geo = _geometry(cfg, nl, x)
+        coef = operators.laplacian_coefficients(geo.pairs, cfg.V, cfg.h)
         if hspec is not None:
             bt, bf, split = _layers_and_split(x, active, x_t, x_f, engaged, lo, hi)
             cut = bt | bf
             surface, upstream, p_known, lam, normal, extra = classify(cfg, geo, x, active, prm.P, exclude=cut,
-                                                                      split=split, return_extra=True, nl=nl)
+                                                                      split=split, return_extra=True, nl=nl,
+                                                                      coef=coef)
         else:
             surface, upstream, p_known, lam, normal, extra = classify(cfg, geo, x, active, prm.P,
-                                                                      return_extra=True, nl=nl)
+                                                                      return_extra=True, nl=nl, coef=coef)
 
         if cfg.adaptive_dt:
             vmax = jnp.sqrt(jnp.max(jnp.sum(v * v, axis=-1)))
@@ -558,7 +562,6 @@ def make_step(cfg: StepConfig):
                 a_h = (-(prm.f / (2.0 * prm.D)) * u_avg * u_avg * share)[:, None] * tang
                 a_fric = jnp.where(engaged & (n_park > 0), a_h, a_fric)
             acc = acc + a_fric
-        coef = operators.laplacian_coefficients(geo.pairs, cfg.V, cfg.h)
         if cfg.has("viscosity"):
             # laminar viscosity (Morris et al. 1997) with the PPE's Laplacian coefficients;
             # mirror ghosts carry free-slip velocities, so walls exert no shear
