@@ -15,8 +15,15 @@ local devices (GPUs, or ``XLA_FLAGS=--xla_force_host_platform_device_count=2`` o
 CPU) the batch axis is sharded over them with ``jax.sharding`` (a batch is padded
 to a multiple of the device count); the compiled program is the same.
 
-Not in sweeps yet: the hybrid model (its buffers are repacked per member on
-reallocation) and particle snapshots (only diagnostics and summaries are kept).
+The hybrid model (Appendix A) runs in sweeps too: its fixed-size buffers are part of
+the batched state, so each member engages, parks and releases on its own inside the
+one compiled step. On a reallocation each member's active and parked buffers are
+merged and repacked on the host (as :func:`jslug.simulate` does), then stacked again.
+Unlike a single run, a sweep does not shrink the active buffer once the model has
+engaged (the members would each want their own size): a hybrid sweep keeps the
+scene's active capacity throughout.
+
+Not in sweeps: particle snapshots (only diagnostics and summaries are kept).
 """
 from __future__ import annotations
 
@@ -141,7 +148,7 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
     """Run ``scene`` for every member of the swept axes, batched with ``vmap``.
 
     Args:
-        scene: the base scene (fixed or adaptive dt; not the hybrid model yet).
+        scene: the base scene (fixed or adaptive dt, with or without the hybrid model).
         axes: arrays of equal length B for any of ``SWEEP_AXES`` (P in Pa, f, theta in rad,
             rho in kg/m^3, nu in m^2/s, L0 in m: the length of the scene's one block);
             axes not given keep the scene's value.
@@ -162,9 +169,6 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
         ``beta`` and ``beta_stderr`` (NaN for failed members).
     """
     scene.validate()
-    if "hybrid" in scene.effects:
-        raise SceneError("sweeps do not take the hybrid model yet: remove 'hybrid' from effects "
-                         "(or run the members with jslug.simulate)")
     ax = _axes(scene, axes)
     B = len(next(iter(ax.values())))
     one_block = len(scene.blocks) == 1 and scene.positions is None
@@ -251,9 +255,13 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
             if np.any((codes & OVERFLOW_MASK) != 0):
                 grow = _grow_batch(cfg, new)
                 reallocs.append({"time": float(np.max(np.asarray(state.t))), "batch_start": start, **grow})
+                old_cfg = cfg
                 cfg, prm, _, _, _ = base.build(grow=grow, validate=False)
                 runner = _runner(cfg)
-                state = _reinit_batch(_vmapped(runner, "init_each"), state, prm_b)  # batched particles
+                if cfg.hybrid is None:
+                    state = _reinit_batch(_vmapped(runner, "init_each"), state, prm_b)  # batched particles
+                else:
+                    state = _reinit_hybrid_batch(runner, cfg, old_cfg, state, prm_b, sharding)
                 first_chunk = True
                 continue
             wall = time.perf_counter() - c0
@@ -374,6 +382,21 @@ def _reinit_batch(vinit, state, prm_b):
     return fresh._replace(p=state.p, p_aux=state.p_aux, t=state.t, step=state.step, rebuilds=state.rebuilds,
                           status=jnp.where(state.status & OVERFLOW_MASK, fresh.status, state.status),
                           fault=state.fault)
+
+
+def _reinit_hybrid_batch(runner, cfg, old_cfg, state, prm_b, sharding=None):
+    """Hybrid members after a reallocation: each member's active and parked buffers merged
+    and repacked into the new capacities (:func:`jslug.simulate._reinit`), stacked again;
+    members that did not overflow keep their status and fault (a failed one stays failed)."""
+    from .simulate import _reinit
+    n = int(np.asarray(state.status).shape[0])
+    pick = lambda tree, i: jax.tree_util.tree_map(lambda a: a[i], tree)
+    fresh = [_reinit(runner, cfg, old_cfg, pick(state, i), pick(prm_b, i)) for i in range(n)]
+    out = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *fresh)
+    if sharding is not None:
+        out = jax.device_put(out, sharding)
+    return out._replace(status=jnp.where(state.status & OVERFLOW_MASK, out.status, state.status),
+                        fault=state.fault)
 
 
 def _summary(scene, ax, d, travel, monitors):

@@ -45,19 +45,23 @@ def long_run(scene):
     return scene.replace(solver=dict(LONG_RUN_SOLVER))
 
 
-P1E6_SCENE = dict(variant="coarse", P=1e6, dt=2.5e-5, t_end=0.07, output_interval=0.0025)
+# The paper ran its Sec. 4 slugs with the hybrid model (4,270 particles here, 476 in the 2D
+# solve at the start); the active buffer is sized for the holdup film of the whole run
+P1E6_SCENE = dict(variant="coarse", P=1e6, dt=2.5e-5, t_end=0.07, output_interval=0.0025, hybrid=True)
+P1E6_SOLVER = dict(LONG_RUN_SOLVER, hybrid_capacity=900)
 
 
 @pytest.fixture(scope="session")
 def p1e6_run(tmp_path_factory):
-    """The coarse 1 m slug at P = 1e6 Pa to t = 0.07 s (about 1.6 m of front travel), run once.
+    """The coarse 1 m slug at P = 1e6 Pa to t = 0.07 s (about 1.6 m of front travel), run once,
+    with the hybrid model (Appendix A), as the paper ran it.
 
     Shared by tests/test_slug.py (front velocity against B1), tests/test_holdup.py
-    (beta from a real run) and notebooks/02_holdup.ipynb (through JSLUG_HOLDUP_RESULT).
-    Returns (Result, path of its HDF5 file).
+    (beta from a real run), tests/test_cli.py (fit-beta) and notebooks/02_holdup.ipynb
+    (through JSLUG_HOLDUP_RESULT). Returns (Result, path of its HDF5 file).
     """
     kw = dict(P1E6_SCENE)
-    sc = long_run(jslug.scenes.horizontal_slug(kw.pop("variant"), **kw))
+    sc = jslug.scenes.horizontal_slug(kw.pop("variant"), **kw).replace(solver=dict(P1E6_SOLVER))
     path = tmp_path_factory.mktemp("p1e6") / "result.h5"
     return jslug.simulate(sc, out=path), path
 

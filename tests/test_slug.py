@@ -1,4 +1,6 @@
-"""Horizontal slug (D = 0.01 m, L0 = 1 m, f = 0.02) against the 1D solution (B1).
+"""Horizontal slug (D = 0.01 m, L0 = 1 m, f = 0.02) against the 1D solution (B1): the
+paper's two Sec. 4.1 cases with the hybrid model (as the paper ran them), and a 0.3 m
+slug with the full 2D model.
 
 While the front has travelled less than L0, holdup has hardly slowed the slug
 (Sec. 4.1), so the SPH front velocity must follow (B1) within 3 %; the fluid
@@ -16,10 +18,11 @@ def _check(sc, t_min=0.002, result=None):
     r = jslug.simulate(sc) if result is None else result
     assert r.status == "completed", r.fault
     d = r.diagnostics
+    L0 = sc.blocks[0].length
     travel = d["front_position"] - d["front_position"][0]
-    assert travel[-1] > 1.0  # the run covers a whole slug length
-    ub1 = np.asarray(tanh_velocity(d["time"], P=sc.P, L0=1.0, f=sc.f, D=sc.D, rho=sc.rho))
-    sel = (travel < 1.0) & (d["time"] >= t_min)
+    assert travel[-1] > L0  # the run covers a whole slug length
+    ub1 = np.asarray(tanh_velocity(d["time"], P=sc.P, L0=L0, f=sc.f, D=sc.D, rho=sc.rho))
+    sel = (travel < L0) & (d["time"] >= t_min)
     rel = np.abs(d["front_velocity"][sel] / ub1[sel] - 1.0)
     assert rel.max() < 0.03, rel.max()
     vol = d["fluid_volume"]
@@ -36,18 +39,31 @@ def _check(sc, t_min=0.002, result=None):
 
 
 def test_slug_p1e5_follows_b1_over_one_length():
+    """Sec. 4.1, case one, with the hybrid model (Appendix A) as the paper ran it: 4,270
+    particles, about 480 of them in the 2D solve."""
     # dt = 1/12000 s: CFL 0.48 at the scene's velocity scale sqrt(2P/rho) (validation limit 0.5)
-    # the fast solver preset (cg_tol 1e-4, one correction pass: benchmarks/accuracy_cost.py)
-    sc = jslug.scenes.horizontal_slug("coarse", t_end=0.17, output_interval=0.005, dt=0.005 / 60, solver="fast")
+    # the fast solver preset (cg_tol 1e-4, one correction pass: benchmarks/accuracy_cost.py);
+    # the active buffer sized for the holdup film of the whole run
+    sc = jslug.scenes.horizontal_slug("coarse", t_end=0.17, output_interval=0.005, dt=0.005 / 60, solver="fast",
+                                      hybrid=True).replace(solver=dict(hybrid_capacity=700))
     r, err = _check(sc)
-    # holdup: the inner slug shortens as the front advances (Eq. 13 slope -beta/(1-beta))
     d = r.diagnostics
+    assert np.all(d["hybrid_engaged"][1:] == 1) and np.all(d["n_parked"] > 4 * d["n_active"])
+    # holdup: the inner slug shortens as the front advances (Eq. 13 slope -beta/(1-beta))
     assert d["inner_length"][-1] < d["inner_length"][0] - 0.01
+
+
+def test_full_model_slug_follows_b1_over_one_length():
+    """The full 2D model (every particle in the solve) on a 0.3 m slug, Sec. 4.1 otherwise."""
+    sc = jslug.scenes.horizontal_slug("coarse", L0=0.3, t_end=0.048, output_interval=0.002, dt=0.005 / 60,
+                                      solver="fast")
+    r, err = _check(sc)
+    assert "hybrid" not in sc.effects and np.all(r.diagnostics["n_active"] == r.snapshots["x"].shape[1])
 
 
 @pytest.mark.xdist_group("p1e6")
 def test_slug_p1e6_follows_b1_over_one_length(p1e6_run):
-    r, _ = p1e6_run  # conftest: the same scene to t = 0.07 s, shared with the holdup tests
+    r, _ = p1e6_run  # conftest: hybrid, to t = 0.07 s, shared with the holdup tests
     _check(r.scene, t_min=0.001, result=r)
 
 

@@ -108,8 +108,29 @@ def test_bad_sweeps_are_named():
         jslug.sweep(sc, L0=[0.05, -0.1])
     with pytest.raises(jslug.SceneError, match="fit_beta needs a slug scene"):
         jslug.sweep(jslug.scenes.hydrostatic_tank(t_end=0.01), nu=[0.0], fit_beta=True)
-    with pytest.raises(jslug.SceneError, match="hybrid"):
-        jslug.sweep(jslug.scenes.horizontal_slug("coarse", L0=0.5, hybrid=True), P=[1e3])
+
+
+def test_hybrid_members_park_and_regrow_like_single_runs():
+    """The hybrid model in a sweep: each member parks its own inner part, a neighbour
+    overflow mid-run (max_neighbors at the initial need) repacks every member's active and
+    parked buffers, and the member that overflowed equals its own single run."""
+    sc = jslug.scenes.horizontal_slug("coarse", L0=0.3, t_end=0.005, output_interval=0.0025, hybrid=True)
+    sc = sc.replace(solver=dict(cg_tol=1e-6, max_neighbors=37))
+    Ps = [1e5, 1.6e5]
+    res = jslug.sweep(sc, P=Ps)
+    assert res.status == ["completed", "completed"], res.faults
+    assert any(r["time"] > 0 and r["max_neighbors"] > 37 for r in res.reallocations)
+    d = res.diagnostics
+    assert np.all(d["hybrid_engaged"][1:] == 1)
+    assert np.all(d["n_parked"][-1] > d["n_active"][-1])           # the inner part left the solve
+    np.testing.assert_array_equal(d["n_active"][-1] + d["n_parked"][-1], d["n_active"][0] + d["n_parked"][0])
+    assert np.all(np.abs(res.summary["volume_change"]) < 1e-3)
+    single = jslug.simulate(sc.replace(P=Ps[1]), snapshots=False)
+    assert single.reallocations and single.reallocations[0]["time"] > 0
+    for key in ("front_position", "front_velocity", "tail_position", "x_t", "x_f"):
+        np.testing.assert_allclose(d[key][:, 1], single.diagnostics[key], rtol=1e-5, atol=1e-9, err_msg=key)
+    # Appendix A's slug obeys (B1) early: the velocity grows with the drive
+    assert d["front_velocity"][-1, 1] > 1.4 * d["front_velocity"][-1, 0]
 
 
 def test_batch_shards_over_two_host_devices(swept):
