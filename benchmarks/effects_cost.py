@@ -78,6 +78,9 @@ def main():
             kw["f"] = 0.0
         _, _, _, r = run_chunks(scene(L0, [e for e in BASE if e != eff], **kw), a.steps, a.repeats)
         rows.append({"variant": f"without {eff}", **r})
+    # the projection guard is a solver setting, not an effect: its share of the base step
+    _, _, _, r = run_chunks(scene(L0, BASE, solver=jslug.Solver(projection_guard=False)), a.steps, a.repeats)
+    rows.append({"variant": "all, projection guard off", **r})
 
     # the free-surface detection alone, on the base state
     def detect(state):

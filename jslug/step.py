@@ -228,29 +228,32 @@ def _mirror_table(cfg: StepConfig, nl, x):
 
 
 def _guard_ratio(cfg: StepConfig, geo: Geometry, nl, x, candidates, coef=None):
-    """Projection self-coupling (N,) at the candidate rows (1 elsewhere). The candidates
-    (a few per cent of the particles) are evaluated in a buffer of N/32 rows, or of N/8
-    rows when more are candidates, or at every row when even more are."""
+    """Projection self-coupling (N,) at the candidate rows (1 elsewhere).
+
+    The candidates (a few per cent of the particles) are evaluated in blocks of N/32 rows
+    (at least 32) in a loop that runs as many blocks as there are candidates: one block in
+    a usual step, every candidate however many there are, and one copy of the code in the
+    compiled step. The ratio classifies rows, so it is a constant of the derivative (its
+    inputs are stopped), as the free-surface flags are.
+    """
     n = cfg.neighbors.capacity
     if coef is None:
         coef = operators.laplacian_coefficients(geo.pairs, cfg.V, cfg.h)
-    R_all = _mirror_table(cfg, nl, x)
-    ratio = lambda rows=None: free_surface.projection_self_coupling(geo.pairs, geo.nb_src, geo.Ginv, cfg.V,
-                                                                    coef, R_all, x, cfg.H, rows)
-    caps = [c for c in sorted({max(32, n // 32), max(32, n // 8)}) if c < n]
+    sg = jax.lax.stop_gradient
+    pairs, ginv, coef, xs = sg(geo.pairs), sg(geo.Ginv), sg(coef), sg(x)
+    R_all = _mirror_table(cfg, nl, xs)
+    cap = min(n, max(32, n // 32))
+    n_blocks = -(-n // cap)
+    (ids_all,) = jnp.nonzero(candidates, size=n_blocks * cap, fill_value=n)
+    ids_all = ids_all.astype(geo.nb_src.dtype)
+    count = jnp.sum(candidates.astype(jnp.int32))
 
-    def some(cap):
-        def f():
-            (ids,) = jnp.nonzero(candidates, size=cap, fill_value=n)
-            return jnp.ones((n,), x.dtype).at[ids].set(ratio(ids.astype(geo.nb_src.dtype)), mode="drop")
-        return f
+    def block(k, ratio):
+        ids = jax.lax.dynamic_slice(ids_all, (k * cap,), (cap,))
+        r = free_surface.projection_self_coupling(pairs, geo.nb_src, ginv, cfg.V, coef, R_all, xs, cfg.H, ids)
+        return ratio.at[ids].set(r, mode="drop")
 
-    branches = [some(c) for c in caps] + [lambda: jnp.where(candidates, ratio(), 1.0)]
-    if len(branches) == 1:
-        return branches[0]()
-    count = jnp.sum(candidates)
-    which = sum((count > c).astype(jnp.int32) for c in caps)
-    return jax.lax.switch(which, branches)
+    return jax.lax.fori_loop(0, (count + cap - 1) // cap, block, jnp.ones((n,), x.dtype))
 
 
 def classify(cfg: StepConfig, geo: Geometry, x, active, P, exclude=None, split=None, return_extra=False,

@@ -114,7 +114,7 @@ def test_hybrid_members_park_and_regrow_like_single_runs():
     """The hybrid model in a sweep: each member parks its own inner part, a neighbour
     overflow mid-run (max_neighbors at the initial need) repacks every member's active and
     parked buffers, and the member that overflowed equals its own single run."""
-    sc = jslug.scenes.horizontal_slug("coarse", L0=0.3, t_end=0.005, output_interval=0.0025, hybrid=True)
+    sc = jslug.scenes.horizontal_slug("coarse", L0=0.3, t_end=0.006, output_interval=0.002, hybrid=True)
     sc = sc.replace(solver=dict(cg_tol=1e-6, max_neighbors=37))
     Ps = [1e5, 1.6e5]
     res = jslug.sweep(sc, P=Ps)
