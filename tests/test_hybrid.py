@@ -160,6 +160,9 @@ def _compile_once_scene():
                                                 output_interval=0.01))
 
 
+# the two tests below build the same step (the buffer sized for every particle): one worker
+# runs both, and the second reuses the first one's compiled chunk
+@pytest.mark.xdist_group("hybrid_total")
 def test_step_compiles_once_whether_hybrid_is_on_off_or_switching():
     """Engage, release (margin raised past the slug) and engage again: one trace of the step."""
     sc = _compile_once_scene()
@@ -223,6 +226,7 @@ def test_hybrid_friction_front_velocity_within_two_percent():
     assert uf[-1] < 0.99 * 1e5 * full.times[-1] / (1000 * 0.3)
 
 
+@pytest.mark.xdist_group("hybrid_total")
 def test_active_buffer_overflow_grows_never_drops():
     """The model releases its parked particles mid-run into too small an active buffer: the
     step freezes with the whole last good state, the buffer grows, the run resumes."""

@@ -263,7 +263,9 @@ def _small_slug(**solver):
 
 def test_simulate_reallocates_neighbors():
     small = jslug.simulate(_small_slug(max_neighbors=8))
-    ample = jslug.simulate(_small_slug())
+    # room from the start: the capacities the small run grew to (the same compiled step)
+    grown = {k: small.reallocations[-1][k] for k in ("max_neighbors", "column_capacity", "ghost_capacity")}
+    ample = jslug.simulate(_small_slug(**grown))
     assert small.status == "completed" and ample.status == "completed"
     assert len(small.reallocations) >= 1
     assert small.reallocations[0]["max_neighbors"] > 8
