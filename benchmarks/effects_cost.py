@@ -6,7 +6,9 @@ surface, one monitor point) is the base; each variant leaves one effect out (its
 is then not traced, tests/test_effects.py). The hybrid model is measured on a longer
 slug (2 m, about 13k particles in the scene), on against off. The free surface and the
 drive cannot be left out of a slug (the PPE takes its Dirichlet values from them): the
-table gives the detection's own cost, jitted alone on the same state.
+table gives the detection's own cost, jitted alone on the same state. The projection
+guard (a solver setting, on by default, not an effect) gets a row of its own: the base
+with the guard off.
 
 For each variant: compile time of a chunk of steps, median wall time per step over
 repeated chunks from the same warmed-up state (compile excluded), CG iterations per

@@ -1,5 +1,7 @@
 """The hybrid 1D-2D model (Appendix A): solver pieces, buffers, one compilation, and
-hybrid against full on the Sec. 3.2 slug and a frictional Sec. 4 slug at coarse d."""
+hybrid against full on the Sec. 3.2 slug and a frictional Sec. 4 slug at coarse d
+(whose full run also holds the full model to (B1) over one length, and whose hybrid run
+is the reference of a hybrid sweep)."""
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -214,16 +216,63 @@ def test_hybrid_matches_full_on_sec32(sec32_pair):
     assert abs(hyb["inner_volume_error"][-1]) < 0.005 * v_parked
 
 
-def test_hybrid_friction_front_velocity_within_two_percent():
-    """Sec. 4 parameters (D = 0.01 m, f = 0.02, P = 1e5 Pa, gravity) at coarse d, L0 = 0.3 m, to 0.015 s."""
-    kw = dict(L0=0.3, t_end=0.015, output_interval=0.005)
-    full = jslug.simulate(jslug.scenes.horizontal_slug("coarse", **kw).replace(solver=dict(cg_tol=1e-6)))
-    hyb = jslug.simulate(_hybrid(jslug.scenes.horizontal_slug("coarse", **kw).replace(solver=dict(cg_tol=1e-6))))
+SLUG03 = dict(L0=0.3, t_end=0.05, output_interval=0.005)
+
+
+def _slug03(hybrid_on: bool, **solver):
+    """Sec. 4 parameters (D = 0.01 m, f = 0.02, P = 1e5 Pa, gravity) at coarse d, L0 = 0.3 m."""
+    sc = jslug.scenes.horizontal_slug("coarse", **SLUG03).replace(solver=dict(cg_tol=1e-6, **solver))
+    return _hybrid(sc) if hybrid_on else sc
+
+
+@pytest.fixture(scope="module")
+def slug03_pair():
+    """Full and hybrid runs of the 0.3 m slug over one length of travel (0.05 s), run once."""
+    return jslug.simulate(_slug03(False)), jslug.simulate(_slug03(True))
+
+
+@pytest.mark.xdist_group("slug03")
+def test_hybrid_friction_front_velocity_within_two_percent(slug03_pair):
+    full, hyb = slug03_pair
     assert np.all(hyb["hybrid_engaged"][1:] == 1)
+    assert np.all(hyb["n_parked"][1:] > hyb["n_active"][1:])
     uf, uh = full["front_velocity"][1:], hyb["front_velocity"][1:]
     np.testing.assert_array_less(np.abs(uh / uf - 1), 0.02)
     # friction did act: the frictionless velocity P t / (rho L0) is clearly higher
     assert uf[-1] < 0.99 * 1e5 * full.times[-1] / (1000 * 0.3)
+
+
+@pytest.mark.xdist_group("slug03")
+def test_full_model_slug_follows_b1_over_one_length(slug03_pair):
+    """The full 2D model (every particle in the solve) against (B1) while the front travels
+    one slug length (tests/test_slug.py's checks; the paper's 1 m slugs run hybrid there)."""
+    from test_slug import _check
+    full, _ = slug03_pair
+    _check(full.scene, result=full)
+    assert "hybrid" not in full.scene.effects and np.all(full["n_active"] == full.snapshots["x"].shape[1])
+
+
+@pytest.mark.xdist_group("slug03")
+def test_hybrid_sweep_members_park_and_regrow_like_single_runs(slug03_pair):
+    """The hybrid model in a sweep (jslug.sweep): each member parks its own inner part, a
+    neighbour overflow mid-run (max_neighbors at the initial need) repacks every member's
+    active and parked buffers, and the member at the fixture's P equals its single run."""
+    _, single = slug03_pair
+    sc = _slug03(True, max_neighbors=37)
+    Ps = [1e5, 1.6e5]
+    res = jslug.sweep(sc, P=Ps, t_end=0.01)
+    assert res.status == ["completed", "completed"], res.faults
+    assert any(r["time"] > 0 and r["max_neighbors"] > 37 for r in res.reallocations)
+    d = res.diagnostics
+    assert np.all(d["hybrid_engaged"][1:] == 1)
+    assert np.all(d["n_parked"][-1] > d["n_active"][-1])           # the inner part left the solve
+    np.testing.assert_array_equal(d["n_active"][-1] + d["n_parked"][-1], d["n_active"][0] + d["n_parked"][0])
+    assert np.all(np.abs(res.summary["volume_change"]) < 1e-3)
+    m = len(d["time"])
+    for key in ("front_position", "front_velocity", "tail_position", "x_t", "x_f"):
+        np.testing.assert_allclose(d[key][:, 0], single.diagnostics[key][:m], rtol=1e-5, atol=1e-9, err_msg=key)
+    # (B1) early: the velocity grows with the drive
+    assert d["front_velocity"][-1, 1] > 1.4 * d["front_velocity"][-1, 0]
 
 
 @pytest.mark.xdist_group("hybrid_total")

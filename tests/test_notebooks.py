@@ -15,7 +15,9 @@ from nbclient import NotebookClient
 
 NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
 # with pytest-xdist, a notebook runs in the worker that holds its session fixture
-GROUPS = {"02_holdup": "p1e6", "03_hybrid": "sec32", "04_inclined": "bozkus"}
+# (05_sweeps runs tests/test_sweep.py's sweep: in one worker, the second finds its programs in
+# the session's compilation cache)
+GROUPS = {"02_holdup": "p1e6", "03_hybrid": "sec32", "04_inclined": "bozkus", "05_sweeps": "sweep"}
 
 
 def _param(path):

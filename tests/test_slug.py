@@ -1,6 +1,6 @@
 """Horizontal slug (D = 0.01 m, L0 = 1 m, f = 0.02) against the 1D solution (B1): the
-paper's two Sec. 4.1 cases with the hybrid model (as the paper ran them), and a 0.3 m
-slug with the full 2D model.
+paper's two Sec. 4.1 cases with the hybrid model (as the paper ran them). The full 2D
+model is held to the same checks on a 0.3 m slug in tests/test_hybrid.py.
 
 While the front has travelled less than L0, holdup has hardly slowed the slug
 (Sec. 4.1), so the SPH front velocity must follow (B1) within 3 %; the fluid
@@ -51,14 +51,6 @@ def test_slug_p1e5_follows_b1_over_one_length():
     assert np.all(d["hybrid_engaged"][1:] == 1) and np.all(d["n_parked"] > 4 * d["n_active"])
     # holdup: the inner slug shortens as the front advances (Eq. 13 slope -beta/(1-beta))
     assert d["inner_length"][-1] < d["inner_length"][0] - 0.01
-
-
-def test_full_model_slug_follows_b1_over_one_length():
-    """The full 2D model (every particle in the solve) on a 0.3 m slug, Sec. 4.1 otherwise."""
-    sc = jslug.scenes.horizontal_slug("coarse", L0=0.3, t_end=0.048, output_interval=0.002, dt=0.005 / 60,
-                                      solver="fast")
-    r, err = _check(sc)
-    assert "hybrid" not in sc.effects and np.all(r.diagnostics["n_active"] == r.snapshots["x"].shape[1])
 
 
 @pytest.mark.xdist_group("p1e6")

@@ -1,6 +1,7 @@
 """Batch sweeps (jslug.sweep): members equal single runs, capacities grow for the batch,
 failed members are marked while the others finish, bad input is named, HDF5 round trip,
-and the batch axis shards over two host devices."""
+and the batch axis shards over two host devices. The hybrid model in a sweep is tested in
+tests/test_hybrid.py (against its frictional slug's single run)."""
 import json
 import os
 import subprocess
@@ -31,6 +32,7 @@ def swept(tmp_path_factory):
     return sc, res, path
 
 
+@pytest.mark.xdist_group("sweep")
 def test_members_equal_single_runs(swept):
     sc, res, _ = swept
     assert res.status == ["completed"] * 3
@@ -44,11 +46,13 @@ def test_members_equal_single_runs(swept):
     assert np.all(np.diff(u, axis=1) > 0)
 
 
+@pytest.mark.xdist_group("sweep")
 def test_capacities_grew_for_the_batch(swept):
     _, res, _ = swept
     assert res.reallocations and res.reallocations[0]["max_neighbors"] > 24
 
 
+@pytest.mark.xdist_group("sweep")
 def test_summary_table_and_hdf5_round_trip(swept):
     _, res, path = swept
     assert "front_velocity_at_0.001m" in res.summary
@@ -110,29 +114,7 @@ def test_bad_sweeps_are_named():
         jslug.sweep(jslug.scenes.hydrostatic_tank(t_end=0.01), nu=[0.0], fit_beta=True)
 
 
-def test_hybrid_members_park_and_regrow_like_single_runs():
-    """The hybrid model in a sweep: each member parks its own inner part, a neighbour
-    overflow mid-run (max_neighbors at the initial need) repacks every member's active and
-    parked buffers, and the member that overflowed equals its own single run."""
-    sc = jslug.scenes.horizontal_slug("coarse", L0=0.3, t_end=0.006, output_interval=0.002, hybrid=True)
-    sc = sc.replace(solver=dict(cg_tol=1e-6, max_neighbors=37))
-    Ps = [1e5, 1.6e5]
-    res = jslug.sweep(sc, P=Ps)
-    assert res.status == ["completed", "completed"], res.faults
-    assert any(r["time"] > 0 and r["max_neighbors"] > 37 for r in res.reallocations)
-    d = res.diagnostics
-    assert np.all(d["hybrid_engaged"][1:] == 1)
-    assert np.all(d["n_parked"][-1] > d["n_active"][-1])           # the inner part left the solve
-    np.testing.assert_array_equal(d["n_active"][-1] + d["n_parked"][-1], d["n_active"][0] + d["n_parked"][0])
-    assert np.all(np.abs(res.summary["volume_change"]) < 1e-3)
-    single = jslug.simulate(sc.replace(P=Ps[1]), snapshots=False)
-    assert single.reallocations and single.reallocations[0]["time"] > 0
-    for key in ("front_position", "front_velocity", "tail_position", "x_t", "x_f"):
-        np.testing.assert_allclose(d[key][:, 1], single.diagnostics[key], rtol=1e-5, atol=1e-9, err_msg=key)
-    # Appendix A's slug obeys (B1) early: the velocity grows with the drive
-    assert d["front_velocity"][-1, 1] > 1.4 * d["front_velocity"][-1, 0]
-
-
+@pytest.mark.xdist_group("sweep")
 def test_batch_shards_over_two_host_devices(swept):
     sc, res, _ = swept
     code = textwrap.dedent(f"""
