@@ -177,7 +177,7 @@ def test_step_compiles_once_whether_hybrid_is_on_off_or_switching():
     n0 = step_mod.TRACES["step"]
     counts = []
     for margin in (0.0, 10.0, 0.0):
-        state, info = chunk(state, prm._replace(hybrid_margin=jnp.asarray(margin)))
+        state, info = chunk(state, prm._replace(hybrid_margin=jnp.asarray(margin, prm.hybrid_margin.dtype)))
         assert int(state.status) == 0, step_mod.describe_fault(state.fault)
         counts.append((int(jnp.sum(state.active)), int(jnp.sum(state.hyb.parked))))
     assert step_mod.TRACES["step"] - n0 <= 1
@@ -287,7 +287,7 @@ def test_active_buffer_overflow_grows_never_drops():
     state, _ = runner.fixed(3)(runner.init(x, v, act, prm), prm)
     assert int(state.status) == 0 and cfg.neighbors.capacity < cfg.hybrid.total
     before = full_state(cfg, state)
-    off = prm._replace(hybrid_margin=jnp.asarray(10.0))
+    off = prm._replace(hybrid_margin=jnp.asarray(10.0, prm.hybrid_margin.dtype))  # same type: no recompile
     frozen, _ = runner.fixed(3)(state, off)
     assert int(frozen.status) & step_mod.HYBRID_OVERFLOW
     assert "hybrid buffer overflow" in step_mod.describe_fault(frozen.fault)
