@@ -7,6 +7,7 @@ import jslug.cli
 import jslug.plot
 
 
+
 @pytest.fixture(scope="module")
 def tiny_toml(tmp_path_factory):
     """A short, small slug (0.2 m, 7 rows), 40 steps."""
@@ -22,6 +23,8 @@ def tiny_run(tiny_toml, tmp_path_factory):
     return code, out
 
 
+# the two tests below run the same tiny scene: one worker, one compilation
+@pytest.mark.xdist_group("cli")
 def test_run_writes_result_and_picture(tiny_run, capsys):
     code, out = tiny_run
     assert code == 0
@@ -35,6 +38,7 @@ def test_run_writes_result_and_picture(tiny_run, capsys):
     assert r.scene.blocks[0].length == pytest.approx(0.2)
 
 
+@pytest.mark.xdist_group("cli")
 def test_run_summary(tiny_toml, tmp_path, capsys):
     # t-end shorter than the scene's: a second run of the same scene reuses the compiled step
     code = jslug.cli.main(["run", str(tiny_toml), "--out", str(tmp_path), "--t-end", "0.001", "--no-progress"])

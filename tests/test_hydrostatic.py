@@ -4,6 +4,10 @@ import pytest
 
 import jslug
 
+# the module's tests share module-scoped runs (fixtures) and compiled steps: one worker runs
+# them all, so a fixture is not computed twice in two workers
+pytestmark = pytest.mark.xdist_group("hydrostatic")
+
 RHO, G, D = 1000.0, 9.81, 0.005
 
 

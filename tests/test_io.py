@@ -5,6 +5,10 @@ import pytest
 
 import jslug
 
+# the module's tests share module-scoped runs (fixtures) and compiled steps: one worker runs
+# them all, so a fixture is not computed twice in two workers
+pytestmark = pytest.mark.xdist_group("io")
+
 
 def small():
     return jslug.scenes.horizontal_slug("coarse", L0=0.1, t_end=0.002, output_interval=0.0005)

@@ -4,6 +4,10 @@ import pytest
 
 import jslug
 
+# the module's tests share module-scoped runs (fixtures) and compiled steps: one worker runs
+# them all, so a fixture is not computed twice in two workers
+pytestmark = pytest.mark.xdist_group("precision")
+
 
 def _scene(**solver):
     sc = jslug.scenes.horizontal_slug("coarse", L0=0.2, t_end=0.004, output_interval=0.001)

@@ -10,6 +10,10 @@ import jslug
 from jslug import boundaries, free_surface, neighbors, operators, pressure
 from jslug import step as step_mod
 
+# the module's tests share module-scoped runs (fixtures) and compiled steps: one worker runs
+# them all, so a fixture is not computed twice in two workers
+pytestmark = pytest.mark.xdist_group("pressure")
+
 # the plain scheme (one PPE solve per step), so that the system rebuilt below is the step's own
 PLAIN = jslug.Solver(pressure_corrections=0, density_relaxation=0.0)
 

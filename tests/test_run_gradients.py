@@ -20,6 +20,10 @@ import pytest
 import jslug
 from jslug import gradients
 
+# the module's tests share module-scoped runs (fixtures) and compiled steps: one worker runs
+# them all, so a fixture is not computed twice in two workers
+pytestmark = pytest.mark.xdist_group("run_gradients")
+
 
 EFFECTS = ("gravity", "free_surface", "shifting", "drive", "friction", "viscosity", "monitors")
 

@@ -21,6 +21,10 @@ import jslug
 from jslug import free_surface, neighbors, operators, stability
 from jslug import step as S
 
+# the module's tests share module-scoped runs (fixtures) and compiled steps: one worker runs
+# them all, so a fixture is not computed twice in two workers
+pytestmark = pytest.mark.xdist_group("stability")
+
 DATA = Path(__file__).parent / "data" / "ragged_tail_dd8.npz"
 sys.path.insert(0, str(Path(__file__).parent.parent / "benchmarks"))
 
