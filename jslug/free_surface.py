@@ -27,8 +27,8 @@ sooner) were this mode. The rows that carry it have a wrong-signed self-coupling
 (D G)_ii >= 0 where the Laplacian's diagonal is positive
 (:func:`projection_self_coupling`); making exactly those (next to the surface, lambda
 <= 0.75) Dirichlet rows brings the largest eigenvalue on the same states to 1.01 to
-1.05 (1.000 to 1.012 along a run guarded from the start), and a D/d = 8 run at CFL 0.1 that ran away at t = 13 ms (one PPE pass) or
-27 ms (three) then completes. A wider band (every lambda <= 0.75 next to the
+1.05 (1.000 to 1.012 along a run guarded from the start), and a D/d = 8 run at CFL
+0.1 that ran away at t = 13 ms (one PPE pass) or 27 ms (three) then completes. A wider band (every lambda <= 0.75 next to the
 surface) gives 1.000 to 1.004 but turns the tail into a mush of Dirichlet particles
 that no longer keep their volume (the slug ran 7 % fast at D/d = 12); a threshold of
 0.05 on the ratio does the same through the wall rows of a lattice that does not fit
