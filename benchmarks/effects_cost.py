@@ -31,7 +31,7 @@ import numpy as np
 
 import jslug
 from jslug import free_surface
-from jslug.step import _geometry, make_step
+from jslug.step import make_step, pair_data
 
 OUT = Path(__file__).parent / "results"
 BASE = ("gravity", "free_surface", "shifting", "drive", "friction", "viscosity", "monitors")
@@ -86,9 +86,9 @@ def main():
 
     # the free-surface detection alone, on the base state
     def detect(state):
-        geo = _geometry(cfg, state.nbr, state.x)
+        geo = pair_data(cfg, state.nbr, state.x)
         return free_surface.detect(geo.pairs, geo.G, geo.Ginv, cfg.V, 0.5 * cfg.H)
-    geo_only = jax.jit(lambda state: _geometry(cfg, state.nbr, state.x))
+    geo_only = jax.jit(lambda state: pair_data(cfg, state.nbr, state.x))
     det = jax.jit(detect)
     jax.block_until_ready(det(st))
     jax.block_until_ready(geo_only(st))

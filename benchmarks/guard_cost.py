@@ -60,7 +60,7 @@ def classify_ms(cfg, prm, st, guard):
     c = dataclasses.replace(cfg, projection_guard=guard)
 
     def f(x, active, nl):
-        geo = S._geometry(c, nl, x)
+        geo = S.pair_data(c, nl, x)
         return S.classify(c, geo, x, active, prm.P, nl=nl)[0]
     fj = jax.jit(f)
     jax.block_until_ready(fj(st.x, st.active, st.nbr))

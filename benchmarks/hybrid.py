@@ -33,7 +33,7 @@ import jax
 import numpy as np
 
 import jslug
-from jslug.simulate import _runner
+from jslug.simulate import runner_for
 
 OUT = Path(__file__).parent / "results"
 
@@ -97,7 +97,7 @@ def scaling(d, lengths, n_steps, repeats):
         for name, hyb in (("full", False), ("hybrid", True)):
             sc = scene(L0, d, 1.0, hyb, 0.01)
             cfg, prm, x, v, act = sc.build()
-            runner = _runner(cfg)
+            runner = runner_for(cfg)
             st = runner.init(x, v, act, prm)
             chunk = runner.fixed(n_steps)
             t0 = time.perf_counter()

@@ -26,7 +26,7 @@ import numpy as np
 
 import jslug
 from jslug import neighbors, operators, pressure
-from jslug.step import _geometry, _ghost_offsets, classify, make_step
+from jslug.step import classify, ghost_offsets, make_step, pair_data
 
 OUT = Path(__file__).parent / "results"
 
@@ -76,14 +76,14 @@ def measure(n_target, steps, repeats):
     t_build, nl = timed(build, st2.x, st2.active, repeats=repeats)
 
     def kernel_and_surface(state):
-        geo = _geometry(cfg, state.nbr, state.x)
+        geo = pair_data(cfg, state.nbr, state.x)
         return geo, classify(cfg, geo, state.x, state.active, prm.P, nl=state.nbr)
     t_geo, (geo, cl) = timed(jax.jit(kernel_and_surface), st2, repeats=repeats)
     surface, _, p_known, _, _ = cl
 
     def operator_and_preconditioner(state, geo, surface):
         coef = operators.laplacian_coefficients(geo.pairs, cfg.V, cfg.h)
-        off = _ghost_offsets(cfg, state.nbr, state.x, geo, prm)
+        off = ghost_offsets(cfg, state.nbr, state.x, geo, prm)
         system, _ = pressure.operator(coef, geo.nb_src, off, state.active & ~surface)
         pc = pressure.preconditioner(system, cfg.conduit.axial(state.x), cfg.coarse_nodes, 4 * cfg.H)
         return system, pc(state.p)

@@ -49,6 +49,15 @@ def split_position(s, active, surface):
 
 
 @scoped("drive")
+def separation_points(s, active, surface, upstream):
+    """(x_t, x_f): the flow-separation points of Appendix A, m: the largest axial position s
+    of the upstream (driven) surface and the smallest of the downstream one (+-inf if none)."""
+    big = jnp.asarray(jnp.inf, s.dtype)
+    x_t = jnp.max(jnp.where(active & surface & upstream, s, -big))
+    x_f = jnp.min(jnp.where(active & surface & ~upstream, s, big))
+    return x_t, x_f
+
+
 def surface_pressure(s, active, surface, P, split=None):
     """Dirichlet values (N,): P on the upstream surface, 0 elsewhere; and the upstream mask.
 

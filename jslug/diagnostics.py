@@ -26,7 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import neighbors, operators
-from .step import StepConfig, _geometry, near_free_surface
+from .boundaries import separation_points
+from .step import StepConfig, near_free_surface, pair_data
 
 UNITS = {
     "time": "s", "front_position": "m", "front_velocity": "m/s", "tail_position": "m",
@@ -45,7 +46,7 @@ def make_diagnostics(cfg: StepConfig, sigma_ref: float):
     def diag(state, prm):
         x, v, active, surface = state.x, state.v, state.active, state.surface
         nl = state.nbr
-        geo = _geometry(cfg, nl, x)
+        geo = pair_data(cfg, nl, x)
         pairs = geo.pairs
         n_nb = jnp.sum(pairs.mask, axis=1)
         detached = active & (n_nb < cfg.detached_min_neighbors)
@@ -54,12 +55,10 @@ def make_diagnostics(cfg: StepConfig, sigma_ref: float):
         u = jnp.sum(v * cfg.conduit.tangent(x), axis=-1)
         big = jnp.asarray(jnp.inf, x.dtype)
         front_surface = attached & surface & ~state.upstream
-        tail_surface = attached & state.upstream
         n_front = jnp.sum(front_surface)
         front_velocity = jnp.where(n_front > 0, jnp.sum(jnp.where(front_surface, u, 0.0))
                                    / jnp.maximum(n_front, 1), jnp.nan)
-        x_t = jnp.max(jnp.where(tail_surface, s, -big))
-        x_f = jnp.min(jnp.where(front_surface, s, big))
+        x_t, x_f = separation_points(s, attached, surface, state.upstream)
         interior = active & ~surface
         _, vg = neighbors.ghost_positions(spec, nl, x, v)
         div = operators.divergence(pairs, v, jnp.concatenate([v, vg]), geo.Ginv, cfg.V)
@@ -111,7 +110,7 @@ def make_diagnostics(cfg: StepConfig, sigma_ref: float):
 
 def reference_kernel_sum(cfg: StepConfig, state) -> float:
     """Median kernel sum over interior particles of the initial state (sigma_ref)."""
-    geo = _geometry(cfg, state.nbr, state.x)
+    geo = pair_data(cfg, state.nbr, state.x)
     sigma = operators.kernel_sum(geo.pairs, cfg.V, cfg.H)
     interior = state.active & ~state.surface
     vals = jnp.where(interior, sigma, jnp.nan)

@@ -31,7 +31,8 @@ def scoped(effect: str):
     return deco
 
 
-def _sub_jaxprs(params):
+def sub_jaxprs(params):
+    """The sub-programs (scan, while, cond, custom solves) among the parameters of an equation."""
     for value in params.values():
         for item in value if isinstance(value, (list, tuple)) else (value,):
             if hasattr(item, "eqns"):
@@ -55,7 +56,7 @@ def traced_effects(jaxpr) -> dict:
                 if part.startswith(PREFIX):
                     name = part[len(PREFIX):]
                     counts[name] = counts.get(name, 0) + 1
-            for sub in _sub_jaxprs(eqn.params):
+            for sub in sub_jaxprs(eqn.params):
                 walk(sub)
 
     walk(jaxpr.jaxpr if hasattr(jaxpr, "jaxpr") else jaxpr)

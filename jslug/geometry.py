@@ -148,9 +148,15 @@ def straight_pipe(D: float, theta: float = 0.0) -> Conduit:
     return Conduit(walls=(LineWall((0.0, 0.0), (0.0, 1.0)), LineWall((0.0, D), (0.0, -1.0))))
 
 
-def gravity_vector(g: float, theta: float) -> tuple:
-    """Gravity in the pipe frame for a pipe rising at angle theta (rad): g (-sin, -cos)."""
-    return (-g * float(np.sin(theta)), -g * float(np.cos(theta)))
+def gravity_vector(g, theta):
+    """Gravity in the pipe frame for a pipe rising at angle theta (rad): g (-sin, -cos), m/s^2.
+
+    The one place theta becomes a vector: floats give a tuple of floats (a scene's
+    value); arrays (traced, or a batch (B,)) give an array (..., 2).
+    """
+    if isinstance(theta, (int, float, np.floating)) and isinstance(g, (int, float, np.floating)):
+        return (-g * float(np.sin(theta)), -g * float(np.cos(theta)))
+    return g * jnp.stack([-jnp.sin(theta), -jnp.cos(theta)], axis=-1)
 
 
 # ---------------------------------------------------------------- bent pipes

@@ -32,7 +32,9 @@ import jax
 import jax.numpy as jnp
 
 from .diagnostics import make_diagnostics, reference_kernel_sum
-from .step import OVERFLOW_MASK, describe_fault, make_step
+from .status import OVERFLOW as OVERFLOW_MASK, describe_fault
+from .step import make_step
+from .step.types import with_values
 
 PARAMETERS = ("P", "f", "theta")
 
@@ -96,15 +98,7 @@ def run_function(scene, t_end: float | None = None, *, chunk: int = 25, checkpoi
         unknown = set(q) - set(PARAMETERS)
         if unknown:
             raise ValueError(f"unknown parameter(s) {sorted(unknown)}: differentiable ones are {PARAMETERS}")
-        pr = prm
-        if "P" in q:
-            pr = pr._replace(P=jnp.asarray(q["P"], dtype))
-        if "f" in q:
-            pr = pr._replace(f=jnp.asarray(q["f"], dtype))
-        if "theta" in q:
-            th = jnp.asarray(q["theta"], dtype)
-            pr = pr._replace(g=g0 * jnp.stack([-jnp.sin(th), -jnp.cos(th)]))
-        return pr
+        return with_values(prm, g0, dtype, **q)
 
     def sample(s, pr, mon):
         d = diag(s, pr)

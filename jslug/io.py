@@ -146,3 +146,36 @@ def read_result(path) -> dict:
         attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
     return {"snapshots": snaps, "diagnostics": diags, "steps": steps, "chunks": chunks, "attrs": attrs,
             "monitors": monitors}
+
+
+SWEEP_GROUPS = ("axes", "diagnostics", "summary", "monitors")
+
+
+def write_sweep(path, res):
+    """Write a :class:`jslug.SweepResult`: attributes scene_toml, units, jslug_version, timing,
+    reallocations (JSON); groups axes (B,), diagnostics (M, B), summary (B,), monitors;
+    datasets status and faults (B,) strings."""
+    from . import __version__
+    with h5py.File(str(path), "w") as f:
+        f.attrs["scene_toml"] = res.scene.to_toml()
+        f.attrs["units"] = json.dumps(res.units)
+        f.attrs["jslug_version"] = __version__
+        f.attrs["timing"] = json.dumps(res.timing)
+        f.attrs["reallocations"] = json.dumps(res.reallocations)
+        for name in SWEEP_GROUPS:
+            g = f.create_group(name)
+            for k, val in getattr(res, name).items():
+                g.create_dataset(k, data=np.asarray(val))
+        f.create_dataset("status", data=np.asarray(res.status, dtype="S"))
+        f.create_dataset("faults", data=np.asarray(res.faults, dtype="S"))
+    return path
+
+
+def read_sweep(path) -> dict:
+    """Read a file of :func:`write_sweep` into plain dicts: the groups, status, faults, attrs."""
+    with h5py.File(str(path), "r") as f:
+        out = {name: ({k: np.asarray(f[name][k]) for k in f[name]} if name in f else {}) for name in SWEEP_GROUPS}
+        out["status"] = [s.decode() for s in f["status"][()]]
+        out["faults"] = [s.decode() for s in f["faults"][()]]
+        out["attrs"] = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+    return out

@@ -105,17 +105,22 @@ def regularized_inverse(G, s0=0.25, delta_max=0.25):
     return jnp.einsum("nab,nbc->nac", Ainv, Gt), smin
 
 
-def corrected_gradient(pairs: Pairs, f_i, f_all, Ginv, V):
+def corrected_gradient(pairs: Pairs, f_i, f_all, Ginv, V, offset=None):
     """Kernel-gradient-corrected gradient of a scalar field (Eq. 6 form).
 
     grad f_i = Gamma_i^-1 sum_j V_j (f_j - f_i) grad_i K_ij; exact for linear f.
 
     Args:
         f_i: (N,) field at the fluid particles. f_all: (n_all,) at fluid and ghosts.
+        offset: optional (N, K) added to each neighbour's value (the wall images' Neumann
+            pressure offset, Pa).
     Returns:
         (N, 2).
     """
-    df = jnp.where(pairs.mask, gather(f_all, pairs.idx) - f_i[:, None], 0.0)
+    f_j = gather(f_all, pairs.idx)
+    if offset is not None:
+        f_j = f_j + offset
+    df = jnp.where(pairs.mask, f_j - f_i[:, None], 0.0)
     s = V * jnp.einsum("nk,nka->na", df, pairs.gw)
     return jnp.einsum("nab,nb->na", Ginv, s)
 

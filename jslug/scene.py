@@ -25,7 +25,7 @@ import numpy as np
 from . import neighbors
 from .geometry import Conduit, PipeConduit, conduit_from_dict, gravity_vector, straight_pipe
 from .kernels import SUPPORT_PER_H, smoothing_length
-from .step import FUTURE_EFFECTS, KNOWN_EFFECTS, Params, StepConfig
+from .step import KNOWN_EFFECTS, Params, StepConfig
 
 
 class SceneError(ValueError):
@@ -313,8 +313,6 @@ class Scene:
                     f"particles across, at least 6 needed; choose d <= {self.D / 6:.3g} m")
         effects = tuple(self.effects)
         for e in effects:
-            if e in FUTURE_EFFECTS:
-                raise SceneError(f"effect {e!r} is not available yet ({FUTURE_EFFECTS[e]}); remove it from effects")
             if e not in KNOWN_EFFECTS:
                 raise SceneError(f"unknown effect {e!r} in effects; known effects: {', '.join(KNOWN_EFFECTS)}")
         if "free_surface" not in effects:

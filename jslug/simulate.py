@@ -27,7 +27,8 @@ import numpy as np
 from . import diagnostics as diag_mod
 from . import io
 from .scene import Scene, load_scene
-from .step import OVERFLOW_MASK, StepConfig, describe_fault, make_step
+from .status import OVERFLOW as OVERFLOW_MASK, describe_fault
+from .step import StepConfig, make_step
 
 
 class SimulationError(RuntimeError):
@@ -126,7 +127,7 @@ def load(path) -> Result:
 _CACHE: dict = {}
 
 
-class _Runner:
+class Runner:
     """Jitted init, chunk and diagnostics for one StepConfig (cached)."""
 
     def __init__(self, cfg: StepConfig):
@@ -181,13 +182,13 @@ class _Runner:
         return self._adaptive
 
 
-def _runner(cfg) -> _Runner:
+def runner_for(cfg) -> Runner:
     if cfg not in _CACHE:
-        _CACHE[cfg] = _Runner(cfg)
+        _CACHE[cfg] = Runner(cfg)
     return _CACHE[cfg]
 
 
-def _grow(cfg: StepConfig, state) -> dict:
+def grow_capacities(cfg: StepConfig, state) -> dict:
     """Capacities for a reallocation after an overflow (what was needed plus headroom)."""
     spec = cfg.neighbors
     nb, col, gh = (int(c) for c in state.nbr.needed)
@@ -211,7 +212,7 @@ def _grow(cfg: StepConfig, state) -> dict:
     return out
 
 
-def _shrink(cfg: StepConfig, state) -> dict | None:
+def shrink_capacities(cfg: StepConfig, state) -> dict | None:
     """Smaller hybrid capacities once the model has engaged, or None.
 
     A slug that starts outside the hybrid model's straight piece (Sec. 5: in the dip)
@@ -256,7 +257,7 @@ def _snapshot(cfg, state):
     return full_state(cfg, state)
 
 
-def _reinit(runner, cfg, old_cfg, state, prm):
+def carry_over(runner, cfg, old_cfg, state, prm):
     """Start ``runner`` (new capacities) from a running state, keeping time and counters."""
     if cfg.hybrid is None:
         fresh = runner.init(state.x, state.v, state.active, prm)
@@ -306,7 +307,7 @@ def resume(path, *, t_end: float | None = None, progress: bool = False, throw: b
         sigma_ref = float(a["sigma_ref"])
     else:  # an interrupted run (killed before its last attributes): the scene's initial state
         cfg0, prm0, x0, v0, act0 = scene.build(grow=grow, validate=False)
-        sigma_ref = diag_mod.reference_kernel_sum(cfg0, _runner(cfg0).init(x0, v0, act0, prm0))
+        sigma_ref = diag_mod.reference_kernel_sum(cfg0, runner_for(cfg0).init(x0, v0, act0, prm0))
     step_count = int(round(float(diags["steps"][n - 1]))) if "steps" in diags else 0
     rebuilds = int(round(float(diags["rebuilds"][n - 1]))) if "rebuilds" in diags else 0
 
@@ -350,7 +351,7 @@ def _truncate(path, n_out, t_last):
                         f[g][k].resize(m, axis=0)
 
 
-class _Progress:
+class Progress:
     """One-line progress bar on stderr: a fraction done and a status text."""
 
     def __init__(self, t_end, enabled):
@@ -398,14 +399,14 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
     # a resumed run starts from its file's last output (resume() makes that state)
     start = _resume["make_state"] if _resume else (lambda rn, c, p: rn.init(x0, v0, act, p))
     cfg, prm, x0, v0, act = scene.build(grow=_resume["grow"] if _resume else None, validate=False)
-    runner = _runner(cfg)
+    runner = runner_for(cfg)
     state = start(runner, cfg, prm)
     reallocations = list(_resume["reallocations"]) if _resume else []
     while int(state.status) & OVERFLOW_MASK:
-        grow = _grow(cfg, state)
+        grow = grow_capacities(cfg, state)
         reallocations.append({"time": float(state.t), **grow})
         cfg, prm, x0, v0, act = scene.build(grow=grow, validate=False)
-        runner = _runner(cfg)
+        runner = runner_for(cfg)
         state = start(runner, cfg, prm)
     # the volume diagnostic's reference always comes from the scene's initial state
     sigma_ref = _resume["sigma_ref"] if _resume else diag_mod.reference_kernel_sum(cfg, state)
@@ -427,8 +428,8 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
     def reallocate(old_cfg, st, capacities):
         """Rebuild the step with new capacities and carry the running state over."""
         new_cfg, new_prm, _, _, _ = scene.build(grow=capacities, validate=False)
-        new_runner = _runner(new_cfg)
-        new_state = _reinit(new_runner, new_cfg, old_cfg, st, new_prm)
+        new_runner = runner_for(new_cfg)
+        new_state = carry_over(new_runner, new_cfg, old_cfg, st, new_prm)
         return new_cfg, new_prm, new_runner, new_state, jax.jit(diag_mod.make_diagnostics(new_cfg, sigma_ref))
 
     def record(st, extra):
@@ -447,7 +448,7 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
         record(state, {"cg_iters": 0.0, "cg_residual": 0.0, "cg_iters_max": 0.0, "cfl_max": 0.0,
                        "rebuilds": 0.0, "steps": 0.0})
     compile_s = time.perf_counter() - t_start
-    bar = _Progress(t_end, progress)
+    bar = Progress(t_end, progress)
     status, fault_text = "completed", ""
     n_out = int(math.ceil(t_end / scene.output_interval - 1e-9))
     run_s, realloc_s, run_steps, compiling = 0.0, 0.0, 0, False
@@ -504,7 +505,7 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
                 run_steps += n
             compiling = False
             if code & OVERFLOW_MASK:
-                grow = _grow(cfg, new)
+                grow = grow_capacities(cfg, new)
                 reallocations.append({"time": float(state.t), **grow})
                 cfg, prm, runner, state, diag_fn = reallocate(cfg, state, grow)
                 compiling = True
@@ -534,7 +535,7 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
                 status, fault_text = "failed", describe_fault(new.fault)
                 break
             k += 1
-            shrink = _shrink(cfg, state) if k <= n_out else None
+            shrink = shrink_capacities(cfg, state) if k <= n_out else None
             if shrink is not None:
                 reallocations.append({"time": float(state.t), "shrink": True, **shrink})
                 cfg, prm, runner, state, diag_fn = reallocate(cfg, state, shrink)

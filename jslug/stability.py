@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import neighbors, operators, pressure
-from .step import StepConfig, _geometry, _pressure_gradient, _with_ghosts, classify
+from .step import StepConfig, classify, pair_data, with_ghosts
 
 
 def projection_matrix(cfg: StepConfig, prm, x, active, projection_guard=None):
@@ -62,7 +62,7 @@ def projection_matrix(cfg: StepConfig, prm, x, active, projection_guard=None):
 @partial(jax.jit, static_argnums=0)
 def _projection(cfg: StepConfig, prm, x, active, nl):
     spec = cfg.neighbors
-    geo = _geometry(cfg, nl, x)
+    geo = pair_data(cfg, nl, x)
     surface, _, _, _, _ = classify(cfg, geo, x, active, prm.P, nl=nl)
     unknown = active & ~surface
     coef = operators.laplacian_coefficients(geo.pairs, cfg.V, cfg.h)
@@ -76,7 +76,7 @@ def _projection(cfg: StepConfig, prm, x, active, nl):
         _, vg = neighbors.ghost_positions(spec, nl, x, v)
         div = operators.divergence(geo.pairs, v, jnp.concatenate([v, vg]), geo.Ginv, cfg.V)
         q = jnp.linalg.solve(A, jnp.where(sys0.unknown, -div, 0.0))
-        g = _pressure_gradient(geo, q, _with_ghosts(q, nl, n), zero, cfg.V)
+        g = operators.corrected_gradient(geo.pairs, q, with_ghosts(q, nl, n), geo.Ginv, cfg.V, zero)
         return (v - jnp.where(active[:, None], g, 0.0)).reshape(-1)
 
     return jax.jacfwd(project)(jnp.zeros(2 * n, x.dtype)), surface

@@ -37,9 +37,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import diagnostics as diag_mod
+from . import io
 from .scene import Scene, SceneError
-from .simulate import _grow, _Progress, _runner
-from .step import OVERFLOW_MASK, describe_fault
+from .step.types import with_values
+from .simulate import grow_capacities, Progress, runner_for
+from .status import OVERFLOW as OVERFLOW_MASK, describe_fault
 
 SWEEP_AXES = ("P", "f", "theta", "rho", "nu", "L0")
 SCALAR_AXES = ("P", "f", "theta", "rho", "nu")
@@ -77,38 +79,19 @@ class SweepResult:
         return "\n".join(lines)
 
     def save(self, path):
-        """One HDF5 file: attributes scene_toml, units; groups axes, diagnostics (M, B),
-        summary (B,), monitors; datasets status and faults (B,)."""
-        import h5py
-        from . import __version__
-        with h5py.File(str(path), "w") as f:
-            f.attrs["scene_toml"] = self.scene.to_toml()
-            f.attrs["units"] = json.dumps(self.units)
-            f.attrs["jslug_version"] = __version__
-            f.attrs["timing"] = json.dumps(self.timing)
-            f.attrs["reallocations"] = json.dumps(self.reallocations)
-            for name, group in (("axes", self.axes), ("diagnostics", self.diagnostics), ("summary", self.summary),
-                                ("monitors", self.monitors)):
-                g = f.create_group(name)
-                for k, val in group.items():
-                    g.create_dataset(k, data=np.asarray(val))
-            f.create_dataset("status", data=np.asarray(self.status, dtype="S"))
-            f.create_dataset("faults", data=np.asarray(self.faults, dtype="S"))
-        return path
+        """One HDF5 file (layout: :func:`jslug.io.write_sweep`)."""
+        return io.write_sweep(path, self)
 
 
 def load_sweep(path) -> SweepResult:
     """Read a file written by :meth:`SweepResult.save`."""
-    import h5py
     import tomllib
-    with h5py.File(str(path), "r") as f:
-        scene = Scene.from_dict(tomllib.loads(f.attrs["scene_toml"]))
-        grp = lambda name: {k: np.asarray(f[name][k]) for k in f[name]} if name in f else {}
-        return SweepResult(scene=scene, axes=grp("axes"), diagnostics=grp("diagnostics"),
-                           status=[s.decode() for s in f["status"][()]], faults=[s.decode() for s in f["faults"][()]],
-                           summary=grp("summary"), units=json.loads(f.attrs["units"]),
-                           timing=json.loads(f.attrs["timing"]), reallocations=json.loads(f.attrs["reallocations"]),
-                           monitors=grp("monitors"))
+    raw = io.read_sweep(path)
+    a = raw["attrs"]
+    return SweepResult(scene=Scene.from_dict(tomllib.loads(a["scene_toml"])), axes=raw["axes"],
+                       diagnostics=raw["diagnostics"], status=raw["status"], faults=raw["faults"],
+                       summary=raw["summary"], units=json.loads(a["units"]), timing=json.loads(a["timing"]),
+                       reallocations=json.loads(a["reallocations"]), monitors=raw["monitors"])
 
 
 def _fmt(v):
@@ -202,7 +185,7 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
     base = _member(scene, ax, int(np.argmax(ax["L0"]))) if "L0" in ax else scene
     cfg, prm, x0, v0, act = base.build(validate=False)
     n_out = int(math.ceil(t_end / scene.output_interval - 1e-9))
-    bar = _Progress(B * n_out, progress)
+    bar = Progress(B * n_out, progress)
     done = 0
     diags = None
     status = ["completed"] * B
@@ -219,7 +202,7 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
             from jax.sharding import Mesh, NamedSharding, PartitionSpec
             sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
             prm_b = jax.device_put(prm_b, sharding)
-        runner = _runner(cfg)
+        runner = runner_for(cfg)
         if "L0" in ax:  # each member its own particles, in the longest member's slots (as build pads)
             per = [_member(scene, ax, b).build(n_capacity=x0.shape[0], validate=False)[2:] for b in pad]
             xb, vb, ab = (jnp.stack(a) for a in zip(*per))
@@ -234,7 +217,7 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
             grow = _grow_batch(cfg, state)
             reallocs.append({"time": 0.0, "batch_start": start, **grow})
             cfg, prm, _, _, _ = base.build(grow=grow, validate=False)
-            runner = _runner(cfg)
+            runner = runner_for(cfg)
             state = init(runner)
         if sigma_ref is None:
             first = jax.tree_util.tree_map(lambda a: a[0], state)
@@ -257,7 +240,7 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
                 reallocs.append({"time": float(np.max(np.asarray(state.t))), "batch_start": start, **grow})
                 old_cfg = cfg
                 cfg, prm, _, _, _ = base.build(grow=grow, validate=False)
-                runner = _runner(cfg)
+                runner = runner_for(cfg)
                 if cfg.hybrid is None:
                     state = _reinit_batch(_vmapped(runner, "init_each"), state, prm_b)  # batched particles
                 else:
@@ -309,19 +292,7 @@ def _batched_params(scene, prm, ax, members):
     n = len(members)
     pb = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (n,) + jnp.shape(a)), prm)
     dt = prm.P.dtype
-    vals = {k: jnp.asarray(a[members], dt) for k, a in ax.items()}
-    if "P" in vals:
-        pb = pb._replace(P=vals["P"])
-    if "f" in vals:
-        pb = pb._replace(f=vals["f"])
-    if "rho" in vals:
-        pb = pb._replace(rho=vals["rho"])
-    if "nu" in vals:
-        pb = pb._replace(nu=vals["nu"])
-    if "theta" in vals:
-        th = vals["theta"]
-        pb = pb._replace(g=scene.g * jnp.stack([-jnp.sin(th), -jnp.cos(th)], axis=-1))
-    return pb
+    return with_values(pb, scene.g, dt, **{k: a[members] for k, a in ax.items() if k in SCALAR_AXES})
 
 
 def _chunk(runner, cfg, scene, state, prm_b, t_target):
@@ -372,7 +343,7 @@ def _grow_batch(cfg, state):
     out = None
     for i in range(int(np.asarray(state.status).shape[0])):
         member = jax.tree_util.tree_map(lambda a: a[i], state)
-        g = _grow(cfg, member)
+        g = grow_capacities(cfg, member)
         out = g if out is None else {k: max(out[k], g[k]) for k in g}
     return out
 
@@ -386,12 +357,12 @@ def _reinit_batch(vinit, state, prm_b):
 
 def _reinit_hybrid_batch(runner, cfg, old_cfg, state, prm_b, sharding=None):
     """Hybrid members after a reallocation: each member's active and parked buffers merged
-    and repacked into the new capacities (:func:`jslug.simulate._reinit`), stacked again;
+    and repacked into the new capacities (:func:`jslug.simulate.carry_over`), stacked again;
     members that did not overflow keep their status and fault (a failed one stays failed)."""
-    from .simulate import _reinit
+    from .simulate import carry_over
     n = int(np.asarray(state.status).shape[0])
     pick = lambda tree, i: jax.tree_util.tree_map(lambda a: a[i], tree)
-    fresh = [_reinit(runner, cfg, old_cfg, pick(state, i), pick(prm_b, i)) for i in range(n)]
+    fresh = [carry_over(runner, cfg, old_cfg, pick(state, i), pick(prm_b, i)) for i in range(n)]
     out = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *fresh)
     if sharding is not None:
         out = jax.device_put(out, sharding)

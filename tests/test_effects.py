@@ -50,3 +50,36 @@ def test_every_known_effect_is_covered():
     for make in SCENES.values():
         declared |= set(make().effects)
     assert declared == set(KNOWN_EFFECTS)
+
+
+def _nested_ops(jaxpr, outer: str, inner: str) -> int:
+    """Operations traced under both effect scopes (``outer`` enclosing ``inner``)."""
+    from jslug.effects import PREFIX, sub_jaxprs
+    count = 0
+
+    def walk(j):
+        nonlocal count
+        for eqn in j.eqns:
+            parts = str(eqn.source_info.name_stack).split("/")
+            if PREFIX + outer in parts and PREFIX + inner in parts:
+                count += 1
+            for sub in sub_jaxprs(eqn.params):
+                walk(sub)
+    walk(jaxpr.jaxpr)
+    return count
+
+
+def test_hybrid_friction_is_seen_under_both_scopes():
+    """Eqs. (10)-(11) are the hybrid model's friction hook: traced under 'friction' and 'hybrid'
+    with both declared, and absent when friction is not declared."""
+    def jaxpr(scene):
+        cfg, prm, x, v, act = scene.build()
+        init, step = make_step(cfg)
+        return jax.make_jaxpr(lambda s, p: step(s, p))(jax.eval_shape(init, x, v, act, prm), prm)
+
+    with_f = _straight(L0=0.5, hybrid=True)
+    assert "friction" in with_f.effects
+    assert _nested_ops(jaxpr(with_f), "friction", "hybrid") > 10
+    no_f = with_f.replace(f=0.0, effects=tuple(e for e in with_f.effects if e != "friction"))
+    j = jaxpr(no_f)
+    assert _nested_ops(j, "friction", "hybrid") == 0 and "friction" not in traced_effects(j)

@@ -11,7 +11,7 @@ import jslug
 from jslug import hybrid, pressure
 from jslug import step as step_mod
 from jslug.scene import SceneError
-from jslug.simulate import _runner
+from jslug.simulate import runner_for
 
 from conftest import sec32_scene
 
@@ -170,7 +170,7 @@ def test_step_compiles_once_whether_hybrid_is_on_off_or_switching():
     sc = _compile_once_scene()
     total = sc.build()[0].hybrid.total
     cfg, prm, x, v, act = sc.build(grow={"hybrid_capacity": total})   # room for every particle
-    runner = _runner(cfg)
+    runner = runner_for(cfg)
     state = runner.init(x, v, act, prm)
     assert bool(state.hyb.engaged) and int(jnp.sum(state.hyb.parked)) > 0
     chunk = runner.fixed(3)
@@ -279,25 +279,25 @@ def test_hybrid_sweep_members_park_and_regrow_like_single_runs(slug03_pair):
 def test_active_buffer_overflow_grows_never_drops():
     """The model releases its parked particles mid-run into too small an active buffer: the
     step freezes with the whole last good state, the buffer grows, the run resumes."""
-    from jslug.simulate import _grow, _reinit, full_state
+    from jslug.simulate import grow_capacities, carry_over, full_state
     sc = _compile_once_scene()
     # mid-run: the margin is raised past the slug, every parked particle wants back in
     cfg, prm, x, v, act = sc.build()
-    runner = _runner(cfg)
+    runner = runner_for(cfg)
     state, _ = runner.fixed(3)(runner.init(x, v, act, prm), prm)
     assert int(state.status) == 0 and cfg.neighbors.capacity < cfg.hybrid.total
     before = full_state(cfg, state)
     off = prm._replace(hybrid_margin=jnp.asarray(10.0, prm.hybrid_margin.dtype))  # same type: no recompile
     frozen, _ = runner.fixed(3)(state, off)
-    assert int(frozen.status) & step_mod.HYBRID_OVERFLOW
+    assert int(frozen.status) & step_mod.Status.HYBRID_OVERFLOW
     assert "hybrid buffer overflow" in step_mod.describe_fault(frozen.fault)
     kept = full_state(cfg, frozen)
     np.testing.assert_array_equal(kept["x"], before["x"])          # the last good state, whole
-    grow = _grow(cfg, frozen)
+    grow = grow_capacities(cfg, frozen)
     assert grow["hybrid_capacity"] == cfg.hybrid.total
     cfg2, prm2, *_ = sc.build(grow={"hybrid_capacity": grow["hybrid_capacity"]})  # as compiled above
-    runner2 = _runner(cfg2)
-    resumed = _reinit(runner2, cfg2, cfg, state, off)
+    runner2 = runner_for(cfg2)
+    resumed = carry_over(runner2, cfg2, cfg, state, off)
     after, _ = runner2.fixed(3)(resumed, off)
     assert int(after.status) == 0
     assert int(jnp.sum(after.active)) == cfg.hybrid.total and int(jnp.sum(after.hyb.parked)) == 0

@@ -221,7 +221,7 @@ def _classify(x, V, walls=()):
 def _classify_impl(cfg, xj):
     act = jnp.ones(xj.shape[0], bool)
     nl = neighbors.build(cfg.neighbors, xj, act)
-    geo = step._geometry(cfg, nl, xj)
+    geo = step.pair_data(cfg, nl, xj)
     surface, upstream, p_known, lam, normal = step.classify(cfg, geo, xj, act, jnp.asarray(0.0))
     s2, lam2, n2 = free_surface.detect(geo.pairs, geo.G, geo.Ginv, cfg.V, 0.5 * cfg.H)
     return surface, lam, normal, s2

@@ -78,7 +78,7 @@ def test_lattice_projection_is_stable_and_unguarded(ragged):
     assert r < 1.002
     x, act = jnp.asarray(x0), jnp.asarray(act0)
     nl = neighbors.build(cfg.neighbors, x, act)
-    geo = S._geometry(cfg, nl, x)
+    geo = S.pair_data(cfg, nl, x)
     guarded = S.classify(cfg, geo, x, act, prm.P, nl=nl)[0]
     plain = S.classify(dataclasses.replace(cfg, projection_guard=False), geo, x, act, prm.P, nl=nl)[0]
     assert np.array_equal(np.asarray(guarded), np.asarray(plain))
@@ -103,13 +103,13 @@ def test_self_coupling_matches_the_dense_operator(ragged):
     x, act = jnp.asarray(x), jnp.asarray(act)
     n = x.shape[0]
     nl = neighbors.build(cfg.neighbors, x, act)
-    geo = S._geometry(cfg, nl, x)
+    geo = S.pair_data(cfg, nl, x)
     coef = operators.laplacian_coefficients(geo.pairs, cfg.V, cfg.h)
     ratio = np.asarray(free_surface.projection_self_coupling(geo.pairs, geo.nb_src, geo.Ginv, cfg.V, coef,
-                                                             S._mirror_table(cfg, nl, x), x, cfg.H))
+                                                             S.mirror_table(cfg, nl, x), x, cfg.H))
 
     def DG(q):
-        g = S._pressure_gradient(geo, q, S._with_ghosts(q, nl, n), jnp.zeros_like(coef), cfg.V)
+        g = operators.corrected_gradient(geo.pairs, q, S.with_ghosts(q, nl, n), geo.Ginv, cfg.V, jnp.zeros_like(coef))
         _, vg = neighbors.ghost_positions(cfg.neighbors, nl, x, g)
         return operators.divergence(geo.pairs, g, jnp.concatenate([g, vg]), geo.Ginv, cfg.V)
 

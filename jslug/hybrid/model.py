@@ -58,10 +58,12 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .kernels import wendland
-from .effects import scoped
+from ..boundaries import separation_points  # noqa: F401 (part of the model's vocabulary)
+from ..kernels import wendland
+from ..effects import scoped
+from ..status import Status
 
-HYBRID_OVERFLOW = 256
+HYBRID_OVERFLOW = int(Status.HYBRID_OVERFLOW)  # active buffer, boundary layer or probe strip full
 
 
 @dataclass(frozen=True)
@@ -114,14 +116,6 @@ def transverse(conduit, x):
     o = jnp.asarray(conduit.origin, x.dtype)
     nrm = jnp.stack([-a[1], a[0]])
     return jnp.sum((x - o) * nrm, axis=-1)
-
-
-def separation_points(s, active, surface, upstream):
-    """(x_t, x_f): largest s of the upstream surface, smallest s of the downstream one."""
-    big = jnp.asarray(jnp.inf, s.dtype)
-    x_t = jnp.max(jnp.where(active & surface & upstream, s, -big))
-    x_f = jnp.min(jnp.where(active & surface & ~upstream, s, big))
-    return x_t, x_f
 
 
 @scoped("hybrid")

@@ -1,0 +1,170 @@
+"""One ISPH time step, Eqs. (4)-(8), composed of named stages and built once per scene.
+
+:func:`make_step` captures the scene's structure (capacities, walls, declared
+effects) and returns pure functions ``init`` and ``step``; physical scalars travel
+in :class:`Params` as arrays, so another P, f, rho, theta or dt does not retrace.
+Effects not declared are not traced at all: the choice of body forces, offsets and
+stages runs when the step is built.
+
+Three parts are passed in when the step is built:
+- ``scheme`` (:class:`~jslug.step.stages.Scheme`): the discrete operators;
+- ``linear_solver`` (:class:`~jslug.step.stages.PCG` by default): the PPE solve;
+- ``model``: what takes part in the 2D solve: :class:`FullModel` (every particle) or the
+  hybrid model of Appendix A (:class:`jslug.hybrid.part.HybridModel`), chosen from the
+  scene's effects. The model's hooks are the only places the hybrid reduction enters.
+
+Failure is data: ``State.status`` carries :class:`jslug.status.Status` bits and
+``State.fault`` the first fault's (step, particle, code). A step that raises a bit
+returns the previous state unchanged (with the bit set), so the last good state is
+kept and the host can diagnose or reallocate.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .. import neighbors
+from . import stages
+from .monitors import inner_velocity, monitor_pressure
+from .pairs import ghost_offset_values
+from .stages import CORRECTED_ISPH, PCG, Frame
+from .surface import classify
+from .types import Params, State, StepConfig, StepInfo
+
+TRACES = {"step": 0}
+
+
+class Begin(NamedTuple):
+    """The particles a step works on, after the model's start-of-step hook."""
+
+    x: jax.Array
+    v: jax.Array
+    p_prev: jax.Array
+    active: jax.Array
+    p_aux: object
+    force_rebuild: jax.Array   # bool: slots were reassigned, rebuild the neighbour list
+    status: jax.Array          # int32 bits raised so far
+    ctx: object                # the model's data for its later hooks (None: full model)
+
+
+def warm_starts(cfg, p0):
+    """(C, N) the correction passes' first warm starts (None without passes)."""
+    c = cfg.pressure_corrections
+    return jnp.broadcast_to(p0, (c,) + p0.shape) if c else None
+
+
+class FullModel:
+    """Every particle takes part in the 2D solve: the hooks of the hybrid model, left empty."""
+
+    def __init__(self, cfg: StepConfig, scheme, linear_solver):
+        self.cfg, self.scheme, self.linear = cfg, scheme, linear_solver
+
+    def init(self, x, v, active, prm: Params) -> State:
+        cfg = self.cfg
+        x = jnp.where(active[:, None], x, 0.0)
+        v = jnp.where(active[:, None], v, 0.0)
+        z = jnp.int32(0)
+        nl = neighbors.build(cfg.neighbors, x, active)
+        pd = self.scheme.pair_data(cfg, nl, x)
+        surface, upstream, p_known, _, _ = classify(cfg, pd, x, active, prm.P, nl=nl)
+        return State(x, v, p_known, active, surface, upstream, jnp.zeros((), x.dtype), z, nl, nl.overflow,
+                     jnp.full((3,), -1, jnp.int32), z, None, warm_starts(cfg, p_known))
+
+    def begin(self, state: State, prm) -> Begin:
+        return Begin(state.x, state.v, state.p, state.active, state.p_aux, jnp.array(False), jnp.int32(0), None)
+
+    def classify_kw(self, ctx) -> dict:
+        return {}
+
+    def friction(self, ctx, fr, prm, tangent, a_fric):
+        return a_fric
+
+    def solve(self, ctx, fr, prm, nl, s_ax, nb_off, passes):
+        """(PressureSolution, neighbour list, status bits, ctx) of the step's PPE passes."""
+        system = self.linear.system(self.cfg, fr.coef, fr.pd.nb_src, nb_off, fr.active & ~fr.surface, s_ax)
+        return passes(self.linear.solver(self.cfg, prm, system)), nl, jnp.int32(0), ctx
+
+    def frozen(self, ctx):
+        return None
+
+    def end(self, ctx, state, fr, x_new, v_new, p, prm, s_ax):
+        """(model state, status bits, non-finite outside the buffer, monitor extras, model state for records)."""
+        return None, jnp.int32(0), jnp.array(False), None, None
+
+    def finish(self, out: State, new: State) -> State:
+        return out
+
+
+def make_step(cfg: StepConfig, *, scheme=CORRECTED_ISPH, linear_solver=None, model=None):
+    """Build ``init(x, v, active, prm) -> State`` and ``step(state, prm, t_stop) -> (State, StepInfo)``.
+
+    ``t_stop`` (s) limits an adaptive step so that output times are hit exactly;
+    a fixed-dt step ignores it. With the hybrid model, ``init`` takes the scene's
+    particles (``cfg.hybrid.total`` of them) and splits them into the active and
+    parked buffers itself (``init(x, v, active, prm, inner, x_sep)`` repacks a split).
+
+    Args:
+        scheme: the discrete operators (:data:`jslug.step.stages.CORRECTED_ISPH`).
+        linear_solver: the PPE solve (default :class:`jslug.step.stages.PCG`).
+        model: the part that decides what the 2D solve holds (default: from the effects).
+    """
+    linear_solver = PCG() if linear_solver is None else linear_solver
+    if model is None:
+        model = default_model(cfg, scheme, linear_solver)
+    forces = stages.body_forces(cfg)
+    n_mon = len(cfg.monitors) if cfg.has("monitors") else 0
+
+    def step(state: State, prm: Params, t_stop=None):
+        TRACES["step"] += 1  # runs only while tracing: counts compilations in tests
+        b = model.begin(state, prm)                                        # (A1) with the hybrid model
+        nl, rebuilt = stages.neighbours(cfg, state.nbr, b.x, b.active, b.force_rebuild)
+        pd = scheme.pair_data(cfg, nl, b.x)                                # kernel data, Gamma (9)
+        coef = scheme.laplacian(cfg, pd)
+        surface, upstream, p_known, lam, normal, extra = classify(         # free surface, P at the tail
+            cfg, pd, b.x, b.active, prm.P, return_extra=True, nl=nl, coef=coef, **model.classify_kw(b.ctx))
+        dt, dt_status = stages.time_step(cfg, prm, b.v, state.t, t_stop)
+        fr = Frame(b.x, b.v, b.active, nl, pd, coef, surface, upstream, p_known, lam, normal, extra, dt, b.ctx)
+        v_star = stages.auxiliary_velocity(cfg, forces, fr, prm, model)   # (4) with the body forces
+        source, nb_off = stages.pressure_source(cfg, scheme, fr, v_star, prm)
+        s_ax = cfg.conduit.axial(b.x)
+        corr = stages.correction_terms(cfg, fr)
+        warm = [b.p_aux[k] for k in range(cfg.pressure_corrections)] + [b.p_prev]
+        sol, nl, solve_status, ctx = model.solve(                               # (5) and its correction passes
+            b.ctx, fr, prm, nl, s_ax, nb_off,
+            lambda solve: stages.pressure_passes(cfg, scheme, fr, source, nb_off, corr, warm, solve, prm))
+        x_new, v_new = stages.correct(cfg, scheme, fr, v_star, sol.p, nb_off, prm)   # (6)-(8)
+        limited = jnp.int32(0)
+        if cfg.has("shifting"):
+            with stages.scope("shifting"):
+                x_new, v_new, limited = stages.shift(cfg, scheme, fr, x_new, v_new, prm, model.frozen(ctx))
+        x_new, v_new, collisions = stages.walls(cfg, x_new, v_new, b.active)
+        hs, end_status, bad_outside, parked, hs_rec = model.end(ctx, state, fr, x_new, v_new, sol.p, prm, s_ax)
+        mon, inner_u = jnp.zeros((0,), b.x.dtype), jnp.zeros((), b.x.dtype)
+        if n_mon:
+            off_g = ghost_offset_values(cfg, nl, b.x, pd, prm, b.v)
+            mon = monitor_pressure(cfg, nl, pd, b.x, sol.p, b.active, off_g, parked)
+            inner_u = inner_velocity(cfg, b.x, v_new, b.active, surface, upstream, hs_rec)
+        cfl = dt * jnp.sqrt(jnp.max(jnp.sum(v_new * v_new, axis=-1))) / cfg.h
+        status, fault = stages.check(cfg, state, nl, x_new, v_new, sol.p, b.active, stages.pressure_failed(sol, prm),
+                                     cfl, b.status | dt_status | solve_status | end_status, bad_outside)
+        new = State(x_new, v_new, sol.p, b.active, surface, upstream, state.t + dt, state.step + 1, nl,
+                    status, fault, state.rebuilds + rebuilt.astype(jnp.int32), hs, sol.p_aux)
+        out = model.finish(stages.commit(state, new, status, fault), new)
+        return out, StepInfo(out.t, dt, sol.iters, sol.residual, cfl, rebuilt, limited, collisions, mon, inner_u)
+
+    return model.init, step
+
+
+def default_model(cfg: StepConfig, scheme=CORRECTED_ISPH, linear_solver=None):
+    """The model the scene's effects call for: the hybrid one with 'hybrid', else the full one."""
+    linear_solver = PCG() if linear_solver is None else linear_solver
+    if cfg.hybrid is not None and not cfg.has("hybrid"):
+        raise ValueError("StepConfig.hybrid is set but 'hybrid' is not among the effects")
+    if cfg.has("hybrid"):
+        if cfg.hybrid is None:
+            raise ValueError("the 'hybrid' effect needs StepConfig.hybrid (build the config with Scene.build)")
+        from ..hybrid.part import HybridModel
+        return HybridModel(cfg, scheme, linear_solver)
+    return FullModel(cfg, scheme, linear_solver)

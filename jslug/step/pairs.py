@@ -1,0 +1,124 @@
+"""Pair data of a step: kernel values and gradients over fluid and mirror particles, Gamma (9),
+and what the walls add to each pair (area factors on curved walls, Neumann pressure offsets)."""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .. import boundaries, neighbors, operators
+from ..effects import scoped
+
+
+class PairData(NamedTuple):
+    """Kernel data of one step over the neighbour list (fluid and mirror entries)."""
+
+    pairs: operators.Pairs
+    nb_src: jax.Array      # (N, K) fluid source of each neighbour (N: pad)
+    src_all: jax.Array     # (n_all,) fluid source of fluid and ghost entries
+    x_all: jax.Array       # (n_all, 2) positions of fluid and ghost entries, m
+    G: jax.Array           # (N, 2, 2) Gamma of Eq. (9)
+    Ginv: jax.Array        # (N, 2, 2) its regularised inverse
+
+
+def pair_data(cfg, nl, x) -> PairData:
+    """Pairs, sources, Gamma (Eq. 9) and its regularised inverse for positions ``x`` (N, 2), m."""
+    spec = cfg.neighbors
+    xg, _ = neighbors.ghost_positions(spec, nl, x)
+    x_all = jnp.concatenate([x, xg])
+    pairs = operators.pair_geometry(x, x_all, nl.idx, spec.n_all, cfg.H)
+    src_all = jnp.concatenate([jnp.arange(spec.capacity, dtype=jnp.int32), nl.ghost_src])
+    src_pad = jnp.concatenate([src_all, jnp.array([spec.capacity], jnp.int32)])
+    nb_src = src_pad[nl.idx]
+    if cfg.has("bends"):
+        # fold the images' area factor into their kernel values
+        jac = ghost_area_factor(cfg, nl, x)
+        vol = operators.gather(jnp.concatenate([jnp.ones((spec.capacity,), x.dtype), jac]), nl.idx)
+        pairs = pairs._replace(w=pairs.w * vol, gw=pairs.gw * vol[..., None])
+    G = operators.gamma_matrix(pairs, cfg.V)
+    Ginv, _ = operators.regularized_inverse(G)
+    return PairData(pairs, nb_src, src_all, x_all, G, Ginv)
+
+
+def mirror_table(cfg, nl, x):
+    """(n_all + 1, 2, 2) linear map from each particle's source velocity to its own: the
+    identity for fluid particles (and the pad), the free-slip mirror for images."""
+    spec = cfg.neighbors
+    n = spec.capacity
+    _, ex = neighbors.ghost_positions(spec, nl, x, jnp.broadcast_to(jnp.array([1.0, 0.0], x.dtype), x.shape))
+    _, ey = neighbors.ghost_positions(spec, nl, x, jnp.broadcast_to(jnp.array([0.0, 1.0], x.dtype), x.shape))
+    eye = jnp.broadcast_to(jnp.eye(2, dtype=x.dtype), (n, 2, 2))
+    return jnp.concatenate([eye, jnp.stack([ex, ey], axis=-1), eye[:1]])
+
+
+def ghost_wall_data(cfg, nl, x):
+    """Per ghost (G,): its source's distance from the first reflecting wall, m, that wall's
+    curvature seen from the fluid, 1/m, and the wall's inward normal (G, 2)."""
+    n = cfg.neighbors.capacity
+    xs = x[jnp.minimum(nl.ghost_src, n - 1)]
+    d = jnp.zeros(xs.shape[:1], x.dtype)
+    k = jnp.zeros(xs.shape[:1], x.dtype)
+    nrm = jnp.zeros_like(xs)
+    for w, wall in enumerate(cfg.conduit.walls):
+        sel = nl.ghost_w1 == w
+        d = jnp.where(sel, wall.signed_distance(xs), d)
+        k = jnp.where(sel, wall.curvature_at(xs), k)
+        nrm = jnp.where(sel[:, None], wall.normal_at(xs), nrm)
+    return d, k, nrm
+
+
+@scoped("bends")
+def ghost_area_factor(cfg, nl, x):
+    """Area of each mirror image relative to its source (G,): (1 + k d) / (1 - k d) across a
+    wall of curvature k (r_m / r_i in an arc), 1 for a straight wall and for double images."""
+    d_w, k_w, _ = ghost_wall_data(cfg, nl, x)
+    return jnp.where(nl.ghost_w2 >= 0, 1.0, (1.0 + k_w * d_w) / (1.0 - k_w * d_w))
+
+
+def ghost_offset_values(cfg, nl, x, pd: PairData, prm, v=None):
+    """Pressure offset (G,) of every ghost, Pa, or None where there is none: the wall Neumann term.
+
+    p_ghost = p_src + rho g.(x_ghost - x_src) + 2 d rho k u_t^2: the second term is
+    the centripetal part of dp/dn = rho (g.n - k u_t^2) on a curved wall (curvature
+    k seen from the fluid, tangential velocity u_t of the source, distance d), present
+    only with the 'bends' effect.
+    """
+    n = cfg.neighbors.capacity
+    bends = cfg.has("bends") and v is not None
+    if not ((cfg.has("gravity") or bends) and cfg.conduit.walls):
+        return None
+    src = jnp.minimum(nl.ghost_src, n - 1)
+    off_g = jnp.zeros(src.shape, x.dtype)
+    if cfg.has("gravity"):
+        off_g = boundaries.ghost_pressure_offset(pd.x_all[n:], x[src], prm.rho, prm.g)
+    if bends:
+        d_w, k_w, n_w = ghost_wall_data(cfg, nl, x)
+        vs = v[src]
+        vn = jnp.sum(vs * n_w, axis=-1)
+        ut2 = jnp.sum(vs * vs, axis=-1) - vn * vn
+        off_g = off_g + jnp.where(nl.ghost_w2 >= 0, 0.0,
+                                  boundaries.centripetal_offset(d_w, k_w, ut2, prm.rho))
+    return off_g
+
+
+def ghost_offsets(cfg, nl, x, pd: PairData, prm, v=None):
+    """:func:`ghost_offset_values` gathered onto every neighbour entry (N, K), Pa."""
+    n = cfg.neighbors.capacity
+    off_g = ghost_offset_values(cfg, nl, x, pd, prm, v)
+    if off_g is None:
+        return jnp.zeros(nl.idx.shape, x.dtype)
+    off_all = jnp.concatenate([jnp.zeros((n,), x.dtype), off_g])
+    return operators.gather(off_all, nl.idx)
+
+
+def with_ghosts(p, nl, n):
+    """Pressure of fluid then ghost entries (ghosts: their source's; offsets are added per pair)."""
+    return jnp.concatenate([p, p[jnp.minimum(nl.ghost_src, n - 1)]])
+
+
+def near_free_surface(pd: PairData, surface):
+    """(N,) bool: some free-surface particle (or its mirror) lies within the kernel support."""
+    n = surface.shape[0]
+    surf_pad = jnp.concatenate([surface, jnp.zeros((1,), bool)])
+    return jnp.any(pd.pairs.mask & surf_pad[jnp.minimum(pd.nb_src, n)], axis=1)

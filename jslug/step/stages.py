@@ -1,0 +1,317 @@
+"""The named stages of one ISPH step (Eqs. 4-8), each a pure function of a small context.
+
+:class:`Frame` holds what the stages after the classification share: positions,
+velocities, the neighbour list, pair data, Laplacian coefficients, Dirichlet rows
+and values, and dt. The discrete operators come from a :class:`Scheme`, the PPE
+solve from a linear solver part (:class:`PCG` by default): both are chosen when the
+step is built, so another scheme or preconditioner plugs in without a branch here.
+"""
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .. import boundaries, neighbors, operators, pressure
+from ..effects import scope
+from ..friction import friction_acceleration
+from ..shifting import shift_displacement
+from ..status import Status
+from .pairs import PairData, ghost_offsets, near_free_surface, pair_data, with_ghosts
+from .surface import surface_depth
+
+
+class Scheme(NamedTuple):
+    """The discretisation of a step: pair data and the three operators of the projection.
+
+    pair_data(cfg, nl, x) -> PairData;  laplacian(cfg, pd) -> (N, K) coefficients c_ij;
+    divergence(cfg, pd, v_i, v_all) -> (N,);  gradient(cfg, pd, f_i, f_all, offset) -> (N, 2);
+    vector_gradient(cfg, pd, v_i, v_all) -> (N, 2, 2).
+    """
+
+    pair_data: Callable
+    laplacian: Callable
+    divergence: Callable
+    gradient: Callable
+    vector_gradient: Callable
+
+
+#: the paper's scheme: corrected gradient (Eq. 6) and divergence, Shao-Lo Laplacian (Eq. 5)
+CORRECTED_ISPH = Scheme(
+    pair_data=pair_data,
+    laplacian=lambda cfg, pd: operators.laplacian_coefficients(pd.pairs, cfg.V, cfg.h),
+    divergence=lambda cfg, pd, v, v_all: operators.divergence(pd.pairs, v, v_all, pd.Ginv, cfg.V),
+    gradient=lambda cfg, pd, f, f_all, off: operators.corrected_gradient(pd.pairs, f, f_all, pd.Ginv, cfg.V, off),
+    vector_gradient=lambda cfg, pd, v, v_all: operators.corrected_vector_gradient(pd.pairs, v, v_all, pd.Ginv,
+                                                                                  cfg.V),
+)
+
+
+class PCG:
+    """The default PPE solve: Jacobi plus axial coarse-space preconditioned CG (jslug.pressure)."""
+
+    def system(self, cfg, coef, nb_src, nb_off, unknown, s, unknown_cols=None):
+        """(operator, right-hand-side parts, preconditioner) of one step's Poisson rows."""
+        sys0, parts = pressure.operator(coef, nb_src, nb_off, unknown, unknown_cols=unknown_cols)
+        pc = pressure.preconditioner(sys0, s=s, coarse_nodes=cfg.coarse_nodes, coarse_min_width=4.0 * cfg.H)
+        return sys0, parts, pc
+
+    def solver(self, cfg, prm, system):
+        """solve(source, p_known, guess) -> (p, iterations, residual) on ``system``."""
+        sys0, parts, pc = system
+
+        def solve(src, pk, guess):
+            return pressure.solve(sys0, pressure.rhs(sys0, parts, pk, src), guess, prm.cg_tol, cfg.max_cg_iter,
+                                  precond=pc)
+        return solve
+
+
+class Frame(NamedTuple):
+    """What the stages after the classification share (one step)."""
+
+    x: jax.Array          # (N, 2) positions, m
+    v: jax.Array          # (N, 2) velocities v^n, m/s
+    active: jax.Array     # (N,) bool
+    nl: neighbors.NeighborList
+    pd: PairData
+    coef: jax.Array       # (N, K) Laplacian coefficients
+    surface: jax.Array    # (N,) Dirichlet rows
+    upstream: jax.Array   # (N,) rows at the driving pressure
+    p_known: jax.Array    # (N,) Dirichlet values, Pa
+    lam: jax.Array        # (N,) Marrone's smallest eigenvalue of Gamma
+    normal: jax.Array     # (N, 2) surface normal
+    extra: jax.Array      # (N,) guarded rows (a layer or more inside)
+    dt: jax.Array         # s
+    ctx: object = None    # the model's data of this step (the hybrid model's split; None: full model)
+
+
+class PressureSolution(NamedTuple):
+    p: jax.Array          # (N,) pressure, Pa
+    p_aux: object         # (C, N) the passes' pressures (next step's warm starts) or None
+    iters: jax.Array      # CG iterations of all passes
+    residual: jax.Array   # relative residual of the last pass
+    failed: jax.Array     # bool: a pass did not converge
+
+
+# ---------------------------------------------------------------- 0. neighbours, dt
+
+def neighbours(cfg, nl_prev, x, active, force):
+    """The neighbour list, rebuilt only when the Verlet skin is used up (or ``force``)."""
+    spec = cfg.neighbors
+    rebuild = neighbors.needs_rebuild(spec, nl_prev, x, active) | force
+    nl = jax.lax.cond(rebuild, lambda: neighbors.build(spec, x, active), lambda: nl_prev)
+    return nl, rebuild
+
+
+def time_step(cfg, prm, v, t, t_stop):
+    """(dt, status bits): the fixed dt, or the CFL step of an adaptive run (clipped to t_stop)."""
+    if not cfg.adaptive_dt:
+        return prm.dt, jnp.int32(0)
+    vmax = jnp.sqrt(jnp.max(jnp.sum(v * v, axis=-1)))
+    dt = jnp.minimum(prm.dt, cfg.cfl_target * cfg.h / jnp.maximum(vmax, 1e-12))
+    status = jnp.where(dt < cfg.dt_floor * prm.dt, Status.DT_COLLAPSED, 0)
+    if t_stop is not None:
+        dt = jnp.minimum(dt, jnp.maximum(t_stop - t, 0.0))
+    return dt, status
+
+
+# ---------------------------------------------------------------- 2. Eq. (4)
+
+def gravity_force(cfg, fr: Frame, prm, model):
+    """Gravity, the body force of Eq. (4)."""
+    return prm.g
+
+
+def friction_force(cfg, fr: Frame, prm, model):
+    """Wall friction, Eq. (3) (the hybrid model replaces it by Eqs. 10-11)."""
+    tang = cfg.conduit.tangent(fr.x)
+    return model.friction(fr.ctx, fr, prm, tang, friction_acceleration(fr.v, tang, prm.f, prm.D))
+
+
+def viscous_force(cfg, fr: Frame, prm, model):
+    """Laminar viscosity (Morris et al. 1997) with the PPE's Laplacian coefficients; mirror
+    ghosts carry free-slip velocities, so walls exert no shear."""
+    _, vg0 = neighbors.ghost_positions(cfg.neighbors, fr.nl, fr.x, fr.v)
+    v_nb = operators.gather(jnp.concatenate([fr.v, vg0]), fr.nl.idx)
+    return -(prm.nu * jnp.einsum("nk,nka->na", fr.coef, fr.v[:, None, :] - v_nb))
+
+
+#: body forces of Eq. (4) by effect, in the order they are summed
+BODY_FORCES = (("gravity", gravity_force), ("friction", friction_force), ("viscosity", viscous_force))
+
+
+def body_forces(cfg):
+    """The body forces of the declared effects: ((name, force), ...)."""
+    return tuple((name, fn) for name, fn in BODY_FORCES if cfg.has(name))
+
+
+def auxiliary_velocity(cfg, forces, fr: Frame, prm, model):
+    """Eq. (4): v* = v^n + (sum of body forces) dt on the active particles."""
+    acc = jnp.zeros_like(fr.v)
+    for name, force in forces:
+        with scope(name):
+            acc = acc + force(cfg, fr, prm, model)
+    return jnp.where(fr.active[:, None], fr.v + acc * fr.dt, 0.0)
+
+
+# ---------------------------------------------------------------- 3. Eq. (5)
+
+def pressure_source(cfg, scheme: Scheme, fr: Frame, v_star, prm):
+    """Right-hand side of Eq. (5), -rho/dt div v* (N,), Pa/m^2, and the ghosts' pressure offsets (N, K).
+
+    Ghosts mirror v* minus gravity: its normal part is carried by the pressure offset of the
+    Neumann condition. With ``density_relaxation`` (Shao & Lo 2003) a particle with a full
+    support whose kernel sum drifts from the lattice value is pushed back, so volume errors
+    do not accumulate over thousands of steps.
+    """
+    spec, nl, x, dt = cfg.neighbors, fr.nl, fr.x, fr.dt
+    if cfg.has("gravity"):
+        with scope("gravity"):
+            _, vg = neighbors.ghost_positions(spec, nl, x, v_star - prm.g * dt)
+            vg = vg + prm.g * dt
+    else:
+        _, vg = neighbors.ghost_positions(spec, nl, x, v_star)
+    div = scheme.divergence(cfg, fr.pd, v_star, jnp.concatenate([v_star, vg]))
+    nb_off = ghost_offsets(cfg, nl, x, fr.pd, prm, fr.v)
+    source = -(prm.rho / dt) * div
+    if cfg.density_relaxation:
+        sigma = operators.kernel_sum(fr.pd.pairs, cfg.V, cfg.H)
+        deep = (fr.active & ~fr.surface) & ~near_free_surface(fr.pd, fr.surface)
+        source = source + jnp.where(deep, cfg.density_relaxation * prm.rho * (sigma - cfg.sigma_ref)
+                                    / (cfg.sigma_ref * dt * dt), 0.0)
+    return source, nb_off
+
+
+class Corrections(NamedTuple):
+    """What the correction passes of Eq. (5) need besides the pressure: surface depth, first-order defect."""
+
+    depth: jax.Array      # (N,) depth of each surface particle below the outermost layer, m
+    m_i: jax.Array        # (N, 2) first-order moment of the Laplacian, sum_j c_ij (x_j - x_i)
+
+
+def correction_terms(cfg, fr: Frame):
+    """:class:`Corrections` of the step (None without correction passes)."""
+    if not cfg.pressure_corrections:
+        return None
+    return Corrections(surface_depth(fr.pd, fr.x, fr.surface, fr.normal),
+                       jnp.einsum("nk,nka->na", fr.coef, -fr.pd.pairs.dx))
+
+
+def pressure_passes(cfg, scheme: Scheme, fr: Frame, source, nb_off, corr, warm, solve, prm) -> PressureSolution:
+    """Eq. (5) and ``cfg.pressure_corrections`` correction passes with one operator.
+
+    Each pass evaluates the free-surface Dirichlet value at each upstream surface particle's
+    depth, p = P - delta (grad p . n), and moves the Laplacian's first-order defect
+    m_i . grad p to the right-hand side (``corr``, :func:`correction_terms`). ``warm`` holds
+    one start per solve: each solve starts from its own result of the previous step (a pass
+    moves the pressure far from the previous solve's, but little from the same pass one
+    step earlier).
+    """
+    n = cfg.neighbors.capacity
+
+    def corrected_problem(p_):
+        """Right-hand side and Dirichlet values corrected with the gradient of ``p_``."""
+        g = scheme.gradient(cfg, fr.pd, p_, with_ghosts(p_, fr.nl, n), nb_off)
+        # on the upstream surface only: the tail face is Rayleigh-Taylor unstable under the
+        # drive and needs it; on the (stable) front, a particle ahead of the face would make
+        # its neighbours "deeper", raise their pressure and push itself further out. The
+        # guarded rows lie a layer or more deep: they take the value at their depth everywhere.
+        pk = jnp.where(fr.upstream | fr.extra, fr.p_known - corr.depth * jnp.sum(g * fr.normal, axis=-1),
+                       fr.p_known)
+        return source - jnp.sum(corr.m_i * g, axis=-1), pk
+
+    p_, iters, res = solve(source, fr.p_known, warm[0])
+    cap = iters >= cfg.max_cg_iter
+    seen = []
+    for k in range(cfg.pressure_corrections):
+        seen.append(p_)
+        src_k, pk_k = corrected_problem(p_)
+        p_, it_k, res = solve(src_k, pk_k, warm[k + 1])
+        iters = iters + it_k
+        cap = cap | (it_k >= cfg.max_cg_iter)
+    return PressureSolution(p_, jnp.stack(seen) if seen else None, iters, res, cap)
+
+
+def pressure_failed(sol: PressureSolution, prm):
+    """The PPE did not converge: residual 10x the tolerance, or the iteration cap hit above it."""
+    return (sol.residual > prm.cg_tol * 10.0) | (sol.failed & (sol.residual > prm.cg_tol))
+
+
+# ---------------------------------------------------------------- 4.-6. Eqs. (6)-(8)
+
+def correct(cfg, scheme: Scheme, fr: Frame, v_star, p, nb_off, prm):
+    """Eqs. (6)-(8): a = -grad p / rho with the corrected gradient, v^{n+1} = v* + a dt,
+    x^{n+1} = x^n + (v^n + v^{n+1}) dt / 2.
+
+    Eq. (7) as printed adds the pressure acceleration to v^n; gravity then would cancel
+    out of the dynamics (the divergence of g dt is zero), so, as in every projection
+    method, it is added to v*.
+    """
+    n = cfg.neighbors.capacity
+    grad_p = scheme.gradient(cfg, fr.pd, p, with_ghosts(p, fr.nl, n), nb_off)
+    a = -grad_p / prm.rho
+    v_new = jnp.where(fr.active[:, None], v_star + a * fr.dt, 0.0)
+    x_new = jnp.where(fr.active[:, None], fr.x + 0.5 * (fr.v + v_new) * fr.dt, fr.x)
+    return x_new, v_new
+
+
+# ---------------------------------------------------------------- 7. shifting, walls, checks
+
+def shift(cfg, scheme: Scheme, fr: Frame, x_new, v_new, prm, frozen=None):
+    """Particle shifting (the remedy for particle chains), the velocity carried along to first
+    order. ``frozen`` (N,) marks particles that must not shift. Returns (x, v, shift_limited)."""
+    dr, limited = shift_displacement(fr.pd.pairs, v_new, fr.lam, fr.normal, cfg.V, cfg.h, cfg.d, fr.dt,
+                                     prm.shift_A, max_fraction=cfg.shift_max_fraction)
+    dr = jnp.where(fr.active[:, None], dr, 0.0)
+    if frozen is not None:
+        dr = jnp.where(frozen[:, None], 0.0, dr)
+    _, vgn = neighbors.ghost_positions(cfg.neighbors, fr.nl, fr.x, v_new)
+    gv = scheme.vector_gradient(cfg, fr.pd, v_new, jnp.concatenate([v_new, vgn]))
+    return x_new + dr, v_new + jnp.einsum("nab,nb->na", gv, dr), limited
+
+
+def walls(cfg, x_new, v_new, active):
+    """Collisions with the walls: (x, v, number of collisions)."""
+    return boundaries.wall_collisions(cfg.conduit.walls, x_new, v_new, active, cfg.wall_gap * cfg.d)
+
+
+def check(cfg, state, nl, x_new, v_new, p, active, cg_failed, cfl, extra_status=0, extra_nan=False):
+    """Status bits and first-fault record for the step just taken.
+
+    ``extra_status``: bits raised elsewhere (dt collapse, hybrid overflow); ``extra_nan``: a
+    non-finite value outside the active buffer (parked particles).
+    """
+    bad_x = active & ~jnp.all(jnp.isfinite(x_new), axis=-1)
+    bad_v = active & ~jnp.all(jnp.isfinite(v_new), axis=-1)
+    bad_p = active & ~jnp.isfinite(p)
+    outside = jnp.zeros_like(active)
+    for wall in cfg.conduit.walls:
+        outside = outside | (active & (wall.signed_distance(x_new) < 0))
+    nan = jnp.any(bad_x | bad_v | bad_p) | extra_nan
+    status = nl.overflow | extra_status
+    status = status | jnp.where(nan, Status.NAN, 0)
+    status = status | jnp.where(cg_failed, Status.CG_NOT_CONVERGED, 0)
+    status = status | jnp.where(jnp.any(outside), Status.WALL_CROSSED, 0)
+    if not cfg.adaptive_dt:
+        status = status | jnp.where(cfl > cfg.cfl_max, Status.CFL_EXCEEDED, 0)
+    status = status.astype(jnp.int32)
+    particle = jnp.where(jnp.any(bad_x), jnp.argmax(bad_x),
+                         jnp.where(jnp.any(bad_v), jnp.argmax(bad_v),
+                                   jnp.where(jnp.any(bad_p), jnp.argmax(bad_p),
+                                             jnp.where(jnp.any(outside), jnp.argmax(outside), -1))))
+    quantity = jnp.where(jnp.any(bad_x), 1, jnp.where(jnp.any(bad_v), 2, jnp.where(jnp.any(bad_p), 3, 0)))
+    first_bit = status & (-status)
+    new_fault = jnp.stack([state.step + 1, particle.astype(jnp.int32),
+                           (first_bit | (quantity << 16)).astype(jnp.int32)])
+    fault = jnp.where((state.fault[0] < 0) & (status != 0), new_fault, state.fault)
+    return status, fault.astype(jnp.int32)
+
+
+def commit(state, new, status, fault):
+    """The new state, or (a bit raised) the previous one with the bit set: the last good state
+    is kept. What a failed build needed survives, so the host can size the reallocation."""
+    fatal = status != 0
+    keep = state._replace(status=status, fault=fault)
+    out = jax.tree_util.tree_map(lambda a_, b_: jnp.where(fatal, a_, b_), keep, new)
+    return out._replace(nbr=out.nbr._replace(needed=jnp.maximum(state.nbr.needed, new.nbr.needed)))

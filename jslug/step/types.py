@@ -1,0 +1,140 @@
+"""The data of a step: its static configuration, traced parameters, state and per-step record."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+
+from .. import neighbors
+from ..geometry import Conduit, gravity_vector
+from ..hybrid.model import HybridSpec, HybridState
+
+#: the effects a scene may declare (see :mod:`jslug.effects`)
+KNOWN_EFFECTS = ("gravity", "friction", "free_surface", "shifting", "drive", "viscosity", "hybrid", "bends",
+                 "monitors")
+
+
+@dataclass(frozen=True)
+class StepConfig:
+    """Static structure of a step (hashable; changing it rebuilds and recompiles).
+
+    Args:
+        neighbors: capacities of the neighbour search.
+        conduit: walls and axial direction.
+        d: particle spacing, m.  h: smoothing length, m.  H: support radius, m.
+        V: particle volume, m^2.
+        effects: declared effects, a subset of KNOWN_EFFECTS.
+        max_cg_iter: iteration cap of the PPE solve.
+        coarse_nodes: axial coarse-space size of the PPE preconditioner (0: Jacobi only).
+        density_relaxation: fraction of the kernel-sum error removed per step (0: off).
+        sigma_ref: kernel sum of the undisturbed lattice.
+        pressure_corrections: extra PPE passes that move the Dirichlet value to the
+            particle's depth and remove the Laplacian's first-order defect (0: the plain scheme).
+        projection_guard: an interior particle next to the surface with a truncated support and a
+            wrong-signed projection self-coupling is a Dirichlet row
+            (:func:`jslug.free_surface.dirichlet_rows`; False: Marrone's classification alone).
+        adaptive_dt: choose dt from the CFL limit each step (``Params.dt`` is then the maximum).
+        cfl_max: CFL number dt max|v| / h above which a fixed-dt run stops.
+        cfl_target: CFL number an adaptive run steps at.
+        dt_floor: an adaptive run stops when its CFL step falls below dt_floor times the
+            maximum dt (a run-away particle would otherwise stall the run).
+        shift_max_fraction: largest shift per step, in units of h.
+        wall_gap: distance (units of d) below which a particle moving towards a wall collides with it.
+        detached_min_neighbors: fewer neighbours than this: "detached" particle.
+        hybrid: settings of the hybrid model (:class:`jslug.hybrid.HybridSpec`) when the
+            'hybrid' effect is declared; ``neighbors.capacity`` is then the active buffer.
+        monitors: monitor points ((x, y), ...) in m, sampled every step by Eq. (14) when the
+            'monitors' effect is declared.
+    """
+
+    neighbors: neighbors.NeighborSpec
+    conduit: Conduit
+    d: float
+    h: float
+    H: float
+    V: float
+    effects: frozenset = field(default_factory=frozenset)
+    max_cg_iter: int = 1000
+    coarse_nodes: int = 64
+    pressure_corrections: int = 2
+    projection_guard: bool = True
+    density_relaxation: float = 0.0
+    sigma_ref: float = 1.0
+    adaptive_dt: bool = False
+    cfl_max: float = 0.5
+    cfl_target: float = 0.25
+    dt_floor: float = 1e-3
+    shift_max_fraction: float = 0.1
+    wall_gap: float = 0.25
+    detached_min_neighbors: int = 6
+    hybrid: HybridSpec | None = None
+    monitors: tuple = ()
+
+    def has(self, effect: str) -> bool:
+        return effect in self.effects
+
+
+class Params(NamedTuple):
+    """Physical scalars, traced (a sweep over them compiles once). SI units."""
+
+    P: jax.Array        # driving pressure at the tail, Pa
+    rho: jax.Array      # density, kg/m^3
+    f: jax.Array        # Darcy-Weisbach friction factor
+    D: jax.Array        # hydraulic diameter in Eq. (3), m
+    g: jax.Array        # (2,) gravity in the computational frame, m/s^2
+    dt: jax.Array       # time step (maximum time step when adaptive), s
+    shift_A: jax.Array  # shifting coefficient A
+    cg_tol: jax.Array   # relative residual tolerance of the PPE
+    nu: jax.Array       # kinematic (artificial) viscosity, m^2/s
+    hybrid_margin: jax.Array  # extra inner length before the hybrid model engages, m
+
+
+def with_values(prm: Params, g0: float, dtype, **values) -> Params:
+    """``prm`` with physical values replaced: any of P, f, rho, nu (scalars or (B,) arrays)
+    and theta, which sets g = g0 (-sin theta, -cos theta). The one place the traced
+    parameters of a sweep member or a differentiated run are made."""
+    known = ("P", "f", "rho", "nu", "theta")
+    unknown = set(values) - set(known)
+    if unknown:
+        raise ValueError(f"unknown parameter(s) {sorted(unknown)}: the traced physical values are {known}")
+    out = prm._replace(**{k: jnp.asarray(values[k], dtype) for k in ("P", "f", "rho", "nu") if k in values})
+    if "theta" in values:
+        out = out._replace(g=gravity_vector(g0, jnp.asarray(values["theta"], dtype)))
+    return out
+
+
+class State(NamedTuple):
+    """Simulation state (a pytree). N = particle capacity (the active buffer with the hybrid model)."""
+
+    x: jax.Array         # (N, 2) positions, m
+    v: jax.Array         # (N, 2) velocities, m/s
+    p: jax.Array         # (N,) pressure, Pa (also the CG warm start)
+    active: jax.Array    # (N,) bool: slot holds a particle
+    surface: jax.Array   # (N,) bool: Dirichlet (free-surface) row of the last step
+    upstream: jax.Array  # (N,) bool: surface particle at the driving pressure
+    t: jax.Array         # time, s
+    step: jax.Array      # int32 steps taken
+    nbr: neighbors.NeighborList
+    status: jax.Array    # int32 bits of jslug.status.Status
+    fault: jax.Array     # (3,) int32: step, particle, status bit of the first fault (-1: none)
+    rebuilds: jax.Array  # int32 neighbour rebuilds so far
+    hyb: Optional[HybridState] = None  # the parked buffer when the 'hybrid' effect is declared
+    p_aux: Optional[jax.Array] = None  # (C, N) pressure after each of the step's first C PPE solves, Pa
+    #                                    (C = pressure_corrections): the next step's warm starts
+
+
+class StepInfo(NamedTuple):
+    """Per-step record (stacked by ``lax.scan``)."""
+
+    t: jax.Array
+    dt: jax.Array
+    cg_iters: jax.Array
+    cg_residual: jax.Array
+    cfl: jax.Array
+    rebuilt: jax.Array
+    shift_limited: jax.Array
+    wall_collisions: jax.Array
+    monitor_p: jax.Array   # (M,) Eq. (14) at the monitor points, Pa ((0,) without 'monitors')
+    inner_u: jax.Array     # mean axial velocity of the inner slug, m/s (0 without 'monitors')
