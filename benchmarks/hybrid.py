@@ -33,7 +33,7 @@ import jax
 import numpy as np
 
 import jslug
-from jslug.simulate import runner_for
+from jslug.driver import runner_for
 
 OUT = Path(__file__).parent / "results"
 

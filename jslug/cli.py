@@ -66,51 +66,59 @@ def _fmt(v, unit=""):
     return "n/a" if v != v else f"{v:.6g}{(' ' + unit) if unit else ''}"
 
 
-def cmd_run(args) -> int:
-    import jslug
-    from jslug.plot import last_output, pipe_figure, slug_figure
+class _BadInput(Exception):
+    """A command-line input the run cannot start from (the message says why)."""
 
+
+def _scene_of(args):
+    """(scene, source text) of ``jslug run``'s arguments, validated; raises _BadInput."""
+    import jslug
     resume = getattr(args, "resume", None)
     if resume is not None:
         if args.scene is not None:
-            _err("give either SCENE.toml or --resume RESULT.h5, not both")
-            return EXIT_BAD_INPUT
+            raise _BadInput("give either SCENE.toml or --resume RESULT.h5, not both")
         try:
             scene = jslug.load(resume).scene
         except (OSError, KeyError, ValueError) as e:
-            _err(f"--resume: cannot read {resume!r} as a jslug result: {type(e).__name__}: {e}")
-            return EXIT_BAD_INPUT
+            raise _BadInput(f"--resume: cannot read {resume!r} as a jslug result: {type(e).__name__}: {e}")
         source = f"the last output of {resume} (resumed)"
     elif args.scene is None:
         scene, source = jslug.scenes.default_scene(), "default scene (jslug.scenes.default_scene())"
     else:
         scene, msg = _load_scene_file(args.scene)
         if scene is None:
-            _err(msg)
-            return EXIT_BAD_INPUT
+            raise _BadInput(msg)
         source = f"scene file {args.scene}"
     if args.t_end is not None:
         scene = scene.replace(t_end=float(args.t_end))
     preset = getattr(args, "solver", None)
     if preset is not None:
         if resume is not None:
-            _err("--solver cannot change a resumed run (it continues with its own settings): drop --solver")
-            return EXIT_BAD_INPUT
+            raise _BadInput("--solver cannot change a resumed run (it continues with its own settings): drop --solver")
         try:
             scene = scene.replace(solver=preset)
         except jslug.SceneError as e:
-            _err(f"--solver: {e}")
-            return EXIT_BAD_INPUT
+            raise _BadInput(f"--solver: {e}")
         source += f", solver preset {preset!r}"
+    where = f" in {args.scene!r}" if args.scene else ""
     try:
         scene.validate()
     except jslug.SceneError as e:
-        where = f" in {args.scene!r}" if args.scene else ""
-        _err(f"invalid scene{where}: {e}")
-        return EXIT_BAD_INPUT
+        raise _BadInput(f"invalid scene{where}: {e}")
     except (TypeError, ValueError) as e:
-        where = f" in {args.scene!r}" if args.scene else ""
-        _err(f"invalid scene{where}: {type(e).__name__}: {e}")
+        raise _BadInput(f"invalid scene{where}: {type(e).__name__}: {e}")
+    return scene, source
+
+
+def cmd_run(args) -> int:
+    import jslug
+    from jslug.plot import pipe_figure, slug_figure
+
+    resume = getattr(args, "resume", None)
+    try:
+        scene, source = _scene_of(args)
+    except _BadInput as e:
+        _err(str(e))
         return EXIT_BAD_INPUT
 
     out = Path(args.out) if resume is None else Path(resume).parent
@@ -142,6 +150,13 @@ def cmd_run(args) -> int:
         png = None
         code = EXIT_FAILED
 
+    _report(result, n0, wall, h5, png)
+    return code
+
+
+def _report(result, n0, wall, h5, png):
+    """The summary lines of ``jslug run``."""
+    from jslug.plot import last_output
     dg = result.diagnostics
     k = last_output(result)
     k = (len(dg["time"]) - 1 if "time" in dg and len(dg["time"]) else None) if k is None else k
@@ -163,7 +178,6 @@ def cmd_run(args) -> int:
     if result.status != "completed":
         _err(f"run {result.status}: {result.fault or 'no diagnosis'}"
              f" (the last good output is kept in {h5})")
-    return code
 
 
 # ----------------------------------------------------------------------------- scenes

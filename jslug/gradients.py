@@ -33,6 +33,7 @@ import jax.numpy as jnp
 
 from .diagnostics import make_diagnostics, reference_kernel_sum
 from .status import OVERFLOW as OVERFLOW_MASK, describe_fault
+from .driver import FixedDt
 from .step import make_step
 from .step.types import with_values
 
@@ -105,12 +106,14 @@ def run_function(scene, t_end: float | None = None, *, chunk: int = 25, checkpoi
         return (d["time"], d["front_position"], d["front_velocity"], d["mean_axial_velocity"],
                 d["kinetic_energy"], d["inner_length"], mon)
 
+    steps = FixedDt().chunk(step, chunk)
+
     def fn(q) -> History:
         pr = params(q)
         s0 = init(x, v, act, pr)
 
         def body(s, _):
-            s, info = jax.lax.scan(lambda c, _: step(c, pr), s, None, length=chunk)
+            s, info = steps(s, pr)
             return s, sample(s, pr, jnp.mean(info.monitor_p, axis=0))
         if checkpoint:
             body = jax.checkpoint(body)

@@ -23,13 +23,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import neighbors
-from .geometry import Conduit, PipeConduit, conduit_from_dict, gravity_vector, straight_pipe
+from .effects import registry as effect_registry
+from .errors import SceneError
+from .geometry import Conduit, conduit_from_dict, gravity_vector, straight_pipe
 from .kernels import SUPPORT_PER_H, smoothing_length
-from .step import KNOWN_EFFECTS, Params, StepConfig
-
-
-class SceneError(ValueError):
-    """A scene parameter is invalid; the message names it and the fix."""
+from .step import Params, StepConfig
 
 
 @dataclass
@@ -311,53 +309,9 @@ class Scene:
                 raise SceneError(
                     f"d = {self.d} m is too coarse for the conduit D = {self.D} m: {self.D / self.d:.1f} "
                     f"particles across, at least 6 needed; choose d <= {self.D / 6:.3g} m")
-        effects = tuple(self.effects)
-        for e in effects:
-            if e not in KNOWN_EFFECTS:
-                raise SceneError(f"unknown effect {e!r} in effects; known effects: {', '.join(KNOWN_EFFECTS)}")
-        if "free_surface" not in effects:
-            raise SceneError("effects must include 'free_surface': the pressure equation takes its "
-                             "Dirichlet condition (p = P or 0) from the free surface")
-        if self.P != 0 and "drive" not in effects:
-            raise SceneError(f"P = {self.P} Pa but 'drive' is not in effects: add 'drive' or set P = 0")
-        if self.nu != 0 and "viscosity" not in effects:
-            raise SceneError(f"nu = {self.nu} m^2/s but 'viscosity' is not in effects: add 'viscosity' or set nu = 0")
-        if "viscosity" in effects and self.nu > 0 and self.dt > 0.125 * self.h**2 / self.nu * (1 + 1e-9):
-            raise SceneError(f"dt = {self.dt} s is past the explicit viscous limit 0.125 h^2 / nu = "
-                             f"{0.125 * self.h**2 / self.nu:.3g} s (nu = {self.nu} m^2/s): reduce dt or nu")
-        if "friction" in effects and self.f > 0 and self.D is None:
-            raise SceneError("'friction' needs the conduit diameter D (Eq. 3): set D or remove 'friction'")
+        self._validate_solver(finite_pos)
         s = self.solver
-        if not isinstance(s, Solver):
-            raise SceneError(f"solver must be a jslug.Solver or a preset name ({', '.join(SOLVER_PRESETS)}), "
-                             f"got {type(s).__name__}")
-        if s.dtype not in ("float64", "float32"):
-            raise SceneError(f"solver.dtype must be 'float64' or 'float32', got {s.dtype!r}")
-        finite_pos("solver.cg_tol", s.cg_tol)
-        finite_pos("solver.cfl_max", s.cfl_max)
-        finite_pos("solver.cfl_target", s.cfl_target)
-        if not (isinstance(s.wall_gap, (int, float)) and 0 <= s.wall_gap < 1):
-            raise SceneError(f"solver.wall_gap must be in [0, 1) (units of d), got {s.wall_gap!r}")
-        if not (isinstance(s.dt_floor, (int, float)) and 0 <= s.dt_floor < 1):
-            raise SceneError(f"solver.dt_floor must be in [0, 1) (a fraction of dt), got {s.dt_floor!r}")
-        finite_pos("solver.skin (in units of d)", s.skin)
-        finite_pos("solver.shift_A", s.shift_A, allow_zero=True)
-        finite_pos("solver.density_relaxation", s.density_relaxation, allow_zero=True)
-        if not isinstance(s.projection_guard, bool):
-            raise SceneError(f"solver.projection_guard must be true or false (false: Marrone's free-surface "
-                             f"classification alone), got {s.projection_guard!r}")
-        if s.density_relaxation > 0.5:
-            raise SceneError(f"solver.density_relaxation = {s.density_relaxation} overcorrects (values above "
-                             "0.5 oscillate): use a value in [0, 0.5], e.g. 0.05")
-        if not (isinstance(s.coarse_nodes, int) and (s.coarse_nodes == 0 or s.coarse_nodes >= 2)):
-            raise SceneError(f"solver.coarse_nodes must be 0 (Jacobi only) or an integer >= 2, got {s.coarse_nodes!r}")
-        if not (isinstance(s.pressure_corrections, int) and 0 <= s.pressure_corrections <= 5):
-            raise SceneError(f"solver.pressure_corrections must be an integer from 0 to 5, got {s.pressure_corrections!r}")
-        if not (isinstance(s.max_cg_iter, int) and s.max_cg_iter >= 1):
-            raise SceneError(f"solver.max_cg_iter must be a positive integer, got {s.max_cg_iter!r}")
-        if "hybrid" in effects:
-            self._validate_hybrid(effects)
-        self._validate_bends_and_monitors(effects)
+        effect_registry.validate(self)
         if self.output_interval < self.dt * (1 - 1e-9):
             raise SceneError(f"output_interval = {self.output_interval} s is shorter than dt = {self.dt} s: "
                              "make it at least one time step")
@@ -388,71 +342,36 @@ class Scene:
                 f"use dt <= {self.max_stable_dt():.3g} s or solver.adaptive_dt = true")
         return self
 
-    def _validate_bends_and_monitors(self, effects):
-        conduit = self.get_conduit()
-        curved = bool(getattr(conduit, "curved", False))
-        if curved and "bends" not in effects:
-            raise SceneError("the conduit has bends (arcs in its centreline) but 'bends' is not in effects: "
-                             "add 'bends' (curved-wall mirror terms) or use straight pieces only")
-        if "bends" in effects and not curved:
-            raise SceneError("effect 'bends' needs a conduit with arcs (jslug.geometry.PipeConduit); "
-                             "remove 'bends' for a straight conduit")
-        if isinstance(conduit, PipeConduit):
-            if self.D is None or abs(self.D - conduit.D) > 1e-12 * conduit.D:
-                raise SceneError(f"D = {self.D} m differs from the pipe's diameter conduit.D = {conduit.D} m: "
-                                 "set D to the pipe's diameter")
-            for k, r in enumerate(conduit.centreline.table()):
-                if r[0] == 1 and r[6] - 0.5 * conduit.D <= self.H:
-                    raise SceneError(
-                        f"centreline piece {k}: the inner wall radius R - D/2 = {r[6] - 0.5 * conduit.D:.4g} m is "
-                        f"not larger than the kernel support H = {self.H:.4g} m, so wall images would pass the "
-                        f"bend's centre: use a bend radius above {0.5 * conduit.D + self.H:.4g} m or a smaller d")
-        mons = list(self.monitors or [])
-        if mons and "monitors" not in effects:
-            raise SceneError(f"{len(mons)} monitor point(s) given but 'monitors' is not in effects: add 'monitors'")
-        if "monitors" in effects:
-            if not mons:
-                raise SceneError("effect 'monitors' needs monitor points: set monitors = [[x, y], ...] (m)")
-            for k, m in enumerate(mons):
-                mm = np.asarray(m, float)
-                if mm.shape != (2,) or not np.all(np.isfinite(mm)):
-                    raise SceneError(f"monitors[{k}] = {m!r} must be a finite point [x, y] in m")
-                for w, wall in enumerate(conduit.walls):
-                    if float(wall.signed_distance(jnp.asarray(mm))) < 0:
-                        raise SceneError(f"monitors[{k}] = {list(mm)} lies outside wall {w}: put the monitor "
-                                         "point inside the conduit")
-            w = self.solver.monitor_window
-            if not (isinstance(w, (int, float)) and math.isfinite(w) and w > 0):
-                raise SceneError(f"solver.monitor_window (Eq. 15 averaging window, s) must be positive, got {w!r}")
-
-    def _validate_hybrid(self, effects):
+    def _validate_solver(self, finite_pos):
+        """The solver settings (Solver's fields)."""
         s = self.solver
-        for need in ("drive", "free_surface"):
-            if need not in effects:
-                raise SceneError(f"effect 'hybrid' needs {need!r}: the separation points come from the "
-                                 "upstream and downstream free surfaces")
-        conduit = self.get_conduit()
-        if len(conduit.walls) < 2:
-            raise SceneError("effect 'hybrid' needs a conduit with walls (the inner part spans the pipe)")
-        from .kernels import SUPPORT_PER_H
-        for name in ("hybrid_delta_omega", "hybrid_delta_b", "hybrid_margin"):
-            val = getattr(s, name)
-            if not (isinstance(val, (int, float)) and math.isfinite(val) and val >= 0):
-                raise SceneError(f"solver.{name} must be a non-negative number (units of h), got {val!r}")
-        if s.hybrid_delta_b < SUPPORT_PER_H:
-            raise SceneError(f"solver.hybrid_delta_b = {s.hybrid_delta_b} h is narrower than the kernel support "
-                             f"({SUPPORT_PER_H:.3f} h): particles next to the boundary layer would miss "
-                             "neighbours; use at least 2 (the paper's value)")
-        if s.hybrid_delta_omega < 4 * s.hybrid_delta_b + SUPPORT_PER_H + 1:
-            raise SceneError(f"solver.hybrid_delta_omega = {s.hybrid_delta_omega} h leaves no room for the (A5) "
-                             f"probe 4 Db inside the part: use at least {4 * s.hybrid_delta_b + SUPPORT_PER_H + 1:.3g} "
-                             "(the paper uses 20)")
-        if s.hybrid_velocity_fit not in ("extremes", "least_squares"):
-            raise SceneError(f"solver.hybrid_velocity_fit must be 'extremes' or 'least_squares', "
-                             f"got {s.hybrid_velocity_fit!r}")
-        if not (isinstance(s.hybrid_capacity, int) and s.hybrid_capacity >= 0):
-            raise SceneError(f"solver.hybrid_capacity must be a non-negative integer (0: automatic), "
-                             f"got {s.hybrid_capacity!r}")
+        if not isinstance(s, Solver):
+            raise SceneError(f"solver must be a jslug.Solver or a preset name ({', '.join(SOLVER_PRESETS)}), "
+                             f"got {type(s).__name__}")
+        if s.dtype not in ("float64", "float32"):
+            raise SceneError(f"solver.dtype must be 'float64' or 'float32', got {s.dtype!r}")
+        finite_pos("solver.cg_tol", s.cg_tol)
+        finite_pos("solver.cfl_max", s.cfl_max)
+        finite_pos("solver.cfl_target", s.cfl_target)
+        if not (isinstance(s.wall_gap, (int, float)) and 0 <= s.wall_gap < 1):
+            raise SceneError(f"solver.wall_gap must be in [0, 1) (units of d), got {s.wall_gap!r}")
+        if not (isinstance(s.dt_floor, (int, float)) and 0 <= s.dt_floor < 1):
+            raise SceneError(f"solver.dt_floor must be in [0, 1) (a fraction of dt), got {s.dt_floor!r}")
+        finite_pos("solver.skin (in units of d)", s.skin)
+        finite_pos("solver.shift_A", s.shift_A, allow_zero=True)
+        finite_pos("solver.density_relaxation", s.density_relaxation, allow_zero=True)
+        if not isinstance(s.projection_guard, bool):
+            raise SceneError(f"solver.projection_guard must be true or false (false: Marrone's free-surface "
+                             f"classification alone), got {s.projection_guard!r}")
+        if s.density_relaxation > 0.5:
+            raise SceneError(f"solver.density_relaxation = {s.density_relaxation} overcorrects (values above "
+                             "0.5 oscillate): use a value in [0, 0.5], e.g. 0.05")
+        if not (isinstance(s.coarse_nodes, int) and (s.coarse_nodes == 0 or s.coarse_nodes >= 2)):
+            raise SceneError(f"solver.coarse_nodes must be 0 (Jacobi only) or an integer >= 2, got {s.coarse_nodes!r}")
+        if not (isinstance(s.pressure_corrections, int) and 0 <= s.pressure_corrections <= 5):
+            raise SceneError(f"solver.pressure_corrections must be an integer from 0 to 5, got {s.pressure_corrections!r}")
+        if not (isinstance(s.max_cg_iter, int) and s.max_cg_iter >= 1):
+            raise SceneError(f"solver.max_cg_iter must be a positive integer, got {s.max_cg_iter!r}")
 
     def hybrid_spec(self, n_total: int, x=None, grow: dict | None = None):
         """(HybridSpec, active capacity) for this scene's particles ``x`` (n_total of them)."""

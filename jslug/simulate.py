@@ -16,19 +16,18 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from . import diagnostics as diag_mod
 from . import io
+from .driver import Driver, Progress, full_state, runner_for, shrink_capacities
 from .scene import Scene, load_scene
-from .status import OVERFLOW as OVERFLOW_MASK, describe_fault
-from .step import StepConfig, make_step
+from .status import describe_fault
 
 
 class SimulationError(RuntimeError):
@@ -124,152 +123,6 @@ def load(path) -> Result:
                   monitors=raw.get("monitors", {}))
 
 
-_CACHE: dict = {}
-
-
-class Runner:
-    """Jitted init, chunk and diagnostics for one StepConfig (cached)."""
-
-    def __init__(self, cfg: StepConfig):
-        self.cfg = cfg
-        init, step = make_step(cfg)
-        self.step = step
-        self.init = jax.jit(init)
-        self._fixed = {}
-        self._adaptive = None
-        self.diag = None
-
-    def fixed(self, n_steps: int):
-        if n_steps not in self._fixed:
-            step = self.step
-
-            def chunk(state, prm):
-                return jax.lax.scan(lambda s, _: step(s, prm), state, None, length=n_steps)
-            self._fixed[n_steps] = jax.jit(chunk)
-        return self._fixed[n_steps]
-
-    def adaptive(self):
-        if self._adaptive is None:
-            step = self.step
-
-            def chunk(state, prm, t_stop):
-                zero = jnp.zeros((), state.x.dtype)
-                # time integrals of the monitor pressures and of the inner-slug velocity
-                # (zero-size without 'monitors')
-                n_mon = len(self.cfg.monitors) if self.cfg.has("monitors") else 0
-                mon0 = (jnp.zeros((n_mon,), state.x.dtype), zero, zero)
-                acc0 = (jnp.int32(0), jnp.int32(0), jnp.int32(0), zero, zero, jnp.asarray(jnp.inf, state.x.dtype),
-                        mon0, jnp.int32(0))
-
-                def cond(c):
-                    s, _ = c
-                    return (s.t < t_stop * (1 - 1e-12)) & (s.status == 0)
-
-                def body(c):
-                    s, (n, it_sum, it_max, res_max, cfl_max, dt_min, (m_int, u_int, u_w), coll_max) = c
-                    s, info = step(s, prm, t_stop)
-                    if n_mon:
-                        ok = jnp.isfinite(info.inner_u)
-                        m_int = m_int + info.monitor_p * info.dt
-                        u_int = u_int + jnp.where(ok, info.inner_u * info.dt, 0.0)
-                        u_w = u_w + jnp.where(ok, info.dt, 0.0)
-                    return s, (n + 1, it_sum + info.cg_iters, jnp.maximum(it_max, info.cg_iters),
-                               jnp.maximum(res_max, info.cg_residual), jnp.maximum(cfl_max, info.cfl),
-                               jnp.minimum(dt_min, info.dt), (m_int, u_int, u_w),
-                               jnp.maximum(coll_max, info.wall_collisions))
-                return jax.lax.while_loop(cond, body, (state, acc0))
-            self._adaptive = jax.jit(chunk)
-        return self._adaptive
-
-
-def runner_for(cfg) -> Runner:
-    if cfg not in _CACHE:
-        _CACHE[cfg] = Runner(cfg)
-    return _CACHE[cfg]
-
-
-def grow_capacities(cfg: StepConfig, state) -> dict:
-    """Capacities for a reallocation after an overflow (what was needed plus headroom)."""
-    spec = cfg.neighbors
-    nb, col, gh = (int(c) for c in state.nbr.needed)
-    grow = lambda old, need: max(int(math.ceil(old * 1.25)), int(math.ceil(need * 1.2)) + 2)
-    out = {"max_neighbors": grow(spec.max_neighbors, nb) if nb > spec.max_neighbors else spec.max_neighbors,
-           "column_capacity": grow(spec.column_capacity, col) if col > spec.column_capacity else spec.column_capacity,
-           "ghost_capacity": grow(spec.ghost_capacity, gh) if gh > spec.ghost_capacity else spec.ghost_capacity}
-    hs = cfg.hybrid
-    if hs is not None:
-        na, nb_layer, n_strip, n_band = (int(c) for c in state.hyb.needed)
-        cap = spec.capacity
-        out["hybrid_capacity"] = min(hs.total, grow(cap, na)) if na > cap else cap
-        out["hybrid_b_capacity"] = grow(hs.b_capacity, nb_layer) if nb_layer > hs.b_capacity else hs.b_capacity
-        out["hybrid_strip_capacity"] = (grow(hs.strip_capacity, n_strip) if n_strip > hs.strip_capacity
-                                        else hs.strip_capacity)
-        out["hybrid_band_capacity"] = grow(hs.band_capacity, n_band) if n_band > hs.band_capacity else hs.band_capacity
-        if out["hybrid_capacity"] > cap:
-            # mirror slots scale with the active buffer
-            out["ghost_capacity"] = max(out["ghost_capacity"],
-                                        int(math.ceil(spec.ghost_capacity * out["hybrid_capacity"] / cap)))
-    return out
-
-
-def shrink_capacities(cfg: StepConfig, state) -> dict | None:
-    """Smaller hybrid capacities once the model has engaged, or None.
-
-    A slug that starts outside the hybrid model's straight piece (Sec. 5: in the dip)
-    fills the whole active buffer until the model engages; from then on the front and
-    tail need a fraction of it. Every array of the step is as long as the buffer, so
-    the run is rebuilt once with room for the active particles plus 50 % (the holdup
-    film keeps growing; rounded up to 256 slots, so that repeated shrinks reuse one
-    compiled step) and twice the current wall images.
-    """
-    hs = cfg.hybrid
-    if hs is None or not bool(state.hyb.engaged):
-        return None
-    spec = cfg.neighbors
-    cap = spec.capacity
-    n_act = int(jnp.sum(state.active))
-    want = int(math.ceil((1.5 * n_act + 64) / 256.0)) * 256
-    if want > 0.6 * cap:
-        return None
-    n_ghost = int(jnp.sum(state.nbr.ghost_valid))
-    return {"max_neighbors": spec.max_neighbors, "column_capacity": spec.column_capacity,
-            "ghost_capacity": max(16, int(math.ceil((2.0 * n_ghost + 64) / 64.0)) * 64),
-            "hybrid_capacity": want, "hybrid_b_capacity": hs.b_capacity,
-            "hybrid_strip_capacity": hs.strip_capacity, "hybrid_band_capacity": hs.band_capacity}
-
-
-def full_state(cfg: StepConfig, state) -> dict:
-    """Particle arrays of a state in scene order (numpy): x, v, p, surface, upstream, active, parked.
-
-    Without the hybrid model these are the state's own arrays (``parked`` all false);
-    with it, the active and parked buffers merged by scene index.
-    """
-    if cfg.hybrid is None:
-        return {"x": np.asarray(state.x), "v": np.asarray(state.v), "p": np.asarray(state.p),
-                "surface": np.asarray(state.surface), "upstream": np.asarray(state.upstream),
-                "active": np.asarray(state.active), "parked": np.zeros(state.active.shape, bool)}
-    from .hybrid import merge
-    return merge(state.hyb, state.x, state.v, state.p, state.active, state.surface, state.upstream,
-                 cfg.hybrid.total)
-
-
-def _snapshot(cfg, state):
-    return full_state(cfg, state)
-
-
-def carry_over(runner, cfg, old_cfg, state, prm):
-    """Start ``runner`` (new capacities) from a running state, keeping time and counters."""
-    if cfg.hybrid is None:
-        fresh = runner.init(state.x, state.v, state.active, prm)
-        return fresh._replace(p=state.p, p_aux=state.p_aux, t=state.t, step=state.step, rebuilds=state.rebuilds)
-    full = full_state(old_cfg, state)
-    dtype = state.x.dtype
-    fresh = runner.init(jnp.asarray(full["x"], dtype), jnp.asarray(full["v"], dtype), jnp.asarray(full["active"]),
-                        prm, jnp.asarray(full["parked"]), (state.hyb.x_t, state.hyb.x_f))
-    hyb = fresh.hyb._replace(volume_error=state.hyb.volume_error, moves=state.hyb.moves)
-    return fresh._replace(t=state.t, step=state.step, rebuilds=state.rebuilds, hyb=hyb)
-
-
 def resume(path, *, t_end: float | None = None, progress: bool = False, throw: bool = True) -> Result:
     """Continue a stopped or interrupted run from the last output in its HDF5 file.
 
@@ -351,29 +204,112 @@ def _truncate(path, n_out, t_last):
                         f[g][k].resize(m, axis=0)
 
 
-class Progress:
-    """One-line progress bar on stderr: a fraction done and a status text."""
+class Recorder:
+    """Collects a run's outputs (and streams them to its HDF5 writer): snapshots and diagnostics
+    at output times, per-step records (fixed dt), monitor samples and per-chunk aggregates."""
 
-    def __init__(self, t_end, enabled):
-        self.t_end, self.enabled, self.t0 = t_end, enabled, time.perf_counter()
+    CHUNK_FIELDS = ("time", "steps", "cg_iters_mean", "cg_iters_max", "cg_residual_max", "cfl_max", "dt_min",
+                    "wall_collisions_max", "wall_s")
 
-    def show(self, frac, text):
-        if not self.enabled:
-            return
-        frac = min(max(frac, 0.0), 1.0)
-        bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
-        sys.stderr.write(f"\r[{bar}] {text} | {time.perf_counter() - self.t0:6.1f} s ")
-        sys.stderr.flush()
+    def __init__(self, writer, snapshots: bool):
+        self.writer, self.keep_snapshots = writer, snapshots
+        self.snaps = {k: [] for k in io.SNAPSHOT_FIELDS}
+        self.diags: dict = {}
+        self.steps = {k: [] for k in STEP_FIELDS}
+        self.mons: dict = {}
+        self.chunks: dict = {k: [] for k in self.CHUNK_FIELDS}
 
-    def update(self, t, steps, cg):
-        """Simulated time t (s), steps taken and CG iterations per step of a run."""
-        el = max(time.perf_counter() - self.t0, 1e-9)
-        self.show(t / self.t_end if self.t_end > 0 else 1.0,
-                  f"t = {t:.4g}/{self.t_end:.4g} s | {steps / el:6.1f} steps/s | CG {cg:5.1f} it/step")
+    def output(self, cfg, diag_fn, state, prm, extra):
+        """Diagnostics (and a snapshot) of ``state`` at an output time."""
+        d = {k: float(v) for k, v in diag_fn(state, prm).items()}
+        d.update(extra)
+        for k, v in d.items():
+            self.diags.setdefault(k, []).append(v)
+        snap = full_state(cfg, state) if self.keep_snapshots else None
+        if snap is not None:
+            for k, v in snap.items():
+                self.snaps[k].append(v)
+        if self.writer:
+            self.writer.output(snap, d, diag_mod.UNITS)
 
-    def close(self):
-        if self.enabled:
-            sys.stderr.write("\n")
+    def chunk(self, rec: "ChunkRecord", wall):
+        """A completed chunk's per-step records, monitor samples and aggregates."""
+        if rec.per_step is not None:
+            for k in STEP_FIELDS:
+                self.steps[k].append(rec.per_step[k])
+            if self.writer:
+                self.writer.steps(rec.per_step)
+        if rec.monitors is not None:
+            for k, v in rec.monitors.items():
+                self.mons.setdefault(k, []).append(v)
+            if self.writer:
+                self.writer.monitors(rec.monitors)
+        agg = {"time": rec.time, **rec.totals, "wall_s": wall}
+        for k, v in agg.items():
+            self.chunks[k].append(v)
+        if self.writer:
+            self.writer.chunk(agg)
+
+    def result(self, scene, status, fault, timing, reallocations, state) -> Result:
+        return Result(scene=scene,
+                      snapshots={k: np.stack(v) for k, v in self.snaps.items()} if self.keep_snapshots else {},
+                      diagnostics={k: np.asarray(v) for k, v in self.diags.items()},
+                      steps={k: np.concatenate(v) if v else np.zeros(0) for k, v in self.steps.items()},
+                      chunks={k: np.asarray(v) for k, v in self.chunks.items()},
+                      status=status, fault=fault, timing=timing, reallocations=reallocations,
+                      last_state=state, monitors={k: np.concatenate(v) for k, v in self.mons.items()})
+
+
+class ChunkRecord(NamedTuple):
+    """Host-side records of one completed chunk."""
+
+    time: float
+    steps: int
+    per_step: dict | None      # STEP_FIELDS -> (S,) at fixed dt (None when adaptive)
+    monitors: dict | None      # t, dt, p, inner_u with the 'monitors' effect
+    totals: dict               # the chunk's aggregates (Recorder.CHUNK_FIELDS)
+
+
+def chunk_record(cfg, before, after, out) -> ChunkRecord:
+    """The records of a chunk from ``before`` to ``after`` with the raw output ``out`` of its
+    controller (stacked StepInfo at fixed dt, Totals when adaptive)."""
+    has_mon = cfg.has("monitors")
+    if cfg.adaptive_dt:
+        n, span = int(out.steps), float(after.t) - float(before.t)
+        mon = None
+        if has_mon and n:
+            u_w = float(out.inner_u_time)
+            mon = {"t": np.asarray([float(after.t)]), "dt": np.asarray([span]),
+                   "p": np.asarray(out.monitor_p_integral)[None] / span,
+                   "inner_u": np.asarray([float(out.inner_u_integral) / u_w if u_w > 0 else np.nan])}
+        totals = {"steps": n, "cg_iters_mean": float(out.cg_iters_sum) / max(n, 1),
+                  "cg_iters_max": int(out.cg_iters_max), "cg_residual_max": float(out.cg_residual_max),
+                  "cfl_max": float(out.cfl_max), "dt_min": float(out.dt_min),
+                  "wall_collisions_max": int(out.wall_collisions_max)}
+        return ChunkRecord(float(after.t), n, None, mon, totals)
+    per_step = {k: np.asarray(getattr(out, k)) for k in STEP_FIELDS}
+    # frozen steps (after a fault) do not advance t: keep only the steps taken
+    ok = np.nonzero(np.diff(np.concatenate([[float(before.t)], per_step["t"]])) > 0)[0]
+    per_step = {k: v[ok] for k, v in per_step.items()}
+    n = len(ok)
+    mon = None
+    if has_mon:
+        mon = {"t": per_step["t"], "dt": per_step["dt"], "p": np.asarray(out.monitor_p)[ok],
+               "inner_u": np.asarray(out.inner_u)[ok]}
+    it = per_step["cg_iters"]
+    totals = {"steps": n, "cg_iters_mean": float(it.mean()) if n else 0.0, "cg_iters_max": int(it.max()) if n else 0,
+              "cg_residual_max": float(per_step["cg_residual"].max()) if n else 0.0,
+              "cfl_max": float(per_step["cfl"].max()) if n else 0.0,
+              "dt_min": float(per_step["dt"].min()) if n else 0.0,
+              "wall_collisions_max": int(per_step["wall_collisions"].max()) if n else 0}
+    return ChunkRecord(float(after.t), n, per_step, mon, totals)
+
+
+def _steps_of(cfg):
+    """Counts a chunk's steps taken (frozen steps after a fault do not advance t)."""
+    if cfg.adaptive_dt:
+        return lambda before, out: int(out.steps)
+    return lambda before, out: int(np.count_nonzero(np.diff(np.concatenate([[float(before.t)], np.asarray(out.t)])) > 0))
 
 
 def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progress: bool = False,
@@ -389,182 +325,66 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
             the result with ``status = 'failed'``.
         snapshots: store particle arrays at output times.
     """
-    if isinstance(scene, str):
-        scene = load_scene(scene)
+    scene = load_scene(scene) if isinstance(scene, str) else scene
     scene.validate()
     t_end = scene.t_end if t_end is None else float(t_end)
     if not (math.isfinite(t_end) and t_end > 0):
         raise ValueError(f"t_end must be a positive time in s, got {t_end}")
     t_start = time.perf_counter()
-    # a resumed run starts from its file's last output (resume() makes that state)
-    start = _resume["make_state"] if _resume else (lambda rn, c, p: rn.init(x0, v0, act, p))
-    cfg, prm, x0, v0, act = scene.build(grow=_resume["grow"] if _resume else None, validate=False)
-    runner = runner_for(cfg)
-    state = start(runner, cfg, prm)
-    reallocations = list(_resume["reallocations"]) if _resume else []
-    while int(state.status) & OVERFLOW_MASK:
-        grow = grow_capacities(cfg, state)
-        reallocations.append({"time": float(state.t), **grow})
-        cfg, prm, x0, v0, act = scene.build(grow=grow, validate=False)
-        runner = runner_for(cfg)
-        state = start(runner, cfg, prm)
+    r = _resume or {}
+    drv = Driver(scene, start=r.get("make_state"), grow=r.get("grow"), reallocations=r.get("reallocations", ()))
     # the volume diagnostic's reference always comes from the scene's initial state
-    sigma_ref = _resume["sigma_ref"] if _resume else diag_mod.reference_kernel_sum(cfg, state)
-    diag_fn = jax.jit(diag_mod.make_diagnostics(cfg, sigma_ref))
-
+    sigma_ref = r["sigma_ref"] if r else diag_mod.reference_kernel_sum(drv.cfg, drv.state)
     from . import __version__
-    if _resume:
-        writer = io.ResultWriter.append(_resume["path"])
-    else:
-        writer = io.ResultWriter(out, scene.to_toml(), diag_mod.UNITS, __version__) if out else None
-    snaps = {k: [] for k in io.SNAPSHOT_FIELDS}
-    diags: dict = {}
-    steps = {k: [] for k in STEP_FIELDS}
-    mons: dict = {}
-    has_mon = cfg.has("monitors")
-    chunks: dict = {k: [] for k in ("time", "steps", "cg_iters_mean", "cg_iters_max", "cg_residual_max",
-                                    "cfl_max", "dt_min", "wall_collisions_max", "wall_s")}
-
-    def reallocate(old_cfg, st, capacities):
-        """Rebuild the step with new capacities and carry the running state over."""
-        new_cfg, new_prm, _, _, _ = scene.build(grow=capacities, validate=False)
-        new_runner = runner_for(new_cfg)
-        new_state = carry_over(new_runner, new_cfg, old_cfg, st, new_prm)
-        return new_cfg, new_prm, new_runner, new_state, jax.jit(diag_mod.make_diagnostics(new_cfg, sigma_ref))
-
-    def record(st, extra):
-        d = {k: float(v) for k, v in diag_fn(st, prm).items()}
-        d.update(extra)
-        for k, v in d.items():
-            diags.setdefault(k, []).append(v)
-        snap = _snapshot(cfg, st) if snapshots else None
-        if snap is not None:
-            for k, v in snap.items():
-                snaps[k].append(v)
-        if writer:
-            writer.output(snap, d, diag_mod.UNITS)
-
-    if not _resume:
-        record(state, {"cg_iters": 0.0, "cg_residual": 0.0, "cg_iters_max": 0.0, "cfl_max": 0.0,
-                       "rebuilds": 0.0, "steps": 0.0})
+    writer = (io.ResultWriter.append(r["path"]) if r else
+              io.ResultWriter(out, scene.to_toml(), diag_mod.UNITS, __version__) if out else None)
+    rec = Recorder(writer, snapshots)
+    if not r:
+        rec.output(drv.cfg, drv.runner.diagnostics(sigma_ref), drv.state, drv.prm,
+                   {"cg_iters": 0.0, "cg_residual": 0.0, "cg_iters_max": 0.0, "cfl_max": 0.0, "rebuilds": 0.0,
+                    "steps": 0.0})
     compile_s = time.perf_counter() - t_start
-    bar = Progress(t_end, progress)
-    status, fault_text = "completed", ""
-    n_out = int(math.ceil(t_end / scene.output_interval - 1e-9))
-    run_s, realloc_s, run_steps, compiling = 0.0, 0.0, 0, False
-    first_chunk_s = None
-    try:
-        k = _resume["next_output"] if _resume else 1
-        while k <= n_out:
-            t_target = min(k * scene.output_interval, t_end)
-            c0 = time.perf_counter()
-            if cfg.adaptive_dt:
-                new, (n, it_sum, it_max, res_max, cfl_max, dt_min, (m_int, u_int, u_w), coll_max) = \
-                    runner.adaptive()(state, prm, t_target)
-                n = int(n)
-                coll_max = int(coll_max)
-                span = float(new.t) - float(state.t)
-                mon_rec = None
-                if has_mon and n:
-                    mon_rec = {"t": np.asarray([float(new.t)]), "dt": np.asarray([span]),
-                               "p": np.asarray(m_int)[None] / span,
-                               "inner_u": np.asarray([float(u_int) / float(u_w) if float(u_w) > 0 else np.nan])}
-                agg = {"steps": n, "cg_iters_mean": float(it_sum) / max(n, 1), "cg_iters_max": int(it_max),
-                       "cg_residual_max": float(res_max), "cfl_max": float(cfl_max), "dt_min": float(dt_min),
-                       "wall_collisions_max": coll_max}
-                per_step = None
-            else:
-                n_steps = int(round((t_target - float(state.t)) / scene.dt))
-                new, info = runner.fixed(n_steps)(state, prm)
-                per_step = {k2: np.asarray(getattr(info, k2)) for k2 in STEP_FIELDS}
-                # frozen steps (after a fault) do not advance t: keep only the steps taken
-                ok_steps = np.nonzero(np.diff(np.concatenate([[float(state.t)], per_step["t"]])) > 0)[0]
-                per_step = {k2: v[ok_steps] for k2, v in per_step.items()}
-                n = len(ok_steps)
-                mon_rec = None
-                if has_mon:
-                    mon_rec = {"t": per_step["t"], "dt": per_step["dt"],
-                               "p": np.asarray(info.monitor_p)[ok_steps],
-                               "inner_u": np.asarray(info.inner_u)[ok_steps]}
-                agg = {"steps": n,
-                       "cg_iters_mean": float(per_step["cg_iters"].mean()) if n else 0.0,
-                       "cg_iters_max": int(per_step["cg_iters"].max()) if n else 0,
-                       "cg_residual_max": float(per_step["cg_residual"].max()) if n else 0.0,
-                       "cfl_max": float(per_step["cfl"].max()) if n else 0.0,
-                       "dt_min": float(per_step["dt"].min()) if n else 0.0,
-                       "wall_collisions_max": int(per_step["wall_collisions"].max()) if n else 0}
-            code = int(new.status)
-            wall = time.perf_counter() - c0
-            if first_chunk_s is None:
-                first_chunk_s = wall
-            elif compiling or code & OVERFLOW_MASK:
-                # a discarded chunk, or the first chunk of a reallocated step (it compiles)
-                realloc_s += wall
-            else:
-                run_s += wall
-                run_steps += n
-            compiling = False
-            if code & OVERFLOW_MASK:
-                grow = grow_capacities(cfg, new)
-                reallocations.append({"time": float(state.t), **grow})
-                cfg, prm, runner, state, diag_fn = reallocate(cfg, state, grow)
-                compiling = True
-                continue  # redo the chunk with room
-            if per_step is not None:
-                for k2 in STEP_FIELDS:
-                    steps[k2].append(per_step[k2])
-                if writer:
-                    writer.steps(per_step)
-            if mon_rec is not None:
-                for k2, v2 in mon_rec.items():
-                    mons.setdefault(k2, []).append(v2)
-                if writer:
-                    writer.monitors(mon_rec)
-            agg = {"time": float(new.t), **agg, "wall_s": wall}
-            for k2, v in agg.items():
-                chunks[k2].append(v)
-            if writer:
-                writer.chunk(agg)
-            extra = {"cg_iters": agg["cg_iters_mean"], "cg_iters_max": float(agg["cg_iters_max"]),
-                     "cg_residual": agg["cg_residual_max"], "cfl_max": agg["cfl_max"],
-                     "rebuilds": float(new.rebuilds), "steps": float(new.step)}
-            record(new, extra)
-            state = new
-            bar.update(float(state.t), int(state.step), agg["cg_iters_mean"])
-            if code:
-                status, fault_text = "failed", describe_fault(new.fault)
-                break
-            k += 1
-            shrink = shrink_capacities(cfg, state) if k <= n_out else None
-            if shrink is not None:
-                reallocations.append({"time": float(state.t), "shrink": True, **shrink})
-                cfg, prm, runner, state, diag_fn = reallocate(cfg, state, shrink)
-                compiling = True
-    except KeyboardInterrupt:
-        status, fault_text = "interrupted", f"interrupted by the user at t = {float(state.t):.6g} s"
-    finally:
-        bar.close()
-    timing = {"setup_and_compile_s": compile_s, "first_chunk_s": first_chunk_s or 0.0, "run_s": run_s,
-              "run_steps": run_steps, "reallocation_s": realloc_s, "steps": int(state.step)}
-    result = Result(scene=scene,
-                    snapshots={k: np.stack(v) for k, v in snaps.items()} if snapshots else {},
-                    diagnostics={k: np.asarray(v) for k, v in diags.items()},
-                    steps={k: np.concatenate(v) if v else np.zeros(0) for k, v in steps.items()},
-                    chunks={k: np.asarray(v) for k, v in chunks.items()},
-                    status=status, fault=fault_text, timing=timing, reallocations=reallocations,
-                    last_state=state, monitors={k: np.concatenate(v) for k, v in mons.items()})
+    status, fault_text = _run_outputs(scene, drv, rec, sigma_ref, t_end, r.get("next_output", 1), progress)
+    timing = {"setup_and_compile_s": compile_s, **drv.timing, "steps": int(drv.state.step)}
+    timing["first_chunk_s"] = timing["first_chunk_s"] or 0.0
+    result = rec.result(scene, status, fault_text, timing, drv.reallocations, drv.state)
     if writer:
-        writer.finish(status, fault_text, {"timing": json.dumps(timing),
-                                           "reallocations": json.dumps(reallocations),
-                                           "sigma_ref": float(sigma_ref)})
+        writer.finish(status, fault_text, {"timing": json.dumps(timing), "sigma_ref": float(sigma_ref),
+                                           "reallocations": json.dumps(drv.reallocations)})
         writer.close()
-    if _resume:
-        # the whole run: the file's earlier outputs and this continuation's
-        whole = load(_resume["path"])
-        whole.timing, whole.last_state = timing, state
-        result = whole
+    if r:  # the whole run: the file's earlier outputs and this continuation's
+        result = load(r["path"])
+        result.timing, result.last_state = timing, drv.state
     if status == "failed" and throw:
-        raise SimulationError(f"simulation of {scene.name!r} stopped at t = {float(state.t):.6g} s: "
+        raise SimulationError(f"simulation of {scene.name!r} stopped at t = {float(drv.state.t):.6g} s: "
                               f"{fault_text}. The last good state is kept in the result "
                               f"(SimulationError.result{', and in ' + str(out) if out else ''}).", result)
     return result
+
+
+def _run_outputs(scene, drv: Driver, rec: Recorder, sigma_ref, t_end, k, progress):
+    """Chunks from output ``k`` to ``t_end``; returns (status, fault text)."""
+    bar = Progress(t_end, progress)
+    n_out = int(math.ceil(t_end / scene.output_interval - 1e-9))
+    try:
+        while k <= n_out:
+            before, new, raw, wall = drv.advance(min(k * scene.output_interval, t_end), _steps_of(drv.cfg))
+            cr = chunk_record(drv.cfg, before, new, raw)
+            rec.chunk(cr, wall)
+            tot = cr.totals
+            rec.output(drv.cfg, drv.runner.diagnostics(sigma_ref), new, drv.prm,
+                       {"cg_iters": tot["cg_iters_mean"], "cg_iters_max": float(tot["cg_iters_max"]),
+                        "cg_residual": tot["cg_residual_max"], "cfl_max": tot["cfl_max"],
+                        "rebuilds": float(new.rebuilds), "steps": float(new.step)})
+            bar.update(float(new.t), int(new.step), tot["cg_iters_mean"])
+            if int(new.status):
+                return "failed", describe_fault(new.fault)
+            k += 1
+            shrink = shrink_capacities(drv.cfg, drv.state) if k <= n_out else None
+            if shrink is not None:
+                drv.reallocate(shrink, shrink=True)
+    except KeyboardInterrupt:
+        return "interrupted", f"interrupted by the user at t = {float(drv.state.t):.6g} s"
+    finally:
+        bar.close()
+    return "completed", ""

@@ -40,8 +40,8 @@ from . import diagnostics as diag_mod
 from . import io
 from .scene import Scene, SceneError
 from .step.types import with_values
-from .simulate import grow_capacities, Progress, runner_for
-from .status import OVERFLOW as OVERFLOW_MASK, describe_fault
+from .driver import BatchDriver, Progress
+from .status import describe_fault
 
 SWEEP_AXES = ("P", "f", "theta", "rho", "nu", "L0")
 SCALAR_AXES = ("P", "f", "theta", "rho", "nu")
@@ -154,6 +154,34 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
     scene.validate()
     ax = _axes(scene, axes)
     B = len(next(iter(ax.values())))
+    _check_members(scene, ax, fit_beta, validate_members)
+    t_end = scene.t_end if t_end is None else float(t_end)
+    if not (math.isfinite(t_end) and t_end > 0):
+        raise ValueError(f"t_end must be a positive time in s, got {t_end}")
+    bs = B if batch_size is None else int(batch_size)
+    if bs < 1:
+        raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
+    run = _SweepRun(scene, ax, t_end, progress)
+    bs_dev = int(math.ceil(bs / run.n_dev)) * run.n_dev
+    parts = [run.batch(list(range(m0, min(m0 + bs, B))), bs_dev) for m0 in range(0, B, bs)]
+    run.bar.close()
+    diags = {name: np.concatenate([d[name] for d, _ in parts], axis=1) for name in parts[0][0]}
+    mons = [m for _, m in parts if m is not None]
+    monitors = {"t": np.concatenate([m[0] for m in mons]), "p": np.concatenate([m[1] for m in mons])} if mons else {}
+    run.timing["total_s"] = time.perf_counter() - run.t0
+    summary = _summary(scene, ax, diags, travel, monitors)
+    if fit_beta:
+        summary.update(_fit_beta(scene, ax, diags, run.status))
+    res = SweepResult(scene=scene, axes=ax, diagnostics=diags, status=run.status, faults=run.faults, summary=summary,
+                      timing=run.timing, reallocations=run.reallocs, monitors=monitors)
+    if out is not None:
+        res.save(out)
+    return res
+
+
+def _check_members(scene, ax, fit_beta, validate_members):
+    """The sweep's own checks, then every member as a scene of its own (errors name the member)."""
+    B = len(next(iter(ax.values())))
     one_block = len(scene.blocks) == 1 and scene.positions is None
     if "L0" in ax:
         if not one_block:
@@ -171,121 +199,86 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
                 _member(scene, ax, b).validate()
             except SceneError as e:
                 raise SceneError(f"sweep member {b} ({', '.join(f'{k} = {a[b]:g}' for k, a in ax.items())}): {e}") from None
-    t_end = scene.t_end if t_end is None else float(t_end)
-    if not (math.isfinite(t_end) and t_end > 0):
-        raise ValueError(f"t_end must be a positive time in s, got {t_end}")
-    bs = B if batch_size is None else int(batch_size)
-    if bs < 1:
-        raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
-    devices = jax.local_devices()
-    n_dev = len(devices)
-    bs_dev = int(math.ceil(bs / n_dev)) * n_dev
-    t0 = time.perf_counter()
-    # slots, neighbour and wall capacities for the longest member (all members with an L0 axis)
-    base = _member(scene, ax, int(np.argmax(ax["L0"]))) if "L0" in ax else scene
-    cfg, prm, x0, v0, act = base.build(validate=False)
-    n_out = int(math.ceil(t_end / scene.output_interval - 1e-9))
-    bar = Progress(B * n_out, progress)
-    done = 0
-    diags = None
-    status = ["completed"] * B
-    faults = [""] * B
-    reallocs, mon_t, mon_p = [], [], []
-    timing = {"compile_and_first_chunk_s": 0.0, "run_s": 0.0, "batches": 0, "devices": n_dev}
-    sigma_ref = None
-    for start in range(0, B, bs):
-        members = list(range(start, min(start + bs, B)))
-        pad = members + [members[-1]] * (bs_dev - len(members))
-        prm_b = _batched_params(scene, prm, ax, pad)
+
+
+class _SweepRun:
+    """What the batches of one sweep share: capacities (grown by earlier batches), the volume
+    reference, member status, reallocations, timing and the progress bar."""
+
+    def __init__(self, scene, ax, t_end, progress):
+        self.scene, self.ax, self.t_end = scene, ax, t_end
+        self.devices = jax.local_devices()
+        self.n_dev = len(self.devices)
+        self.t0 = time.perf_counter()
+        B = len(next(iter(ax.values())))
+        # slots, neighbour and wall capacities for the longest member (all members with an L0 axis)
+        self.base = _member(scene, ax, int(np.argmax(ax["L0"]))) if "L0" in ax else scene
+        _, _, self.x0, self.v0, self.act = self.base.build(validate=False)
+        self.n_out = int(math.ceil(t_end / scene.output_interval - 1e-9))
+        self.bar, self.done, self.total = Progress(B * self.n_out, progress), 0, B * self.n_out
+        self.status, self.faults = ["completed"] * B, [""] * B
+        self.reallocs, self.grown, self.sigma_ref = [], None, None
+        self.timing = {"compile_and_first_chunk_s": 0.0, "run_s": 0.0, "batches": 0, "devices": self.n_dev}
+
+    def _driver(self, pad, start_m):
+        scene, ax = self.scene, self.ax
         sharding = None
-        if n_dev > 1:
+        if self.n_dev > 1:
             from jax.sharding import Mesh, NamedSharding, PartitionSpec
-            sharding = NamedSharding(Mesh(np.array(devices), ("batch",)), PartitionSpec("batch"))
-            prm_b = jax.device_put(prm_b, sharding)
-        runner = runner_for(cfg)
+            sharding = NamedSharding(Mesh(np.array(self.devices), ("batch",)), PartitionSpec("batch"))
         if "L0" in ax:  # each member its own particles, in the longest member's slots (as build pads)
-            per = [_member(scene, ax, b).build(n_capacity=x0.shape[0], validate=False)[2:] for b in pad]
+            per = [_member(scene, ax, b).build(n_capacity=self.x0.shape[0], validate=False)[2:] for b in pad]
             xb, vb, ab = (jnp.stack(a) for a in zip(*per))
         else:
-            xb, vb, ab = x0, v0, act
+            xb, vb, ab = self.x0, self.v0, self.act
 
-        def init(runner):
-            return _vmapped(runner, "init_each" if "L0" in ax else "init")(xb, vb, ab, prm_b)
+        def prm_of(prm):
+            pb = _batched_params(scene, prm, ax, pad)
+            return pb if sharding is None else jax.device_put(pb, sharding)
 
-        state = init(runner)
-        while _any_overflow(state):
-            grow = _grow_batch(cfg, state)
-            reallocs.append({"time": 0.0, "batch_start": start, **grow})
-            cfg, prm, _, _, _ = base.build(grow=grow, validate=False)
-            runner = runner_for(cfg)
-            state = init(runner)
-        if sigma_ref is None:
-            first = jax.tree_util.tree_map(lambda a: a[0], state)
-            sigma_ref = diag_mod.reference_kernel_sum(cfg, first)
-        # runner is rebound on reallocation: sample reads the current one
-        sample = lambda st: {**jax.device_get(_vmapped(runner, "diag", sigma_ref)(st, prm_b)),
+        def start(runner, cfg, prm_b):
+            return runner.batched("init_each" if "L0" in ax else "init")(xb, vb, ab, prm_b)
+
+        return BatchDriver(self.base, prm_of, start, grow=self.grown, reallocations=self.reallocs,
+                           tag={"batch_start": start_m}, sharding=sharding)
+
+    def batch(self, members, bs_dev):
+        """Run one batch; returns (diagnostics (M, b), monitor samples or None)."""
+        pad = members + [members[-1]] * (bs_dev - len(members))
+        drv = self._driver(pad, members[0])
+        if self.sigma_ref is None:
+            self.sigma_ref = diag_mod.reference_kernel_sum(drv.cfg, jax.tree_util.tree_map(lambda a: a[0], drv.state))
+        # the driver's runner changes on reallocation: sample reads the current one
+        sample = lambda st: {**jax.device_get(drv.runner.batched("diag", self.sigma_ref)(st, drv.prm)),
                              "steps": np.asarray(st.step)}
-        rows = [sample(state)]
+        rows, mt, mp = [sample(drv.state)], [], []
         failed = np.zeros(len(pad), bool)
-        mt, mp = [], []
-        k = 1
-        first_chunk = True
-        while k <= n_out:
-            t_target = min(k * scene.output_interval, t_end)
-            c0 = time.perf_counter()
-            new, mon = _chunk(runner, cfg, scene, state, prm_b, t_target)
+        for k in range(1, self.n_out + 1):
+            before, new, raw, _ = drv.advance(min(k * self.scene.output_interval, self.t_end))
+            mon = _monitor_samples(drv.cfg, before, new, raw)
             codes = np.asarray(new.status)
-            if np.any((codes & OVERFLOW_MASK) != 0):
-                grow = _grow_batch(cfg, new)
-                reallocs.append({"time": float(np.max(np.asarray(state.t))), "batch_start": start, **grow})
-                old_cfg = cfg
-                cfg, prm, _, _, _ = base.build(grow=grow, validate=False)
-                runner = runner_for(cfg)
-                if cfg.hybrid is None:
-                    state = _reinit_batch(_vmapped(runner, "init_each"), state, prm_b)  # batched particles
-                else:
-                    state = _reinit_hybrid_batch(runner, cfg, old_cfg, state, prm_b, sharding)
-                first_chunk = True
-                continue
-            wall = time.perf_counter() - c0
-            timing["compile_and_first_chunk_s" if first_chunk else "run_s"] += wall
-            first_chunk = False
-            state = new
-            rows.append(sample(state))
+            rows.append(sample(new))
             if mon is not None:
                 mt.append(mon[0])
                 mp.append(mon[1])
             for i, b in enumerate(members):
                 if codes[i] != 0 and not failed[i]:
-                    status[b] = "failed"
-                    faults[b] = describe_fault(np.asarray(new.fault)[i])
+                    self.status[b], self.faults[b] = "failed", describe_fault(np.asarray(new.fault)[i])
             failed = codes != 0
-            done += len(members)
-            bar.show(done / (B * n_out), f"{done}/{B * n_out} member-outputs")
+            self.done += len(members)
+            self.bar.show(self.done / self.total, f"{self.done}/{self.total} member-outputs")
             if np.all(failed[:len(members)]):
                 break
-            k += 1
-        timing["batches"] += 1
-        d = {name: np.stack([np.asarray(r[name]) for r in rows])[:, :len(members)] for name in rows[0]}
-        if len(rows) < n_out + 1:  # every member stopped: repeat the frozen state
-            d = {name: np.concatenate([a, np.repeat(a[-1:], n_out + 1 - len(rows), axis=0)]) for name, a in d.items()}
-        diags = d if diags is None else {name: np.concatenate([diags[name], d[name]], axis=1) for name in diags}
-        if mt:
-            mon_t.append(np.concatenate(mt, axis=1)[:len(members)])
-            mon_p.append(np.concatenate(mp, axis=1)[:len(members)])
-    bar.close()
-    timing["total_s"] = time.perf_counter() - t0
-    monitors = {}
-    if mon_t:
-        monitors = {"t": np.concatenate(mon_t), "p": np.concatenate(mon_p)}
-    summary = _summary(scene, ax, diags, travel, monitors)
-    if fit_beta:
-        summary.update(_fit_beta(scene, ax, diags, status))
-    res = SweepResult(scene=scene, axes=ax, diagnostics=diags, status=status, faults=faults, summary=summary,
-                      timing=timing, reallocations=reallocs, monitors=monitors)
-    if out is not None:
-        res.save(out)
-    return res
+        self.reallocs, self.grown = drv.reallocations, _last_capacities(drv.reallocations)
+        self.timing["compile_and_first_chunk_s"] += (drv.timing["first_chunk_s"] or 0.0) + drv.timing["reallocation_s"]
+        self.timing["run_s"] += drv.timing["run_s"]
+        self.timing["batches"] += 1
+        n = len(members)
+        d = {name: np.stack([np.asarray(r[name]) for r in rows])[:, :n] for name in rows[0]}
+        if len(rows) < self.n_out + 1:  # every member stopped: repeat the frozen state
+            d = {name: np.concatenate([a, np.repeat(a[-1:], self.n_out + 1 - len(rows), axis=0)]) for name, a in d.items()}
+        mon = (np.concatenate(mt, axis=1)[:n], np.concatenate(mp, axis=1)[:n]) if mt else None
+        return d, mon
 
 
 def _batched_params(scene, prm, ax, members):
@@ -295,79 +288,23 @@ def _batched_params(scene, prm, ax, members):
     return with_values(pb, scene.g, dt, **{k: a[members] for k, a in ax.items() if k in SCALAR_AXES})
 
 
-def _chunk(runner, cfg, scene, state, prm_b, t_target):
-    """One output interval for the whole batch; returns (state, monitor samples or None)."""
-    has_mon = cfg.has("monitors")
+def _monitor_samples(cfg, before, new, raw):
+    """(t (B, S), p (B, S, M)) monitor samples of a batched chunk, or None without monitors:
+    one per step at fixed dt, the chunk's time mean when adaptive."""
+    if not cfg.has("monitors"):
+        return None
     if cfg.adaptive_dt:
-        fn = _vmapped(runner, "adaptive")
-        new, acc = fn(state, prm_b, jnp.asarray(t_target, state.t.dtype))
-        mon = None
-        if has_mon:
-            m_int = np.asarray(acc[6][0])
-            span = np.asarray(new.t) - np.asarray(state.t)
-            mon = (np.asarray(new.t)[:, None], (m_int / np.maximum(span, 1e-300)[:, None])[:, None, :])
-        return new, mon
-    n_steps = int(round((t_target - float(np.max(np.asarray(state.t)))) / scene.dt))
-    n_steps = max(n_steps, 1)
-    fn = _vmapped(runner, "fixed", n_steps)
-    new, info = fn(state, prm_b)
-    mon = (np.asarray(info.t), np.asarray(info.monitor_p)) if has_mon else None
-    return new, mon
+        span = np.asarray(new.t) - np.asarray(before.t)
+        m_int = np.asarray(raw.monitor_p_integral)
+        return np.asarray(new.t)[:, None], (m_int / np.maximum(span, 1e-300)[:, None])[:, None, :]
+    return np.asarray(raw.t), np.asarray(raw.monitor_p)
 
 
-def _vmapped(runner, kind, arg=None):
-    """Batched init, diagnostics (arg: sigma_ref) or chunk (arg: steps) of a runner, compiled
-    once per runner: batches and repeated sweeps of a scene reuse them."""
-    cache = runner.__dict__.setdefault("_vmapped", {})
-    key = (kind, arg)
-    if key not in cache:
-        if kind == "init":
-            cache[key] = jax.jit(jax.vmap(runner.init, in_axes=(None, None, None, 0)))
-        elif kind == "init_each":
-            cache[key] = jax.jit(jax.vmap(runner.init))
-        elif kind == "diag":
-            cache[key] = jax.jit(jax.vmap(diag_mod.make_diagnostics(runner.cfg, arg)))
-        elif kind == "fixed":
-            cache[key] = jax.jit(jax.vmap(runner.fixed(arg)))
-        else:
-            cache[key] = jax.jit(jax.vmap(runner.adaptive(), in_axes=(0, 0, None)))
-    return cache[key]
-
-
-def _any_overflow(state):
-    return bool(np.any((np.asarray(state.status) & OVERFLOW_MASK) != 0))
-
-
-def _grow_batch(cfg, state):
-    """Capacities for every member: the largest of the members' needs."""
-    out = None
-    for i in range(int(np.asarray(state.status).shape[0])):
-        member = jax.tree_util.tree_map(lambda a: a[i], state)
-        g = grow_capacities(cfg, member)
-        out = g if out is None else {k: max(out[k], g[k]) for k in g}
-    return out
-
-
-def _reinit_batch(vinit, state, prm_b):
-    fresh = vinit(state.x, state.v, state.active, prm_b)
-    return fresh._replace(p=state.p, p_aux=state.p_aux, t=state.t, step=state.step, rebuilds=state.rebuilds,
-                          status=jnp.where(state.status & OVERFLOW_MASK, fresh.status, state.status),
-                          fault=state.fault)
-
-
-def _reinit_hybrid_batch(runner, cfg, old_cfg, state, prm_b, sharding=None):
-    """Hybrid members after a reallocation: each member's active and parked buffers merged
-    and repacked into the new capacities (:func:`jslug.simulate.carry_over`), stacked again;
-    members that did not overflow keep their status and fault (a failed one stays failed)."""
-    from .simulate import carry_over
-    n = int(np.asarray(state.status).shape[0])
-    pick = lambda tree, i: jax.tree_util.tree_map(lambda a: a[i], tree)
-    fresh = [carry_over(runner, cfg, old_cfg, pick(state, i), pick(prm_b, i)) for i in range(n)]
-    out = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *fresh)
-    if sharding is not None:
-        out = jax.device_put(out, sharding)
-    return out._replace(status=jnp.where(state.status & OVERFLOW_MASK, out.status, state.status),
-                        fault=state.fault)
+def _last_capacities(reallocations):
+    """The capacities of the last reallocation record (the next batch starts from them), or None."""
+    if not reallocations:
+        return None
+    return {k: v for k, v in reallocations[-1].items() if k not in ("time", "shrink", "batch_start")}
 
 
 def _summary(scene, ax, d, travel, monitors):

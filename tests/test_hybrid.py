@@ -11,7 +11,7 @@ import jslug
 from jslug import hybrid, pressure
 from jslug import step as step_mod
 from jslug.scene import SceneError
-from jslug.simulate import runner_for
+from jslug.driver import runner_for
 
 from conftest import sec32_scene
 
@@ -279,7 +279,7 @@ def test_hybrid_sweep_members_park_and_regrow_like_single_runs(slug03_pair):
 def test_active_buffer_overflow_grows_never_drops():
     """The model releases its parked particles mid-run into too small an active buffer: the
     step freezes with the whole last good state, the buffer grows, the run resumes."""
-    from jslug.simulate import grow_capacities, carry_over, full_state
+    from jslug.driver import carry_over, full_state, grow_capacities
     sc = _compile_once_scene()
     # mid-run: the margin is raised past the slug, every parked particle wants back in
     cfg, prm, x, v, act = sc.build()

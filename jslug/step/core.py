@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 
 from .. import neighbors
+from ..effects import registry as effect_registry
 from . import stages
 from .monitors import inner_velocity, monitor_pressure
 from .pairs import ghost_offset_values
@@ -113,7 +114,7 @@ def make_step(cfg: StepConfig, *, scheme=CORRECTED_ISPH, linear_solver=None, mod
     linear_solver = PCG() if linear_solver is None else linear_solver
     if model is None:
         model = default_model(cfg, scheme, linear_solver)
-    forces = stages.body_forces(cfg)
+    forces = effect_registry.body_forces(cfg)
     n_mon = len(cfg.monitors) if cfg.has("monitors") else 0
 
     def step(state: State, prm: Params, t_stop=None):

@@ -7,8 +7,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .. import boundaries, neighbors, operators
-from ..effects import scoped
+from .. import neighbors, operators
+from ..effects import registry as effect_registry
+from ..effects import scope, scoped
 
 
 class PairData(NamedTuple):
@@ -84,21 +85,16 @@ def ghost_offset_values(cfg, nl, x, pd: PairData, prm, v=None):
     k seen from the fluid, tangential velocity u_t of the source, distance d), present
     only with the 'bends' effect.
     """
-    n = cfg.neighbors.capacity
-    bends = cfg.has("bends") and v is not None
-    if not ((cfg.has("gravity") or bends) and cfg.conduit.walls):
+    hooks = effect_registry.ghost_offsets(cfg)
+    if not (hooks and cfg.conduit.walls):
         return None
-    src = jnp.minimum(nl.ghost_src, n - 1)
-    off_g = jnp.zeros(src.shape, x.dtype)
-    if cfg.has("gravity"):
-        off_g = boundaries.ghost_pressure_offset(pd.x_all[n:], x[src], prm.rho, prm.g)
-    if bends:
-        d_w, k_w, n_w = ghost_wall_data(cfg, nl, x)
-        vs = v[src]
-        vn = jnp.sum(vs * n_w, axis=-1)
-        ut2 = jnp.sum(vs * vs, axis=-1) - vn * vn
-        off_g = off_g + jnp.where(nl.ghost_w2 >= 0, 0.0,
-                                  boundaries.centripetal_offset(d_w, k_w, ut2, prm.rho))
+    src = jnp.minimum(nl.ghost_src, cfg.neighbors.capacity - 1)
+    off_g = None
+    for name, offset in hooks:
+        with scope(name):
+            o = offset(cfg, nl, x, pd, prm, v, src)
+        if o is not None:
+            off_g = o if off_g is None else off_g + o
     return off_g
 
 

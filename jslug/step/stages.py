@@ -15,7 +15,6 @@ import jax.numpy as jnp
 
 from .. import boundaries, neighbors, operators, pressure
 from ..effects import scope
-from ..friction import friction_acceleration
 from ..shifting import shift_displacement
 from ..status import Status
 from .pairs import PairData, ghost_offsets, near_free_surface, pair_data, with_ghosts
@@ -118,36 +117,12 @@ def time_step(cfg, prm, v, t, t_stop):
 
 # ---------------------------------------------------------------- 2. Eq. (4)
 
-def gravity_force(cfg, fr: Frame, prm, model):
-    """Gravity, the body force of Eq. (4)."""
-    return prm.g
-
-
-def friction_force(cfg, fr: Frame, prm, model):
-    """Wall friction, Eq. (3) (the hybrid model replaces it by Eqs. 10-11)."""
-    tang = cfg.conduit.tangent(fr.x)
-    return model.friction(fr.ctx, fr, prm, tang, friction_acceleration(fr.v, tang, prm.f, prm.D))
-
-
-def viscous_force(cfg, fr: Frame, prm, model):
-    """Laminar viscosity (Morris et al. 1997) with the PPE's Laplacian coefficients; mirror
-    ghosts carry free-slip velocities, so walls exert no shear."""
-    _, vg0 = neighbors.ghost_positions(cfg.neighbors, fr.nl, fr.x, fr.v)
-    v_nb = operators.gather(jnp.concatenate([fr.v, vg0]), fr.nl.idx)
-    return -(prm.nu * jnp.einsum("nk,nka->na", fr.coef, fr.v[:, None, :] - v_nb))
-
-
-#: body forces of Eq. (4) by effect, in the order they are summed
-BODY_FORCES = (("gravity", gravity_force), ("friction", friction_force), ("viscosity", viscous_force))
-
-
-def body_forces(cfg):
-    """The body forces of the declared effects: ((name, force), ...)."""
-    return tuple((name, fn) for name, fn in BODY_FORCES if cfg.has(name))
-
-
 def auxiliary_velocity(cfg, forces, fr: Frame, prm, model):
-    """Eq. (4): v* = v^n + (sum of body forces) dt on the active particles."""
+    """Eq. (4): v* = v^n + (sum of body forces) dt on the active particles.
+
+    ``forces``: ((name, force), ...) of the declared effects (:func:`jslug.effects.registry.body_forces`),
+    each traced under its effect's name scope.
+    """
     acc = jnp.zeros_like(fr.v)
     for name, force in forces:
         with scope(name):

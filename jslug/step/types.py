@@ -11,9 +11,7 @@ from .. import neighbors
 from ..geometry import Conduit, gravity_vector
 from ..hybrid.model import HybridSpec, HybridState
 
-#: the effects a scene may declare (see :mod:`jslug.effects`)
-KNOWN_EFFECTS = ("gravity", "friction", "free_surface", "shifting", "drive", "viscosity", "hybrid", "bends",
-                 "monitors")
+from ..effects.registry import KNOWN_EFFECTS  # noqa: F401 (the effects a scene may declare)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,407 @@
+"""One driver for every run: chunks of steps under a dt controller, the overflow contract, progress.
+
+- A **dt controller** makes a chunk out of the step: :class:`FixedDt` scans n steps
+  (``lax.scan``, each step's :class:`~jslug.step.StepInfo` comes back), :class:`CflDt`
+  takes CFL steps up to an output time (``lax.while_loop``, the chunk's
+  :class:`Totals` come back).
+- A :class:`Runner` holds the jitted init, chunks and diagnostics of one
+  :class:`~jslug.step.StepConfig` (cached by :func:`runner_for`): another P, f or theta
+  reuses them.
+- A :class:`Driver` runs a scene's chunks: after each it reads the status bits once; a
+  buffer overflow discards the chunk, grows the capacities to what was needed plus
+  headroom (:func:`grow_capacities`), carries the state over (:func:`carry_over`) and
+  redoes the chunk -- never a silent truncation. :class:`BatchDriver` does the same for
+  the vmapped members of a sweep. ``simulate``, ``sweep`` and ``gradients`` use them.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import diagnostics as diag_mod
+from .status import OVERFLOW
+from .step import StepConfig, make_step
+
+
+# ---------------------------------------------------------------- dt controllers
+
+class Totals(NamedTuple):
+    """What an adaptive chunk adds up over its steps."""
+
+    steps: jax.Array
+    cg_iters_sum: jax.Array
+    cg_iters_max: jax.Array
+    cg_residual_max: jax.Array
+    cfl_max: jax.Array
+    dt_min: jax.Array
+    monitor_p_integral: jax.Array   # (M,) time integral of Eq. (14), Pa s
+    inner_u_integral: jax.Array     # time integral of the inner-slug velocity, m
+    inner_u_time: jax.Array         # time over which it was defined, s
+    wall_collisions_max: jax.Array
+
+
+class FixedDt:
+    """Fixed time step: a chunk is ``lax.scan`` over ``n_steps`` steps."""
+
+    adaptive = False
+
+    def chunk(self, step, n_steps: int):
+        """``run(state, prm) -> (state, StepInfo stacked over the steps)``."""
+        def run(state, prm):
+            return jax.lax.scan(lambda s, _: step(s, prm), state, None, length=n_steps)
+        return run
+
+
+class CflDt:
+    """Adaptive time step (the step picks dt from the CFL limit): a chunk runs up to ``t_stop``
+    or a raised status bit, and returns the chunk's :class:`Totals`."""
+
+    adaptive = True
+
+    def __init__(self, n_monitors: int = 0):
+        self.n_monitors = n_monitors
+
+    def chunk(self, step):
+        """``run(state, prm, t_stop) -> (state, Totals)``."""
+        n_mon = self.n_monitors
+
+        def run(state, prm, t_stop):
+            zero = jnp.zeros((), state.x.dtype)
+            acc0 = Totals(jnp.int32(0), jnp.int32(0), jnp.int32(0), zero, zero, jnp.asarray(jnp.inf, state.x.dtype),
+                          jnp.zeros((n_mon,), state.x.dtype), zero, zero, jnp.int32(0))
+
+            def cond(c):
+                s, _ = c
+                return (s.t < t_stop * (1 - 1e-12)) & (s.status == 0)
+
+            def body(c):
+                s, a = c
+                s, info = step(s, prm, t_stop)
+                m_int, u_int, u_w = a.monitor_p_integral, a.inner_u_integral, a.inner_u_time
+                if n_mon:
+                    ok = jnp.isfinite(info.inner_u)
+                    m_int = m_int + info.monitor_p * info.dt
+                    u_int = u_int + jnp.where(ok, info.inner_u * info.dt, 0.0)
+                    u_w = u_w + jnp.where(ok, info.dt, 0.0)
+                return s, Totals(a.steps + 1, a.cg_iters_sum + info.cg_iters, jnp.maximum(a.cg_iters_max, info.cg_iters),
+                                 jnp.maximum(a.cg_residual_max, info.cg_residual), jnp.maximum(a.cfl_max, info.cfl),
+                                 jnp.minimum(a.dt_min, info.dt), m_int, u_int, u_w,
+                                 jnp.maximum(a.wall_collisions_max, info.wall_collisions))
+            return jax.lax.while_loop(cond, body, (state, acc0))
+        return run
+
+
+def controller(cfg: StepConfig):
+    """The dt controller a step configuration calls for."""
+    return CflDt(len(cfg.monitors) if cfg.has("monitors") else 0) if cfg.adaptive_dt else FixedDt()
+
+
+# ---------------------------------------------------------------- compiled pieces of one config
+
+class Runner:
+    """Jitted init, chunks and diagnostics for one StepConfig (cached by :func:`runner_for`)."""
+
+    def __init__(self, cfg: StepConfig):
+        self.cfg = cfg
+        init, step = make_step(cfg)
+        self.step = step
+        self.init = jax.jit(init)
+        self.controller = controller(cfg)
+        self._compiled: dict = {}
+
+    def _cached(self, key, make):
+        if key not in self._compiled:
+            self._compiled[key] = make()
+        return self._compiled[key]
+
+    def fixed(self, n_steps: int):
+        """Jitted ``chunk(state, prm)`` of ``n_steps`` fixed steps."""
+        return self._cached(("fixed", n_steps), lambda: jax.jit(FixedDt().chunk(self.step, n_steps)))
+
+    def adaptive(self):
+        """Jitted ``chunk(state, prm, t_stop)`` of CFL steps."""
+        return self._cached(("adaptive",), lambda: jax.jit(controller(self.cfg).chunk(self.step)))
+
+    def diagnostics(self, sigma_ref: float):
+        """Jitted ``diag(state, prm) -> dict`` (:func:`jslug.diagnostics.make_diagnostics`)."""
+        return self._cached(("diag", sigma_ref), lambda: jax.jit(diag_mod.make_diagnostics(self.cfg, sigma_ref)))
+
+    def batched(self, kind: str, arg=None):
+        """vmapped and jitted ``init`` (one particle set), ``init_each`` (a set per member),
+        ``diag`` (arg: sigma_ref), ``fixed`` (arg: steps) or ``adaptive``."""
+        def make():
+            if kind == "init":
+                return jax.jit(jax.vmap(self.init, in_axes=(None, None, None, 0)))
+            if kind == "init_each":
+                return jax.jit(jax.vmap(self.init))
+            if kind == "diag":
+                return jax.jit(jax.vmap(diag_mod.make_diagnostics(self.cfg, arg)))
+            if kind == "fixed":
+                return jax.jit(jax.vmap(self.fixed(arg)))
+            if kind == "adaptive":
+                return jax.jit(jax.vmap(self.adaptive(), in_axes=(0, 0, None)))
+            raise ValueError(f"unknown batched kind {kind!r}")
+        return self._cached(("batched", kind, arg), make)
+
+
+_RUNNERS: dict = {}
+
+
+def runner_for(cfg: StepConfig) -> Runner:
+    """The (cached) :class:`Runner` of a step configuration."""
+    if cfg not in _RUNNERS:
+        _RUNNERS[cfg] = Runner(cfg)
+    return _RUNNERS[cfg]
+
+
+# ---------------------------------------------------------------- capacities
+
+def _grown(old: int, need: int) -> int:
+    """A capacity that held ``old`` slots and needed ``need``: 25 % more, or what was needed plus 20 %."""
+    return max(int(math.ceil(old * 1.25)), int(math.ceil(need * 1.2)) + 2) if need > old else old
+
+
+def grow_capacities(cfg: StepConfig, state) -> dict:
+    """Capacities for a reallocation after an overflow (what was needed plus headroom)."""
+    spec = cfg.neighbors
+    nb, col, gh = (int(c) for c in state.nbr.needed)
+    out = {"max_neighbors": _grown(spec.max_neighbors, nb), "column_capacity": _grown(spec.column_capacity, col),
+           "ghost_capacity": _grown(spec.ghost_capacity, gh)}
+    hs = cfg.hybrid
+    if hs is not None:
+        na, nb_layer, n_strip, n_band = (int(c) for c in state.hyb.needed)
+        cap = spec.capacity
+        out["hybrid_capacity"] = min(hs.total, _grown(cap, na))
+        out["hybrid_b_capacity"] = _grown(hs.b_capacity, nb_layer)
+        out["hybrid_strip_capacity"] = _grown(hs.strip_capacity, n_strip)
+        out["hybrid_band_capacity"] = _grown(hs.band_capacity, n_band)
+        if out["hybrid_capacity"] > cap:
+            # mirror slots scale with the active buffer
+            out["ghost_capacity"] = max(out["ghost_capacity"],
+                                        int(math.ceil(spec.ghost_capacity * out["hybrid_capacity"] / cap)))
+    return out
+
+
+def shrink_capacities(cfg: StepConfig, state) -> dict | None:
+    """Smaller hybrid capacities once the model has engaged, or None.
+
+    A slug that starts outside the hybrid model's straight piece (Sec. 5: in the dip)
+    fills the whole active buffer until the model engages; from then on the front and
+    tail need a fraction of it. Every array of the step is as long as the buffer, so
+    the run is rebuilt once with room for the active particles plus 50 % (the holdup
+    film keeps growing; rounded up to 256 slots, so that repeated shrinks reuse one
+    compiled step) and twice the current wall images.
+    """
+    hs = cfg.hybrid
+    if hs is None or not bool(state.hyb.engaged):
+        return None
+    spec = cfg.neighbors
+    n_act = int(jnp.sum(state.active))
+    want = int(math.ceil((1.5 * n_act + 64) / 256.0)) * 256
+    if want > 0.6 * spec.capacity:
+        return None
+    n_ghost = int(jnp.sum(state.nbr.ghost_valid))
+    return {"max_neighbors": spec.max_neighbors, "column_capacity": spec.column_capacity,
+            "ghost_capacity": max(16, int(math.ceil((2.0 * n_ghost + 64) / 64.0)) * 64),
+            "hybrid_capacity": want, "hybrid_b_capacity": hs.b_capacity,
+            "hybrid_strip_capacity": hs.strip_capacity, "hybrid_band_capacity": hs.band_capacity}
+
+
+def full_state(cfg: StepConfig, state) -> dict:
+    """Particle arrays of a state in scene order (numpy): x, v, p, surface, upstream, active, parked.
+
+    Without the hybrid model these are the state's own arrays (``parked`` all false);
+    with it, the active and parked buffers merged by scene index.
+    """
+    if cfg.hybrid is None:
+        return {"x": np.asarray(state.x), "v": np.asarray(state.v), "p": np.asarray(state.p),
+                "surface": np.asarray(state.surface), "upstream": np.asarray(state.upstream),
+                "active": np.asarray(state.active), "parked": np.zeros(state.active.shape, bool)}
+    from .hybrid import merge
+    return merge(state.hyb, state.x, state.v, state.p, state.active, state.surface, state.upstream,
+                 cfg.hybrid.total)
+
+
+def carry_over(runner: Runner, cfg: StepConfig, old_cfg: StepConfig, state, prm):
+    """Start ``runner`` (new capacities) from a running state, keeping time and counters."""
+    if cfg.hybrid is None:
+        fresh = runner.init(state.x, state.v, state.active, prm)
+        return fresh._replace(p=state.p, p_aux=state.p_aux, t=state.t, step=state.step, rebuilds=state.rebuilds)
+    full = full_state(old_cfg, state)
+    dtype = state.x.dtype
+    fresh = runner.init(jnp.asarray(full["x"], dtype), jnp.asarray(full["v"], dtype), jnp.asarray(full["active"]),
+                        prm, jnp.asarray(full["parked"]), (state.hyb.x_t, state.hyb.x_f))
+    hyb = fresh.hyb._replace(volume_error=state.hyb.volume_error, moves=state.hyb.moves)
+    return fresh._replace(t=state.t, step=state.step, rebuilds=state.rebuilds, hyb=hyb)
+
+
+# ---------------------------------------------------------------- the driver
+
+class Driver:
+    """Runs one scene chunk by chunk with the overflow contract (see the module docstring).
+
+    Args:
+        scene: the scene (its ``build`` makes each configuration).
+        start: ``start(runner, cfg, prm) -> State``, the first state (a fresh init by default).
+        grow: capacities to start from (a resumed run's last reallocation).
+        reallocations: earlier reallocation records to continue.
+        tag: fields added to every reallocation record.
+    Attributes: ``cfg``, ``prm``, ``runner``, ``state``, ``reallocations`` and ``timing``
+    (first_chunk_s, run_s over run_steps steps, reallocation_s: discarded chunks and the
+    first chunk after each reallocation, which compiles again).
+    """
+
+    def __init__(self, scene, start=None, grow=None, reallocations=(), tag=None):
+        self.scene, self.tag = scene, dict(tag or {})
+        self.reallocations = list(reallocations)
+        self._start = start or (lambda rn, cfg, prm: rn.init(self.x0, self.v0, self.act, prm))
+        self.timing = {"first_chunk_s": None, "run_s": 0.0, "run_steps": 0, "reallocation_s": 0.0}
+        self._compiling = False
+        self._build(grow)
+        self.state = self._start(self.runner, self.cfg, self.prm)
+        while self.overflowed(self.state):
+            grow = self.grow(self.state)
+            self.reallocations.append({"time": self.time_of(self.state), **self.tag, **grow})
+            self._build(grow)
+            self.state = self._start(self.runner, self.cfg, self.prm)
+
+    # hooks a batch of members overrides
+    def params(self, prm):
+        return prm
+
+    def overflowed(self, state) -> bool:
+        return bool(int(state.status) & OVERFLOW)
+
+    def grow(self, state) -> dict:
+        return grow_capacities(self.cfg, state)
+
+    def time_of(self, state) -> float:
+        return float(state.t)
+
+    def carry(self, old_cfg, state):
+        return carry_over(self.runner, self.cfg, old_cfg, state, self.prm)
+
+    def run_chunk(self, state, t_target):
+        """(new state, raw chunk output): StepInfo stacked over fixed steps, or Totals."""
+        if self.cfg.adaptive_dt:
+            return self.runner.adaptive()(state, self.prm, t_target)
+        n_steps = int(round((t_target - self.time_of(state)) / self.scene.dt))
+        return self.runner.fixed(n_steps)(state, self.prm)
+
+    # the contract
+    def _build(self, grow):
+        self.cfg, prm, self.x0, self.v0, self.act = self.scene.build(grow=grow, validate=False)
+        self.prm = self.params(prm)
+        self.runner = runner_for(self.cfg)
+
+    def reallocate(self, capacities: dict, **record):
+        """Rebuild the step with new capacities and carry the running state over."""
+        self.reallocations.append({"time": self.time_of(self.state), **self.tag, **record, **capacities})
+        old_cfg, old = self.cfg, self.state
+        self._build(capacities)
+        self.state = self.carry(old_cfg, old)
+        self._compiling = True
+
+    def advance(self, t_target: float, steps_of=lambda before, out: 0):
+        """Run one chunk to ``t_target``, regrowing and redoing it on overflow.
+
+        Returns (state before, state after, raw chunk output, wall time of the good chunk, s);
+        the driver's state is advanced. ``steps_of(before, out)`` counts a chunk's steps for the timing.
+        """
+        while True:
+            c0 = time.perf_counter()
+            new, out = self.run_chunk(self.state, t_target)
+            over = self.overflowed(new)
+            wall = time.perf_counter() - c0
+            if self.timing["first_chunk_s"] is None:
+                self.timing["first_chunk_s"] = wall
+            elif self._compiling or over:
+                self.timing["reallocation_s"] += wall
+            else:
+                self.timing["run_s"] += wall
+                self.timing["run_steps"] += steps_of(self.state, out)
+            self._compiling = False
+            if not over:
+                old, self.state = self.state, new
+                return old, new, out, wall
+            self.reallocate(self.grow(new))  # redo the chunk with room
+
+
+class BatchDriver(Driver):
+    """The :class:`Driver` for the vmapped members of a sweep: a member's overflow grows the
+    capacities for all (the largest need), and members that did not overflow keep their
+    status and fault (a failed one stays failed)."""
+
+    def __init__(self, scene, prm_of, start, grow=None, reallocations=(), tag=None, sharding=None):
+        self._prm_of, self.sharding = prm_of, sharding
+        super().__init__(scene, start, grow, reallocations, tag)
+
+    def params(self, prm):
+        return self._prm_of(prm)
+
+    def overflowed(self, state) -> bool:
+        return bool(np.any((np.asarray(state.status) & OVERFLOW) != 0))
+
+    def time_of(self, state) -> float:
+        return float(np.max(np.asarray(state.t)))
+
+    def grow(self, state) -> dict:
+        out = None
+        for i in range(int(np.asarray(state.status).shape[0])):
+            g = grow_capacities(self.cfg, jax.tree_util.tree_map(lambda a: a[i], state))
+            out = g if out is None else {k: max(out[k], g[k]) for k in g}
+        return out
+
+    def carry(self, old_cfg, state):
+        if self.cfg.hybrid is None:
+            fresh = self.runner.batched("init_each")(state.x, state.v, state.active, self.prm)
+            fresh = fresh._replace(p=state.p, p_aux=state.p_aux, t=state.t, step=state.step, rebuilds=state.rebuilds)
+        else:
+            # each member's buffers merged and repacked into the new capacities, stacked again
+            n = int(np.asarray(state.status).shape[0])
+            pick = lambda tree, i: jax.tree_util.tree_map(lambda a: a[i], tree)
+            each = [carry_over(self.runner, self.cfg, old_cfg, pick(state, i), pick(self.prm, i)) for i in range(n)]
+            fresh = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *each)
+            if self.sharding is not None:
+                fresh = jax.device_put(fresh, self.sharding)
+        return fresh._replace(status=jnp.where(state.status & OVERFLOW, fresh.status, state.status),
+                              fault=state.fault)
+
+    def run_chunk(self, state, t_target):
+        if self.cfg.adaptive_dt:
+            return self.runner.batched("adaptive")(state, self.prm, jnp.asarray(t_target, state.t.dtype))
+        n_steps = max(int(round((t_target - self.time_of(state)) / self.scene.dt)), 1)
+        return self.runner.batched("fixed", n_steps)(state, self.prm)
+
+
+# ---------------------------------------------------------------- progress
+
+class Progress:
+    """One-line progress bar on stderr: a fraction done and a status text."""
+
+    def __init__(self, t_end, enabled):
+        self.t_end, self.enabled, self.t0 = t_end, enabled, time.perf_counter()
+
+    def show(self, frac, text):
+        if not self.enabled:
+            return
+        frac = min(max(frac, 0.0), 1.0)
+        bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
+        sys.stderr.write(f"\r[{bar}] {text} | {time.perf_counter() - self.t0:6.1f} s ")
+        sys.stderr.flush()
+
+    def update(self, t, steps, cg):
+        """Simulated time t (s), steps taken and CG iterations per step of a run."""
+        el = max(time.perf_counter() - self.t0, 1e-9)
+        self.show(t / self.t_end if self.t_end > 0 else 1.0,
+                  f"t = {t:.4g}/{self.t_end:.4g} s | {steps / el:6.1f} steps/s | CG {cg:5.1f} it/step")
+
+    def close(self):
+        if self.enabled:
+            sys.stderr.write("\n")

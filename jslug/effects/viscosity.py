@@ -1,0 +1,28 @@
+"""Laminar (artificial) viscosity (Morris et al. 1997) with the PPE's Laplacian coefficients.
+
+The wall images carry free-slip velocities, so the walls exert no shear.
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from .. import neighbors, operators
+from ..errors import SceneError
+from .base import Effect
+
+
+def force(cfg, fr, prm, model):
+    _, vg0 = neighbors.ghost_positions(cfg.neighbors, fr.nl, fr.x, fr.v)
+    v_nb = operators.gather(jnp.concatenate([fr.v, vg0]), fr.nl.idx)
+    return -(prm.nu * jnp.einsum("nk,nka->na", fr.coef, fr.v[:, None, :] - v_nb))
+
+
+def validate(scene, declared):
+    if scene.nu != 0 and not declared:
+        raise SceneError(f"nu = {scene.nu} m^2/s but 'viscosity' is not in effects: add 'viscosity' or set nu = 0")
+    if declared and scene.nu > 0 and scene.dt > 0.125 * scene.h**2 / scene.nu * (1 + 1e-9):
+        raise SceneError(f"dt = {scene.dt} s is past the explicit viscous limit 0.125 h^2 / nu = "
+                         f"{0.125 * scene.h**2 / scene.nu:.3g} s (nu = {scene.nu} m^2/s): reduce dt or nu")
+
+
+EFFECT = Effect("viscosity", "laminar viscosity nu (Morris et al. 1997)", validate=validate, body_force=force)
