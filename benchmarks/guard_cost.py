@@ -57,7 +57,7 @@ def measure(dd, guard):
 
 def classify_ms(cfg, prm, st, guard):
     """Median time of the kernel data and the classification on a fixed state, ms."""
-    c = dataclasses.replace(cfg, projection_guard=guard)
+    c = cfg.replace(projection_guard=guard)
 
     def f(x, active, nl):
         geo = S.pair_data(c, nl, x)

@@ -85,7 +85,7 @@ def measure(n_target, steps, repeats):
         coef = operators.laplacian_coefficients(geo.pairs, cfg.V, cfg.h)
         off = ghost_offsets(cfg, state.nbr, state.x, geo, prm)
         system, _ = pressure.operator(coef, geo.nb_src, off, state.active & ~surface)
-        pc = pressure.preconditioner(system, cfg.conduit.axial(state.x), cfg.coarse_nodes, 4 * cfg.H)
+        pc = pressure.preconditioner(system, cfg.conduit.axial(state.x), cfg.pressure.coarse_nodes, 4 * cfg.H)
         return system, pc(state.p)
     t_op, _ = timed(jax.jit(operator_and_preconditioner), st2, geo, surface, repeats=repeats)
     rebuild_frac = float(np.mean(np.asarray(info2.rebuilt)))

@@ -49,7 +49,7 @@ def make_diagnostics(cfg: StepConfig, sigma_ref: float):
         geo = pair_data(cfg, nl, x)
         pairs = geo.pairs
         n_nb = jnp.sum(pairs.mask, axis=1)
-        detached = active & (n_nb < cfg.detached_min_neighbors)
+        detached = active & (n_nb < cfg.particles.detached_min_neighbors)
         attached = active & ~detached
         s = cfg.conduit.axial(x)
         u = jnp.sum(v * cfg.conduit.tangent(x), axis=-1)

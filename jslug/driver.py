@@ -99,7 +99,7 @@ class CflDt:
 
 def controller(cfg: StepConfig):
     """The dt controller a step configuration calls for."""
-    return CflDt(len(cfg.monitors) if cfg.has("monitors") else 0) if cfg.adaptive_dt else FixedDt()
+    return CflDt(len(cfg.monitors) if cfg.has("monitors") else 0) if cfg.time.adaptive_dt else FixedDt()
 
 
 # ---------------------------------------------------------------- compiled pieces of one config
@@ -289,7 +289,7 @@ class Driver:
 
     def run_chunk(self, state, t_target):
         """(new state, raw chunk output): StepInfo stacked over fixed steps, or Totals."""
-        if self.cfg.adaptive_dt:
+        if self.cfg.time.adaptive_dt:
             return self.runner.adaptive()(state, self.prm, t_target)
         n_steps = int(round((t_target - self.time_of(state)) / self.scene.dt))
         return self.runner.fixed(n_steps)(state, self.prm)
@@ -374,7 +374,7 @@ class BatchDriver(Driver):
                               fault=state.fault)
 
     def run_chunk(self, state, t_target):
-        if self.cfg.adaptive_dt:
+        if self.cfg.time.adaptive_dt:
             return self.runner.batched("adaptive")(state, self.prm, jnp.asarray(t_target, state.t.dtype))
         n_steps = max(int(round((t_target - self.time_of(state)) / self.scene.dt)), 1)
         return self.runner.batched("fixed", n_steps)(state, self.prm)

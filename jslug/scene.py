@@ -28,6 +28,7 @@ from .errors import SceneError
 from .geometry import Conduit, conduit_from_dict, gravity_vector, straight_pipe
 from .kernels import SUPPORT_PER_H, smoothing_length
 from .step import Params, StepConfig
+from .step.types import ParticleSettings, PressureSettings, Resolution, TimeSettings
 
 
 @dataclass
@@ -450,14 +451,17 @@ class Scene:
             column_capacity=grow.get("column_capacity", s.column_capacity or col_auto),
             ghost_capacity=grow.get("ghost_capacity", s.ghost_capacity or g_auto),
             radius=radius, skin=s.skin * self.d, walls=conduit.walls)
-        cfg = StepConfig(neighbors=spec, conduit=conduit, d=self.d, h=self.h, H=self.H, V=V,
-                         effects=frozenset(self.effects), max_cg_iter=s.max_cg_iter,
-                         coarse_nodes=s.coarse_nodes, pressure_corrections=s.pressure_corrections,
-                         projection_guard=bool(s.projection_guard),
-                         density_relaxation=float(s.density_relaxation), sigma_ref=self.lattice_kernel_sum(),
-                         adaptive_dt=s.adaptive_dt, cfl_max=s.cfl_max, cfl_target=s.cfl_target,
-                         dt_floor=float(s.dt_floor), wall_gap=float(s.wall_gap),
-                         shift_max_fraction=s.shift_max_fraction, hybrid=hspec,
+        cfg = StepConfig(neighbors=spec, conduit=conduit, resolution=Resolution(self.d, self.h, self.H, V),
+                         effects=frozenset(self.effects),
+                         pressure=PressureSettings(max_cg_iter=s.max_cg_iter, coarse_nodes=s.coarse_nodes,
+                                                   pressure_corrections=s.pressure_corrections,
+                                                   projection_guard=bool(s.projection_guard),
+                                                   density_relaxation=float(s.density_relaxation),
+                                                   sigma_ref=self.lattice_kernel_sum()),
+                         time=TimeSettings(adaptive_dt=s.adaptive_dt, cfl_max=s.cfl_max, cfl_target=s.cfl_target,
+                                           dt_floor=float(s.dt_floor)),
+                         particles=ParticleSettings(wall_gap=float(s.wall_gap),
+                                                    shift_max_fraction=s.shift_max_fraction), hybrid=hspec,
                          monitors=tuple(tuple(float(c) for c in m) for m in (self.monitors or []))
                          if "monitors" in self.effects else ())
         prm = self.params(dtype)

@@ -274,7 +274,7 @@ def chunk_record(cfg, before, after, out) -> ChunkRecord:
     """The records of a chunk from ``before`` to ``after`` with the raw output ``out`` of its
     controller (stacked StepInfo at fixed dt, Totals when adaptive)."""
     has_mon = cfg.has("monitors")
-    if cfg.adaptive_dt:
+    if cfg.time.adaptive_dt:
         n, span = int(out.steps), float(after.t) - float(before.t)
         mon = None
         if has_mon and n:
@@ -307,7 +307,7 @@ def chunk_record(cfg, before, after, out) -> ChunkRecord:
 
 def _steps_of(cfg):
     """Counts a chunk's steps taken (frozen steps after a fault do not advance t)."""
-    if cfg.adaptive_dt:
+    if cfg.time.adaptive_dt:
         return lambda before, out: int(out.steps)
     return lambda before, out: int(np.count_nonzero(np.diff(np.concatenate([[float(before.t)], np.asarray(out.t)])) > 0))
 

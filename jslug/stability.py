@@ -38,7 +38,7 @@ def projection_matrix(cfg: StepConfig, prm, x, active, projection_guard=None):
     Args:
         cfg, prm: a built scene's step configuration and parameters (``Scene.build``).
         x: (N, 2) positions, m; active: (N,) bool slots in use.
-        projection_guard: overrides ``cfg.projection_guard`` (False: Marrone's classification alone).
+        projection_guard: overrides ``cfg.pressure.projection_guard`` (False: Marrone's classification alone).
     Returns:
         (Pi as a numpy array, ordered (particle, component) over the active particles;
         (n,) bool Dirichlet rows of those particles).
@@ -47,7 +47,7 @@ def projection_matrix(cfg: StepConfig, prm, x, active, projection_guard=None):
         raise ValueError("projection_matrix does not model the hybrid model's coupled rows; "
                          "build the scene without the 'hybrid' effect")
     if projection_guard is not None:
-        cfg = dataclasses.replace(cfg, projection_guard=bool(projection_guard))
+        cfg = cfg.replace(projection_guard=bool(projection_guard))
     x = jnp.asarray(x)
     active = jnp.asarray(active)
     nl = neighbors.build(cfg.neighbors, x, active)

@@ -293,7 +293,7 @@ def _monitor_samples(cfg, before, new, raw):
     one per step at fixed dt, the chunk's time mean when adaptive."""
     if not cfg.has("monitors"):
         return None
-    if cfg.adaptive_dt:
+    if cfg.time.adaptive_dt:
         span = np.asarray(new.t) - np.asarray(before.t)
         m_int = np.asarray(raw.monitor_p_integral)
         return np.asarray(new.t)[:, None], (m_int / np.maximum(span, 1e-300)[:, None])[:, None, :]

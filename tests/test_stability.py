@@ -80,7 +80,7 @@ def test_lattice_projection_is_stable_and_unguarded(ragged):
     nl = neighbors.build(cfg.neighbors, x, act)
     geo = S.pair_data(cfg, nl, x)
     guarded = S.classify(cfg, geo, x, act, prm.P, nl=nl)[0]
-    plain = S.classify(dataclasses.replace(cfg, projection_guard=False), geo, x, act, prm.P, nl=nl)[0]
+    plain = S.classify(cfg.replace(projection_guard=False), geo, x, act, prm.P, nl=nl)[0]
     assert np.array_equal(np.asarray(guarded), np.asarray(plain))
 
 
@@ -88,13 +88,16 @@ def test_ragged_tail_is_unstable_without_the_guard_and_stable_with_it(ragged):
     _, cfg, prm, x, act, _, _ = ragged
     r_off, where, d_off = _spectrum(cfg, prm, x, act, False)
     r_on, _, d_on = _spectrum(cfg, prm, x, act, True)
+    # this state: measured 1.160 without the guard and 1.027 with it
     assert r_off > 1.1, "the stored state should carry the amplified mode"
     assert r_on < 1.03
     # the mode lives at the tail (the slug's upstream end), not in the bulk
     s = np.asarray(x)[np.asarray(act), 0]
     assert x[where, 0] < s.min() + 0.25 * (s.max() - s.min())
     extra = d_on & ~d_off
-    assert np.all(d_on >= d_off) and 1 <= extra.sum() <= 20
+    # measured 6 rows the guard adds; asserted 5 to 7 (a borderline row may flip with round-off;
+    # the old range 1 to 20 spanned a factor 20)
+    assert np.all(d_on >= d_off) and abs(int(extra.sum()) - 6) <= 1, extra.sum()
 
 
 def test_self_coupling_matches_the_dense_operator(ragged):

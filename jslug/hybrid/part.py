@@ -174,7 +174,7 @@ class HybridModel:
 
             def solve(src, pk, guess):
                 return pressure.solve_coupled(sys0, cpl, pressure.rhs(sys0, parts, pk, src), guess,
-                                              prm.cg_tol, cfg.max_cg_iter, precond=pc)
+                                              prm.cg_tol, cfg.pressure.max_cg_iter, precond=pc)
             return solve
 
         def plain_solver():

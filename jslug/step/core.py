@@ -52,7 +52,7 @@ class Begin(NamedTuple):
 
 def warm_starts(cfg, p0):
     """(C, N) the correction passes' first warm starts (None without passes)."""
-    c = cfg.pressure_corrections
+    c = cfg.pressure.pressure_corrections
     return jnp.broadcast_to(p0, (c,) + p0.shape) if c else None
 
 
@@ -131,7 +131,7 @@ def make_step(cfg: StepConfig, *, scheme=CORRECTED_ISPH, linear_solver=None, mod
         source, nb_off = stages.pressure_source(cfg, scheme, fr, v_star, prm)
         s_ax = cfg.conduit.axial(b.x)
         corr = stages.correction_terms(cfg, fr)
-        warm = [b.p_aux[k] for k in range(cfg.pressure_corrections)] + [b.p_prev]
+        warm = [b.p_aux[k] for k in range(cfg.pressure.pressure_corrections)] + [b.p_prev]
         sol, nl, solve_status, ctx = model.solve(                               # (5) and its correction passes
             b.ctx, fr, prm, nl, s_ax, nb_off,
             lambda solve: stages.pressure_passes(cfg, scheme, fr, source, nb_off, corr, warm, solve, prm))

@@ -53,7 +53,7 @@ class PCG:
     def system(self, cfg, coef, nb_src, nb_off, unknown, s, unknown_cols=None):
         """(operator, right-hand-side parts, preconditioner) of one step's Poisson rows."""
         sys0, parts = pressure.operator(coef, nb_src, nb_off, unknown, unknown_cols=unknown_cols)
-        pc = pressure.preconditioner(sys0, s=s, coarse_nodes=cfg.coarse_nodes, coarse_min_width=4.0 * cfg.H)
+        pc = pressure.preconditioner(sys0, s=s, coarse_nodes=cfg.pressure.coarse_nodes, coarse_min_width=4.0 * cfg.H)
         return sys0, parts, pc
 
     def solver(self, cfg, prm, system):
@@ -61,7 +61,7 @@ class PCG:
         sys0, parts, pc = system
 
         def solve(src, pk, guess):
-            return pressure.solve(sys0, pressure.rhs(sys0, parts, pk, src), guess, prm.cg_tol, cfg.max_cg_iter,
+            return pressure.solve(sys0, pressure.rhs(sys0, parts, pk, src), guess, prm.cg_tol, cfg.pressure.max_cg_iter,
                                   precond=pc)
         return solve
 
@@ -105,11 +105,11 @@ def neighbours(cfg, nl_prev, x, active, force):
 
 def time_step(cfg, prm, v, t, t_stop):
     """(dt, status bits): the fixed dt, or the CFL step of an adaptive run (clipped to t_stop)."""
-    if not cfg.adaptive_dt:
+    if not cfg.time.adaptive_dt:
         return prm.dt, jnp.int32(0)
     vmax = jnp.sqrt(jnp.max(jnp.sum(v * v, axis=-1)))
-    dt = jnp.minimum(prm.dt, cfg.cfl_target * cfg.h / jnp.maximum(vmax, 1e-12))
-    status = jnp.where(dt < cfg.dt_floor * prm.dt, Status.DT_COLLAPSED, 0)
+    dt = jnp.minimum(prm.dt, cfg.time.cfl_target * cfg.h / jnp.maximum(vmax, 1e-12))
+    status = jnp.where(dt < cfg.time.dt_floor * prm.dt, Status.DT_COLLAPSED, 0)
     if t_stop is not None:
         dt = jnp.minimum(dt, jnp.maximum(t_stop - t, 0.0))
     return dt, status
@@ -150,11 +150,11 @@ def pressure_source(cfg, scheme: Scheme, fr: Frame, v_star, prm):
     div = scheme.divergence(cfg, fr.pd, v_star, jnp.concatenate([v_star, vg]))
     nb_off = ghost_offsets(cfg, nl, x, fr.pd, prm, fr.v)
     source = -(prm.rho / dt) * div
-    if cfg.density_relaxation:
+    if cfg.pressure.density_relaxation:
         sigma = operators.kernel_sum(fr.pd.pairs, cfg.V, cfg.H)
         deep = (fr.active & ~fr.surface) & ~near_free_surface(fr.pd, fr.surface)
-        source = source + jnp.where(deep, cfg.density_relaxation * prm.rho * (sigma - cfg.sigma_ref)
-                                    / (cfg.sigma_ref * dt * dt), 0.0)
+        source = source + jnp.where(deep, cfg.pressure.density_relaxation * prm.rho * (sigma - cfg.pressure.sigma_ref)
+                                    / (cfg.pressure.sigma_ref * dt * dt), 0.0)
     return source, nb_off
 
 
@@ -167,14 +167,14 @@ class Corrections(NamedTuple):
 
 def correction_terms(cfg, fr: Frame):
     """:class:`Corrections` of the step (None without correction passes)."""
-    if not cfg.pressure_corrections:
+    if not cfg.pressure.pressure_corrections:
         return None
     return Corrections(surface_depth(fr.pd, fr.x, fr.surface, fr.normal),
                        jnp.einsum("nk,nka->na", fr.coef, -fr.pd.pairs.dx))
 
 
 def pressure_passes(cfg, scheme: Scheme, fr: Frame, source, nb_off, corr, warm, solve, prm) -> PressureSolution:
-    """Eq. (5) and ``cfg.pressure_corrections`` correction passes with one operator.
+    """Eq. (5) and ``cfg.pressure.pressure_corrections`` correction passes with one operator.
 
     Each pass evaluates the free-surface Dirichlet value at each upstream surface particle's
     depth, p = P - delta (grad p . n), and moves the Laplacian's first-order defect
@@ -197,14 +197,14 @@ def pressure_passes(cfg, scheme: Scheme, fr: Frame, source, nb_off, corr, warm, 
         return source - jnp.sum(corr.m_i * g, axis=-1), pk
 
     p_, iters, res = solve(source, fr.p_known, warm[0])
-    cap = iters >= cfg.max_cg_iter
+    cap = iters >= cfg.pressure.max_cg_iter
     seen = []
-    for k in range(cfg.pressure_corrections):
+    for k in range(cfg.pressure.pressure_corrections):
         seen.append(p_)
         src_k, pk_k = corrected_problem(p_)
         p_, it_k, res = solve(src_k, pk_k, warm[k + 1])
         iters = iters + it_k
-        cap = cap | (it_k >= cfg.max_cg_iter)
+        cap = cap | (it_k >= cfg.pressure.max_cg_iter)
     return PressureSolution(p_, jnp.stack(seen) if seen else None, iters, res, cap)
 
 
@@ -237,7 +237,7 @@ def shift(cfg, scheme: Scheme, fr: Frame, x_new, v_new, prm, frozen=None):
     """Particle shifting (the remedy for particle chains), the velocity carried along to first
     order. ``frozen`` (N,) marks particles that must not shift. Returns (x, v, shift_limited)."""
     dr, limited = shift_displacement(fr.pd.pairs, v_new, fr.lam, fr.normal, cfg.V, cfg.h, cfg.d, fr.dt,
-                                     prm.shift_A, max_fraction=cfg.shift_max_fraction)
+                                     prm.shift_A, max_fraction=cfg.particles.shift_max_fraction)
     dr = jnp.where(fr.active[:, None], dr, 0.0)
     if frozen is not None:
         dr = jnp.where(frozen[:, None], 0.0, dr)
@@ -248,7 +248,7 @@ def shift(cfg, scheme: Scheme, fr: Frame, x_new, v_new, prm, frozen=None):
 
 def walls(cfg, x_new, v_new, active):
     """Collisions with the walls: (x, v, number of collisions)."""
-    return boundaries.wall_collisions(cfg.conduit.walls, x_new, v_new, active, cfg.wall_gap * cfg.d)
+    return boundaries.wall_collisions(cfg.conduit.walls, x_new, v_new, active, cfg.particles.wall_gap * cfg.d)
 
 
 def check(cfg, state, nl, x_new, v_new, p, active, cg_failed, cfl, extra_status=0, extra_nan=False):
@@ -268,8 +268,8 @@ def check(cfg, state, nl, x_new, v_new, p, active, cg_failed, cfl, extra_status=
     status = status | jnp.where(nan, Status.NAN, 0)
     status = status | jnp.where(cg_failed, Status.CG_NOT_CONVERGED, 0)
     status = status | jnp.where(jnp.any(outside), Status.WALL_CROSSED, 0)
-    if not cfg.adaptive_dt:
-        status = status | jnp.where(cfl > cfg.cfl_max, Status.CFL_EXCEEDED, 0)
+    if not cfg.time.adaptive_dt:
+        status = status | jnp.where(cfl > cfg.time.cfl_max, Status.CFL_EXCEEDED, 0)
     status = status.astype(jnp.int32)
     particle = jnp.where(jnp.any(bad_x), jnp.argmax(bad_x),
                          jnp.where(jnp.any(bad_v), jnp.argmax(bad_v),

@@ -48,7 +48,7 @@ def _dirichlet_rows(cfg, pd: PairData, x, active, exclude, nl, coef):
     if exclude is not None:
         surface = surface & ~exclude
     marrone = surface
-    if cfg.projection_guard:
+    if cfg.pressure.projection_guard:
         if nl is None:
             raise ValueError("classify needs the neighbour list (nl=...) when projection_guard is on")
         near = near_free_surface(pd, surface)
@@ -64,7 +64,7 @@ def classify(cfg, pd: PairData, x, active, P, exclude=None, split=None, return_e
     """Free surface and Dirichlet values. Returns (surface, upstream, p_known, lam, normal).
 
     ``surface`` holds the Dirichlet rows: Marrone's surface and the guarded rows next to it
-    (:func:`jslug.free_surface.dirichlet_rows`, with ``cfg.projection_guard`` on, which
+    (:func:`jslug.free_surface.dirichlet_rows`, with ``cfg.pressure.projection_guard`` on, which
     needs the neighbour list ``nl``); with ``return_extra`` a sixth item is the guarded
     part (N,) bool, rows that lie a layer or more inside the fluid. ``coef``: the step's
     Laplacian coefficients, when it has them (else the guard computes them).

@@ -1,6 +1,7 @@
 """The data of a step: its static configuration, traced parameters, state and per-step record."""
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import NamedTuple, Optional
 
@@ -15,32 +16,84 @@ from ..effects.registry import KNOWN_EFFECTS  # noqa: F401 (the effects a scene 
 
 
 @dataclass(frozen=True)
-class StepConfig:
-    """Static structure of a step (hashable; changing it rebuilds and recompiles).
+class Resolution:
+    """Particle spacing d, smoothing length h, kernel support H (m) and particle volume V (m^2)."""
+
+    d: float
+    h: float
+    H: float
+    V: float
+
+
+@dataclass(frozen=True)
+class PressureSettings:
+    """The PPE and its right-hand side.
 
     Args:
-        neighbors: capacities of the neighbour search.
-        conduit: walls and axial direction.
-        d: particle spacing, m.  h: smoothing length, m.  H: support radius, m.
-        V: particle volume, m^2.
-        effects: declared effects, a subset of KNOWN_EFFECTS.
         max_cg_iter: iteration cap of the PPE solve.
         coarse_nodes: axial coarse-space size of the PPE preconditioner (0: Jacobi only).
-        density_relaxation: fraction of the kernel-sum error removed per step (0: off).
-        sigma_ref: kernel sum of the undisturbed lattice.
         pressure_corrections: extra PPE passes that move the Dirichlet value to the
             particle's depth and remove the Laplacian's first-order defect (0: the plain scheme).
         projection_guard: an interior particle next to the surface with a truncated support and a
             wrong-signed projection self-coupling is a Dirichlet row
             (:func:`jslug.free_surface.dirichlet_rows`; False: Marrone's classification alone).
+        density_relaxation: fraction of the kernel-sum error removed per step (0: off).
+        sigma_ref: kernel sum of the undisturbed lattice.
+    """
+
+    max_cg_iter: int = 1000
+    coarse_nodes: int = 64
+    pressure_corrections: int = 2
+    projection_guard: bool = True
+    density_relaxation: float = 0.0
+    sigma_ref: float = 1.0
+
+
+@dataclass(frozen=True)
+class TimeSettings:
+    """The time step.
+
+    Args:
         adaptive_dt: choose dt from the CFL limit each step (``Params.dt`` is then the maximum).
         cfl_max: CFL number dt max|v| / h above which a fixed-dt run stops.
         cfl_target: CFL number an adaptive run steps at.
         dt_floor: an adaptive run stops when its CFL step falls below dt_floor times the
             maximum dt (a run-away particle would otherwise stall the run).
+    """
+
+    adaptive_dt: bool = False
+    cfl_max: float = 0.5
+    cfl_target: float = 0.25
+    dt_floor: float = 1e-3
+
+
+@dataclass(frozen=True)
+class ParticleSettings:
+    """Particle motion near walls and surfaces.
+
+    Args:
         shift_max_fraction: largest shift per step, in units of h.
         wall_gap: distance (units of d) below which a particle moving towards a wall collides with it.
-        detached_min_neighbors: fewer neighbours than this: "detached" particle.
+        detached_min_neighbors: fewer neighbours than this: "detached" particle (diagnostics).
+    """
+
+    shift_max_fraction: float = 0.1
+    wall_gap: float = 0.25
+    detached_min_neighbors: int = 6
+
+
+@dataclass(frozen=True)
+class StepConfig:
+    """Static structure of a step, nested by concern (hashable; changing it rebuilds and recompiles).
+
+    Args:
+        neighbors: capacities of the neighbour search.
+        conduit: walls and axial direction.
+        resolution: d, h, H, V (:class:`Resolution`); ``cfg.d``, ``cfg.h``, ``cfg.H``, ``cfg.V``
+            read them.
+        effects: declared effects, a subset of KNOWN_EFFECTS.
+        pressure: :class:`PressureSettings`.  time: :class:`TimeSettings`.
+        particles: :class:`ParticleSettings`.
         hybrid: settings of the hybrid model (:class:`jslug.hybrid.HybridSpec`) when the
             'hybrid' effect is declared; ``neighbors.capacity`` is then the active buffer.
         monitors: monitor points ((x, y), ...) in m, sampled every step by Eq. (14) when the
@@ -49,29 +102,44 @@ class StepConfig:
 
     neighbors: neighbors.NeighborSpec
     conduit: Conduit
-    d: float
-    h: float
-    H: float
-    V: float
+    resolution: Resolution
     effects: frozenset = field(default_factory=frozenset)
-    max_cg_iter: int = 1000
-    coarse_nodes: int = 64
-    pressure_corrections: int = 2
-    projection_guard: bool = True
-    density_relaxation: float = 0.0
-    sigma_ref: float = 1.0
-    adaptive_dt: bool = False
-    cfl_max: float = 0.5
-    cfl_target: float = 0.25
-    dt_floor: float = 1e-3
-    shift_max_fraction: float = 0.1
-    wall_gap: float = 0.25
-    detached_min_neighbors: int = 6
+    pressure: PressureSettings = PressureSettings()
+    time: TimeSettings = TimeSettings()
+    particles: ParticleSettings = ParticleSettings()
     hybrid: HybridSpec | None = None
     monitors: tuple = ()
 
     def has(self, effect: str) -> bool:
         return effect in self.effects
+
+    def replace(self, **kw) -> "StepConfig":
+        """A copy with fields replaced; a nested group's field may be named directly, e.g.
+        ``cfg.replace(projection_guard=False, V=1e-4)``."""
+        groups = {}
+        for group in ("resolution", "pressure", "time", "particles"):
+            sub = getattr(self, group)
+            names = {f.name for f in dataclasses.fields(sub)}
+            mine = {k: kw.pop(k) for k in list(kw) if k in names}
+            if mine:
+                groups[group] = dataclasses.replace(sub, **mine)
+        return dataclasses.replace(self, **groups, **kw)
+
+    @property
+    def d(self) -> float:
+        return self.resolution.d
+
+    @property
+    def h(self) -> float:
+        return self.resolution.h
+
+    @property
+    def H(self) -> float:
+        return self.resolution.H
+
+    @property
+    def V(self) -> float:
+        return self.resolution.V
 
 
 class Params(NamedTuple):
