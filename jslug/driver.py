@@ -170,17 +170,18 @@ def _grown(old: int, need: int) -> int:
 def grow_capacities(cfg: StepConfig, state) -> dict:
     """Capacities for a reallocation after an overflow (what was needed plus headroom)."""
     spec = cfg.neighbors
-    nb, col, gh = (int(c) for c in state.nbr.needed)
-    out = {"max_neighbors": _grown(spec.max_neighbors, nb), "column_capacity": _grown(spec.column_capacity, col),
-           "ghost_capacity": _grown(spec.ghost_capacity, gh)}
+    need = state.nbr.needed
+    out = {"max_neighbors": _grown(spec.max_neighbors, int(need.neighbors)),
+           "column_capacity": _grown(spec.column_capacity, int(need.column)),
+           "ghost_capacity": _grown(spec.ghost_capacity, int(need.ghosts))}
     hs = cfg.hybrid
     if hs is not None:
-        na, nb_layer, n_strip, n_band = (int(c) for c in state.hyb.needed)
+        hn = state.hyb.needed
         cap = spec.capacity
-        out["hybrid_capacity"] = min(hs.total, _grown(cap, na))
-        out["hybrid_b_capacity"] = _grown(hs.b_capacity, nb_layer)
-        out["hybrid_strip_capacity"] = _grown(hs.strip_capacity, n_strip)
-        out["hybrid_band_capacity"] = _grown(hs.band_capacity, n_band)
+        out["hybrid_capacity"] = min(hs.total, _grown(cap, int(hn.active)))
+        out["hybrid_b_capacity"] = _grown(hs.b_capacity, int(hn.layer))
+        out["hybrid_strip_capacity"] = _grown(hs.strip_capacity, int(hn.strip))
+        out["hybrid_band_capacity"] = _grown(hs.band_capacity, int(hn.band))
         if out["hybrid_capacity"] > cap:
             # mirror slots scale with the active buffer
             out["ghost_capacity"] = max(out["ghost_capacity"],

@@ -87,7 +87,7 @@ def run_function(scene, t_end: float | None = None, *, chunk: int = 25, checkpoi
     s_first = jax.jit(init)(x, v, act, prm)
     if int(s_first.status) & OVERFLOW_MASK:
         raise ValueError(f"the initial neighbour search overflows ({describe_fault(s_first.fault)}, "
-                         f"needed {[int(c) for c in s_first.nbr.needed]}): raise solver.max_neighbors, "
+                         f"needed {dict((k, int(c)) for k, c in s_first.nbr.needed._asdict().items())}): raise solver.max_neighbors, "
                          "column_capacity or ghost_capacity")
     diag = make_diagnostics(cfg, reference_kernel_sum(cfg, s_first))
     n_mon = len(cfg.monitors) if cfg.has("monitors") else 0

@@ -71,6 +71,18 @@ class NeighborSpec:
         return self.capacity + self.ghost_capacity
 
 
+class Needed(NamedTuple):
+    """The largest counts a neighbour build saw (int32 scalars): what capacities it needed."""
+
+    neighbors: jax.Array   # neighbours of one particle (max_neighbors)
+    column: jax.Array      # particles in one cell column (column_capacity)
+    ghosts: jax.Array      # mirror images (ghost_capacity)
+
+    def max(self, other: "Needed") -> "Needed":
+        """The element-wise largest of two records."""
+        return Needed(*(jnp.maximum(a, b) for a, b in zip(self, other)))
+
+
 class NeighborList(NamedTuple):
     """Neighbour list state (a pytree).
 
@@ -80,7 +92,7 @@ class NeighborList(NamedTuple):
     ghost_w1, ghost_w2: (G,) int32 walls of the first and second reflection (-1: none).
     x_ref: (N, 2) positions at the build, m.
     overflow: int32 bitmask of OVERFLOW_* bits.
-    needed: (3,) int32 the largest neighbour count, column count and ghost count seen.
+    needed: :class:`Needed`, the largest neighbour count, column count and ghost count seen.
     """
 
     idx: jax.Array
@@ -89,7 +101,7 @@ class NeighborList(NamedTuple):
     ghost_w2: jax.Array
     x_ref: jax.Array
     overflow: jax.Array
-    needed: jax.Array
+    needed: Needed
 
     @property
     def mask(self):
@@ -219,7 +231,7 @@ def build(spec: NeighborSpec, x, active) -> NeighborList:
                 | jnp.where(max_col > c_max, OVERFLOW_CELL, 0)
                 | jnp.where(n_ghost > spec.ghost_capacity, OVERFLOW_GHOSTS, 0)
                 | jnp.where(grid_overflow, OVERFLOW_GRID, 0)).astype(jnp.int32)
-    needed = jnp.stack([max_nb, max_col, n_ghost]).astype(jnp.int32)
+    needed = Needed(*(jnp.asarray(c).astype(jnp.int32) for c in (max_nb, max_col, n_ghost)))
     return NeighborList(idx, g_src, g_w1, g_w2, x, overflow, needed)
 
 

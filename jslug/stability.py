@@ -21,7 +21,6 @@ surface).
 """
 from __future__ import annotations
 
-import dataclasses
 from functools import partial
 
 import jax

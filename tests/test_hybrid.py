@@ -103,7 +103,7 @@ def _state_with(n_act, n_park, cap_a, cap_p):
         pp=jnp.zeros(cap_p), parked=parked,
         pidp=jnp.where(parked, 1000 + jnp.arange(cap_p), -1).astype(jnp.int32),
         x_t=jnp.zeros(()), x_f=jnp.zeros(()), engaged=jnp.array(True), delta_s=jnp.zeros(()),
-        volume_error=jnp.zeros(()), moves=jnp.int32(0), needed=jnp.zeros(4, jnp.int32))
+        volume_error=jnp.zeros(()), moves=jnp.int32(0), needed=jslug.hybrid.HybridNeeded(*(jnp.int32(0),) * 4))
     return x, jnp.zeros((cap_a, 2)), jnp.zeros(cap_a), active, hs
 
 

@@ -92,6 +92,19 @@ class HybridSpec:
     band_capacity: int = 64
 
 
+class HybridNeeded(NamedTuple):
+    """The largest counts the hybrid buffers saw (int32 scalars): what capacities they needed."""
+
+    active: jax.Array    # particles in the 2D solve (hybrid_capacity)
+    layer: jax.Array     # particles of one boundary layer (hybrid_b_capacity)
+    strip: jax.Array     # particles of one probe strip (hybrid_strip_capacity)
+    band: jax.Array      # strip entries near one probe (hybrid_band_capacity)
+
+    def max(self, other: "HybridNeeded") -> "HybridNeeded":
+        """The element-wise largest of two records."""
+        return HybridNeeded(*(jnp.maximum(a, b) for a, b in zip(self, other)))
+
+
 class HybridState(NamedTuple):
     """Parked buffer and bookkeeping of the hybrid model (a pytree)."""
 
@@ -107,7 +120,7 @@ class HybridState(NamedTuple):
     delta_s: jax.Array    # length of the inner part Ds, m (0 when not engaged)
     volume_error: jax.Array  # D int (u_Bf - u_Bt) dt, m^2
     moves: jax.Array      # int32 particles moved between buffers so far
-    needed: jax.Array     # (4,) int32 largest active count, layer count, strip count, band count seen
+    needed: HybridNeeded  # the largest active, layer, strip and band counts seen
 
 
 def transverse(conduit, x):

@@ -68,7 +68,7 @@ class HybridModel:
         # the first search's ghosts are sized from these very positions; its other
         # capacities are the active buffer's, which grow on overflow as usual
         status = nl_full.overflow & ~int(Status.GHOSTS)
-        return x_t, x_f, engaged, lo, hi, inner, status, nl_full.needed.at[2].set(0)
+        return x_t, x_f, engaged, lo, hi, inner, status, nl_full.needed._replace(ghosts=jnp.int32(0))
 
     def init(self, x, v, active, prm, inner=None, x_sep=None) -> State:
         """Split the scene's particles (``spec.total``) into the buffers, or, given ``inner``
@@ -85,7 +85,7 @@ class HybridModel:
             engaged, lo, hi = hm.inner_window(spec, x_t, x_f, prm.hybrid_margin, cfg.conduit)
             engaged = engaged | jnp.any(inner)
             inner = inner & active
-            full_status, full_needed = jnp.int32(0), jnp.zeros(3, jnp.int32)
+            full_status, full_needed = jnp.int32(0), neighbors.Needed(z, z, z)
         outer = active & ~inner
         (ia,) = jnp.nonzero(outer, size=n, fill_value=total)
         (ip,) = jnp.nonzero(inner, size=total, fill_value=total)
@@ -104,9 +104,9 @@ class HybridModel:
             pid=jnp.where(va_ok, ia, -1).astype(jnp.int32), xp=pick(x, ip, vp_ok), vp=pick(v, ip, vp_ok),
             pp=jnp.zeros((total,), x.dtype), parked=vp_ok, pidp=jnp.where(vp_ok, ip, -1).astype(jnp.int32),
             x_t=x_t, x_f=x_f, engaged=engaged, delta_s=jnp.where(engaged, hi - lo, 0.0),
-            volume_error=jnp.zeros((), x.dtype), moves=z, needed=jnp.stack([n_out, z, z, z]))
+            volume_error=jnp.zeros((), x.dtype), moves=z, needed=hm.HybridNeeded(n_out, z, z, z))
         status = (nl.overflow | full_status | jnp.where(n_out > n, Status.HYBRID_OVERFLOW, 0)).astype(jnp.int32)
-        nl = nl._replace(needed=jnp.maximum(nl.needed, full_needed), overflow=status & NEIGHBOR_OVERFLOW)
+        nl = nl._replace(needed=nl.needed.max(full_needed), overflow=status & NEIGHBOR_OVERFLOW)
         return State(xa, vaa, p_known, act, surface, upstream, jnp.zeros((), x.dtype), z, nl, status,
                      jnp.full((3,), -1, jnp.int32), z, hs, warm_starts(cfg, p_known))
 
@@ -185,7 +185,8 @@ class HybridModel:
         engaged = ctx.engaged
         nl = nl._replace(overflow=nl.overflow | jnp.where(engaged & (support_n > cfg.neighbors.max_neighbors),
                                                            Status.NEIGHBORS, 0).astype(jnp.int32),
-                         needed=nl.needed.at[0].max(jnp.where(engaged, support_n, 0)))
+                         needed=nl.needed._replace(neighbors=jnp.maximum(nl.needed.neighbors,
+                                                                         jnp.where(engaged, support_n, 0).astype(jnp.int32))))
         status = jnp.where(engaged & over_b, Status.HYBRID_OVERFLOW, 0)
         sol = jax.lax.cond(engaged, lambda: passes(coupled_solver()), lambda: passes(plain_solver()))
         return sol, nl, status, ctx._replace(counts=(layer_n, strip_n, band_n))
@@ -229,7 +230,8 @@ class HybridModel:
         hs = self._advance_parked(ctx, x_new, v_new, p, s_ax, prm, fr.dt)
         bad = jnp.any(hs.parked & ~jnp.all(jnp.isfinite(hs.xp) & jnp.isfinite(hs.vp), axis=-1))
         layer_n, strip_n, band_n = ctx.counts
-        hs = hs._replace(needed=jnp.maximum(state.hyb.needed, jnp.stack([ctx.need_active, layer_n, strip_n, band_n])))
+        counts = hm.HybridNeeded(*(jnp.asarray(c).astype(jnp.int32) for c in (ctx.need_active, layer_n, strip_n, band_n)))
+        hs = hs._replace(needed=state.hyb.needed.max(counts))
         status = jnp.where(ctx.need_active > self.cfg.neighbors.capacity, Status.HYBRID_OVERFLOW, 0)
         return hs, status, bad, (xp_before, hs.pp, hs.parked), hs
 

@@ -289,4 +289,4 @@ def commit(state, new, status, fault):
     fatal = status != 0
     keep = state._replace(status=status, fault=fault)
     out = jax.tree_util.tree_map(lambda a_, b_: jnp.where(fatal, a_, b_), keep, new)
-    return out._replace(nbr=out.nbr._replace(needed=jnp.maximum(state.nbr.needed, new.nbr.needed)))
+    return out._replace(nbr=out.nbr._replace(needed=state.nbr.needed.max(new.nbr.needed)))
