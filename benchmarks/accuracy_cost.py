@@ -99,7 +99,7 @@ def run(label, **kw):
     return rec
 
 
-def _rms_diff(r, ref, key, scale):
+def rms_diff(r, ref, key, scale):
     t, y = np.asarray(r["t"]), np.asarray(r[key], float)
     tr, yr = np.asarray(ref["t"]), np.asarray(ref[key], float)
     m = (t >= 0.005) & np.isfinite(y)
@@ -108,7 +108,7 @@ def _rms_diff(r, ref, key, scale):
     return float(np.sqrt(np.mean((y[m] - yi) ** 2)) / scale)
 
 
-def _order(hs, errs):
+def observed_order(hs, errs):
     hs, errs = np.asarray(hs, float), np.asarray(errs, float)
     ok = np.isfinite(errs) & (errs > 0)
     return float(np.polyfit(np.log(hs[ok]), np.log(errs[ok]), 1)[0]) if ok.sum() >= 2 else float("nan")
@@ -128,11 +128,11 @@ def analyse(runs):
         ub2 = np.asarray(holdup_velocity(x, P=P, L0=L0, f=F, D=D, beta=beta_ref, rho=RHO))
         ok = late & np.isfinite(ub2)
         r["err_b2"] = float(np.max(np.abs(u[ok] / ub2[ok] - 1.0))) if ok.any() else float("nan")
-        r["err_u"] = 0.0 if r is finest else _rms_diff(r, finest, "u", umax)
-        r["err_inner"] = 0.0 if r is finest else _rms_diff(r, finest, "inner", L0)
+        r["err_u"] = 0.0 if r is finest else rms_diff(r, finest, "u", umax)
+        r["err_inner"] = 0.0 if r is finest else rms_diff(r, finest, "inner", L0)
     res = [by[f"D/d = {q:g}"] for q in RESOLUTIONS[:-1]]
-    order_d = _order([D / r["D_over_d"] for r in res], [r["err_u"] for r in res])
-    order_d_inner = _order([D / r["D_over_d"] for r in res], [r["err_inner"] for r in res])
+    order_d = observed_order([D / r["D_over_d"] for r in res], [r["err_u"] for r in res])
+    order_d_inner = observed_order([D / r["D_over_d"] for r in res], [r["err_inner"] for r in res])
     # time: against CFL 0.1 at the same spacing; at D/d = 8 (the --dt8 runs) where a run
     # at D/d = 12 stopped
     order_dt, dt_at = float("nan"), None
@@ -141,7 +141,7 @@ def analyse(runs):
         if not all(lab in by and by[lab]["status"] == "completed" for lab in labs):
             continue
         ref = by[labs[0]]
-        order_dt = _order([by[lab]["dt"] for lab in labs[1:]], [_rms_diff(by[lab], ref, "u", umax) for lab in labs[1:]])
+        order_dt = observed_order([by[lab]["dt"] for lab in labs[1:]], [rms_diff(by[lab], ref, "u", umax) for lab in labs[1:]])
         dt_at = q
         break
     return {"beta_finest": beta_ref, "order_in_d": order_d, "order_in_d_inner": order_d_inner,

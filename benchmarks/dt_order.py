@@ -21,7 +21,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from accuracy_cost import L0, _order, _rms_diff, run  # noqa: E402 (benchmarks/ is the script's directory)
+from accuracy_cost import L0, observed_order, rms_diff, run  # noqa: E402 (benchmarks/ is the script's directory)
 
 OUT = Path(__file__).parent / "results"
 CFLS = (0.4, 0.2, 0.1, 0.05)
@@ -42,13 +42,13 @@ def main():
             if r is ref:
                 continue
             ok = r["status"] == "completed" and ref["status"] == "completed" and r["dt"] > ref["dt"]
-            eu = _rms_diff(r, ref, "u", float(np.nanmax(ref["u"]))) if ok else float("nan")
-            ei = _rms_diff(r, ref, "inner", L0) if ok else float("nan")
+            eu = rms_diff(r, ref, "u", float(np.nanmax(ref["u"]))) if ok else float("nan")
+            ei = rms_diff(r, ref, "inner", L0) if ok else float("nan")
             rows.append({"cfl": r["cfl"], "dt": r["dt"], "status": r["status"], "fault": r["fault"],
                          "t_last": r["t"][-1], "run_s": r["run_s"], "err_u": eu, "err_inner": ei, "beta": r["beta"]})
         fine = [x for x in rows if x["dt"] > ref["dt"]]
-        order_u = _order([x["dt"] for x in fine], [x["err_u"] for x in fine])
-        order_i = _order([x["dt"] for x in fine], [x["err_inner"] for x in fine])
+        order_u = observed_order([x["dt"] for x in fine], [x["err_u"] for x in fine])
+        order_i = observed_order([x["dt"] for x in fine], [x["err_inner"] for x in fine])
         out["series"][f"{dd:g}"] = {"rows": rows, "reference": {k: ref[k] for k in ("cfl", "dt", "status", "fault",
                                                                                     "run_s", "beta")},
                                     "order_u": order_u, "order_inner": order_i}

@@ -15,7 +15,6 @@ import argparse
 import json
 import os
 import platform
-import sys
 import time
 from pathlib import Path
 
@@ -24,7 +23,7 @@ import numpy as np
 
 import jslug
 
-sim_mod = sys.modules["jslug.simulate"]
+from jslug import driver  # noqa: E402
 
 OUT = Path(__file__).parent / "results"
 
@@ -35,7 +34,7 @@ def scene():
 
 
 def clear():
-    sim_mod._CACHE.clear()
+    driver.clear_runners()
     jax.clear_caches()
 
 

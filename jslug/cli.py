@@ -278,7 +278,7 @@ def cmd_fit_beta(args) -> int:
         fit = holdup.fit_beta(result, window=window, free=free, beta0=args.beta0)
         prm = holdup.model_parameters(result)
         h = holdup.front_history(result)
-        sel = holdup._window_mask(h["x"], window)
+        sel = holdup.window_mask(h["x"], window)
         try:
             length = holdup.beta_from_length(result, window=window)
         except holdup.HoldupError:

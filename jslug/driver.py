@@ -406,3 +406,8 @@ class Progress:
     def close(self):
         if self.enabled:
             sys.stderr.write("\n")
+
+
+def clear_runners():
+    """Forget every cached :class:`Runner` (their compiled chunks), e.g. to time a cold start."""
+    _RUNNERS.clear()

@@ -25,6 +25,15 @@ import jax.numpy as jnp
 import numpy as np
 
 
+def unit_vector(vec, name: str) -> tuple:
+    """``vec`` scaled to length 1, as a tuple of floats; ``name`` is named if it cannot be."""
+    a = np.asarray(vec, dtype=float)
+    norm = float(np.hypot(*a))
+    if not np.isfinite(norm) or norm == 0.0:
+        raise ValueError(f"{name} must be a nonzero finite vector, got {vec}")
+    return tuple(float(c) for c in a / norm)
+
+
 @dataclass(frozen=True)
 class LineWall:
     """An infinite straight wall through ``point`` with unit ``normal`` into the fluid.
@@ -40,11 +49,7 @@ class LineWall:
     straight = True  # one fixed reflection for every point
 
     def __post_init__(self):
-        n = np.asarray(self.normal, dtype=float)
-        norm = float(np.hypot(*n))
-        if not np.isfinite(norm) or norm == 0.0:
-            raise ValueError(f"LineWall.normal must be a nonzero finite vector, got {self.normal}")
-        object.__setattr__(self, "normal", tuple(float(c) for c in n / norm))
+        object.__setattr__(self, "normal", unit_vector(self.normal, "LineWall.normal"))
         object.__setattr__(self, "point", tuple(float(c) for c in self.point))
 
     def signed_distance(self, x):
@@ -99,11 +104,7 @@ class Conduit:
     origin: tuple = (0.0, 0.0)
 
     def __post_init__(self):
-        a = np.asarray(self.axis, dtype=float)
-        norm = float(np.hypot(*a))
-        if not np.isfinite(norm) or norm == 0.0:
-            raise ValueError(f"Conduit.axis must be a nonzero finite vector, got {self.axis}")
-        object.__setattr__(self, "axis", tuple(float(c) for c in a / norm))
+        object.__setattr__(self, "axis", unit_vector(self.axis, "Conduit.axis"))
         object.__setattr__(self, "origin", tuple(float(c) for c in self.origin))
         object.__setattr__(self, "walls", tuple(self.walls))
 

@@ -104,7 +104,7 @@ def _vector(name, a, n=None, allow_nan=False):
     return a
 
 
-def _window_mask(x, window, name="window"):
+def window_mask(x, window, name="window"):
     if window is None:
         return np.ones(x.shape, bool)
     try:
@@ -167,7 +167,7 @@ def beta_from_length(front_position, inner_length=None, *, window=None) -> Lengt
     x = _vector("front_position", x)
     L = _vector("inner_length", L, n=x.size)
     _monotone("front_position", x)
-    sel = _window_mask(x, window)
+    sel = window_mask(x, window)
     if sel.sum() < 3 or np.ptp(x[sel]) <= 0:
         raise HoldupError(f"window {window!r} holds {int(sel.sum())} samples over a travel of "
                           f"{np.ptp(x[sel]) if sel.any() else 0:.3g} m: need at least 3 at distinct positions")
@@ -399,6 +399,12 @@ def _fit_jit(x, u, t, w, nominal, consts, beta0, mask, *, use_ode, n_steps, maxi
     return core(x, u, t, w, nominal, consts, beta0, mask)
 
 
+def compiled_fits() -> int:
+    """How many fit programs are compiled (one per shape bucket and option set): a batch of
+    fits of one shape compiles once."""
+    return _fit_jit._cache_size()
+
+
 def _padded(x, u, t, w):
     """Pad (..., n) histories to the bucket length: padding repeats the last sample with weight 0."""
     n = x.shape[-1]
@@ -447,7 +453,7 @@ def _prepare(x, u, t, window, name_sfx=""):
             raise HoldupError(f"time{name_sfx} must increase strictly")
         if t[0] < 0:
             raise HoldupError(f"time{name_sfx} starts at {t[0]:.6g} s < 0: the slug starts from rest at t = 0")
-    w = _window_mask(x, window).astype(float)
+    w = window_mask(x, window).astype(float)
     return x, u, (np.zeros_like(x) if t is None else t), w
 
 

@@ -112,7 +112,7 @@ def used_up_distance(*, L0, beta):
     return L0 * (1.0 - beta) / beta
 
 
-def _log_upper_gamma(a, z):
+def log_upper_gamma(a, z):
     """log Gamma(a, z), the upper incomplete gamma function (see :func:`_log_upper_gamma_parts`)."""
     return _log_upper_gamma_parts(a, z)[0]
 
@@ -204,7 +204,7 @@ def holdup_velocity(x_front, *, P, L0, f, D, beta, rho=1000.0):
     u(L) = exp(f* L) sqrt(G(L) - (L0/L)^alpha G(L0)) sqrt(2 (1-beta)^2 P / (beta (1-beta/2) rho)),
     G(s) = Gamma(alpha, 2 s f*) / (2 s f*)^alpha, L = L0 - beta/(1-beta) x (PHYSICS.md section 1).
 
-    Evaluated in log space (:func:`_log_upper_gamma`), so it is finite, with finite
+    Evaluated in log space (:func:`log_upper_gamma`), so it is finite, with finite
     gradients in beta, P and f, for 0 < beta < 1 and 0 <= x < L0 (1-beta)/beta, also
     where the gamma functions underflow (2 L f* of 50 and far beyond). beta = 0
     gives (B1) in x (:func:`tanh_velocity_at`), its limit; f = 0 gives the frictionless

@@ -172,8 +172,10 @@ class Scene:
         g: gravitational acceleration, m/s^2.  theta: conduit inclination, rad
             (gravity is (-g sin theta, -g cos theta) in the pipe frame).
         dt: time step, s.  t_end: end time, s.  output_interval: time between outputs, s.
-        effects: declared effects, from 'gravity', 'friction', 'free_surface',
-            'shifting', 'drive', 'viscosity'. Undeclared effects are not computed.
+        effects: declared effects, from :data:`jslug.effects.registry.KNOWN_EFFECTS`: 'gravity',
+            'friction' (Eq. 3), 'free_surface' (required), 'shifting', 'drive' (P at the tail),
+            'viscosity' (nu), 'hybrid' (Appendix A), 'bends' (curved walls), 'monitors'
+            (Eqs. 14-15). Undeclared effects are not computed (their code is not traced).
         solver: :class:`Solver` settings, or the name of a preset (:data:`SOLVER_PRESETS`:
             'fast', 'balanced', 'accurate').
         particle_volume: volume (area) per particle, m^2; default the hexagonal

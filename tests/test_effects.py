@@ -83,3 +83,23 @@ def test_hybrid_friction_is_seen_under_both_scopes():
     no_f = with_f.replace(f=0.0, effects=tuple(e for e in with_f.effects if e != "friction"))
     j = jaxpr(no_f)
     assert _nested_ops(j, "friction", "hybrid") == 0 and "friction" not in traced_effects(j)
+
+
+def test_registry_is_the_one_list_of_effects_and_each_checks_its_scene():
+    """The registry names every effect once, in the order Eq. (4) sums the body forces, and each
+    effect's own check names its parameter (an effect moved into its module kept its check)."""
+    from jslug.effects import registry
+    assert registry.KNOWN_EFFECTS == KNOWN_EFFECTS
+    assert [n for n, _ in registry.describe()] == list(KNOWN_EFFECTS)
+    assert [n for n, e in registry.REGISTRY.items() if e.body_force] == ["gravity", "friction", "viscosity"]
+    base = _straight()
+    cases = [(dict(P=1e3, effects=("gravity", "free_surface")), "'drive'"),
+             (dict(nu=1e-4, effects=("gravity", "free_surface", "drive")), "'viscosity'"),
+             (dict(effects=("gravity", "drive")), "'free_surface'"),
+             (dict(effects=tuple(base.effects) + ("bends",)), "'bends'"),
+             (dict(monitors=[(0.05, 0.005)]), "'monitors'"),
+             (dict(effects=tuple(base.effects) + ("monitors",), monitors=[(0.05, 1.0)]), "outside wall"),
+             (dict(effects=tuple(base.effects) + ("warp",)), "unknown effect 'warp'")]
+    for kw, msg in cases:
+        with pytest.raises(jslug.SceneError, match=msg):
+            base.replace(**kw).validate()

@@ -246,9 +246,9 @@ def test_hybrid_friction_front_velocity_within_two_percent(slug03_pair):
 def test_full_model_slug_follows_b1_over_one_length(slug03_pair):
     """The full 2D model (every particle in the solve) against (B1) while the front travels
     one slug length (tests/test_slug.py's checks; the paper's 1 m slugs run hybrid there)."""
-    from test_slug import _check
+    from test_slug import check_against_b1
     full, _ = slug03_pair
-    _check(full.scene, result=full)
+    check_against_b1(full.scene, result=full)
     assert "hybrid" not in full.scene.effects and np.all(full["n_active"] == full.snapshots["x"].shape[1])
 
 

@@ -76,12 +76,12 @@ def test_incomplete_gamma_in_log_space_matches_the_library_and_never_underflows(
     a = jnp.array([0.4, 1.0, 1.5, 1.93, 2.0])[:, None]
     z = jnp.array([1e-3, 0.3, 1.0, 1.99, 2.0, 3.0, 10.0, 45.0, 300.0])[None, :]
     ref = jnp.log(gammaincc(a, z)) + gammaln(a)
-    np.testing.assert_allclose(np.asarray(oned._log_upper_gamma(a, z)), np.asarray(ref), rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(np.asarray(oned.log_upper_gamma(a, z)), np.asarray(ref), rtol=1e-13, atol=1e-13)
     # beyond the library's underflow (z of about 745): log Gamma(a, z) ~ (a-1) log z - z
-    big = oned._log_upper_gamma(1.9, 2000.0)
+    big = oned.log_upper_gamma(1.9, 2000.0)
     assert np.isfinite(float(big))
     assert float(big) == pytest.approx(0.9 * np.log(2000.0) - 2000.0 + np.log1p(0.9 / 2000.0), rel=1e-9)
-    g = jax.grad(oned._log_upper_gamma, argnums=(0, 1))(1.9, 2000.0)
+    g = jax.grad(oned.log_upper_gamma, argnums=(0, 1))(1.9, 2000.0)
     assert all(np.isfinite(float(v)) for v in g)
 
 
@@ -152,7 +152,9 @@ def test_used_up_slug_is_nan_with_the_time_reported():
         assert np.isnan(float(oned.holdup_velocity_asymptotic(x, **kw)))
     s = oned.integrate(**kw, t_end=2.0, n_steps=4000)
     t_gone = float(s.t_used_up)
-    assert 0.0 < t_gone < 2.0
+    # measured 0.2405 s, a step of the dt = 5e-4 s grid it is found on (200,000 steps: 0.24036 s);
+    # asserted within dt of the converged value (the old check, 0 < t < 2 s, spanned the run)
+    assert t_gone == pytest.approx(0.24036, abs=5e-4), t_gone
     after = np.asarray(s.t) >= t_gone
     assert np.all(np.isnan(np.asarray(s.u)[after])) and np.all(np.isnan(np.asarray(s.x)[after]))
     before = np.asarray(s.t) < t_gone
