@@ -3,7 +3,7 @@
 A 0.1 m slug in a D = 0.01 m pipe (P = 1e4 Pa, f = 0.02) runs to t = 0.05 s; its front
 travels about 1.5 L0, so the run covers the early phase, where (B1) holds (Sec. 4.1),
 and the holdup phase, where the corrected (B2) with a fitted beta does (Sec. 4.3,
-PHYSICS.md). Every run has the same viscosity, nu = 1.68e-4 m^2/s (the presets' value
+docs/theory.md). Every run has the same viscosity, nu = 1.68e-4 m^2/s (the presets' value
 NU_ALPHA h sqrt(2 P / rho) at D/d = 8), so that all resolutions discretise one equation;
 with the presets' nu, which shrinks with h, the D/d = 32 run stopped on the CFL check at
 t = 9 ms (a jet at the front's wall corner; noted in the README). Each run varies one

@@ -2,7 +2,7 @@
 
 Walls: the Neumann condition from Eq. (2) for a free-slip wall at rest,
 dp/dn = rho g.n, becomes p_ghost = p_src + rho g.(x_ghost - x_src) for a
-mirror particle (PHYSICS.md section 6); a curved wall adds the centripetal
+mirror particle (docs/theory.md, section 5); a curved wall adds the centripetal
 term (:func:`centripetal_offset`).
 
 Free surface: p = P on the surface exposed to the driving gas, p = 0

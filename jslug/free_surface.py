@@ -1,4 +1,4 @@
-"""Free-surface detection after Marrone et al. (2010), see PHYSICS.md section 3.
+"""Free-surface detection after Marrone et al. (2010), see docs/theory.md, section 2.
 
 1. lambda_i, the smallest eigenvalue of the (symmetrised) matrix L_i = Gamma_i
    of Eq. (9): lambda <= 0.2 is surface, lambda > 0.75 interior.

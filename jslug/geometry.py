@@ -14,7 +14,7 @@ circular arcs joined with a common tangent; a :class:`PipeConduit` has two
 its nearest centreline piece, which gives its arc length s, its lateral offset q
 (positive to the left of the flow) and the local tangent. The walls of an arc
 are concentric circles, so mirroring through the wall along the normal is
-mirroring along the radius, r_m = 2R - r (PHYSICS.md section 6). The first and
+mirroring along the radius, r_m = 2R - r (docs/theory.md, section 5). The first and
 last pieces extend without end (the pipe has no closed ends).
 """
 from __future__ import annotations

@@ -7,7 +7,7 @@ L_pipe), L = L0 - beta / (1 - beta) x the slug length, u = dx/dt, and
     alpha = 2 (1 - beta) / (1 - beta / 2),
     f*    = (f / 2D) (1 - beta + beta^2 / 3) / (beta - beta^2 / 2).
 
-The ODE (``../shared/PHYSICS.md`` section 2; with beta = 0 it is the one of B1):
+The ODE (docs/theory.md, section 1; with beta = 0 it is the one of B1):
 
     (1 - beta/2) L du/dt = (1 - beta) P / rho + beta u^2
                            - (f / 2D) (1 - beta + beta^2 / 3) / (1 - beta) L u^2
@@ -20,7 +20,7 @@ would fall faster (or slower) than free sliding, which no force explains.
 
 Solved for u^2 as a function of L (integrating factor L^alpha exp(-2 f* L)),
 the ODE gives the corrected (B2); the paper's printed (B2) and (B4) are
-misprinted (PHYSICS.md section 1).
+misprinted (their corrected forms and the derivation: docs/theory.md, section 1).
 
 Slug used up: the slug is gone when L reaches 0, at x_end = L0 (1 - beta) / beta,
 and u grows without bound as L -> 0. All functions here return NaN at and
@@ -202,7 +202,7 @@ def holdup_velocity(x_front, *, P, L0, f, D, beta, rho=1000.0):
     """Front velocity with holdup, the corrected Eq. (B2), as a function of the travel x, m/s.
 
     u(L) = exp(f* L) sqrt(G(L) - (L0/L)^alpha G(L0)) sqrt(2 (1-beta)^2 P / (beta (1-beta/2) rho)),
-    G(s) = Gamma(alpha, 2 s f*) / (2 s f*)^alpha, L = L0 - beta/(1-beta) x (PHYSICS.md section 1).
+    G(s) = Gamma(alpha, 2 s f*) / (2 s f*)^alpha, L = L0 - beta/(1-beta) x (docs/theory.md, section 1).
 
     Evaluated in log space (:func:`log_upper_gamma`), so it is finite, with finite
     gradients in beta, P and f, for 0 < beta < 1 and 0 <= x < L0 (1-beta)/beta, also

@@ -8,7 +8,7 @@ with the Laplacian coefficients c_ij of :func:`jslug.operators.laplacian_coeffic
 Neighbours j are interior particles (unknowns), free-surface particles
 (Dirichlet values P or 0, moved to the right-hand side) or ghosts, whose
 pressure is their source's plus the hydrostatic offset of the Neumann wall
-condition, p_ghost = p_src + rho g.(x_ghost - x_src) (PHYSICS.md section 6).
+condition, p_ghost = p_src + rho g.(x_ghost - x_src) (docs/theory.md, section 5).
 A ghost of particle i itself contributes only its offset. Non-unknown rows are
 identity rows, so every shape is fixed; the operator is symmetric positive
 definite because c_ij is symmetric and the Dirichlet part is eliminated.

@@ -1,4 +1,4 @@
-"""Fickian particle shifting against particle chains and clumping (PHYSICS.md section 5).
+"""Fickian particle shifting against particle chains and clumping (docs/theory.md, section 4).
 
 Lind et al. (2012), with the Skillen et al. (2013) diffusion coefficient:
 

@@ -1,4 +1,4 @@
-"""The 1D models of Appendix B: corrected (B2)/(B4), the ODE, (B1), check values (PHYSICS.md 1-2)."""
+"""The 1D models of Appendix B: corrected (B2)/(B4), the ODE, (B1), check values (docs/theory.md, section 1)."""
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -11,7 +11,7 @@ SEC4 = dict(L0=1.0, D=0.01, f=0.02)
 
 
 def test_check_values_of_physics_notes():
-    # PHYSICS.md section 2: P = 1e6 Pa, beta = 0.043
+    # docs/theory.md section 1: P = 1e6 Pa, beta = 0.043
     s = oned.integrate(P=1e6, **SEC4, beta=0.043, t_end=0.4, n_steps=4000)
     for t, x, u in ((0.1, 2.512, 33.11), (0.2, 5.994, 36.69), (0.4, 14.659, 54.53)):
         k = int(round(t / 0.4 * 4000))
