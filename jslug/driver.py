@@ -26,7 +26,7 @@ import numpy as np
 
 from . import diagnostics as diag_mod
 from .status import OVERFLOW
-from .step import StepConfig, make_step
+from .step import StepConfig, default_model, make_step
 
 
 # ---------------------------------------------------------------- dt controllers
@@ -109,7 +109,8 @@ class Runner:
 
     def __init__(self, cfg: StepConfig):
         self.cfg = cfg
-        init, step = make_step(cfg)
+        self.model = default_model(cfg)
+        init, step = make_step(cfg, model=self.model)
         self.step = step
         self.init = jax.jit(init)
         self.controller = controller(cfg)
@@ -168,78 +169,33 @@ def _grown(old: int, need: int) -> int:
 
 
 def grow_capacities(cfg: StepConfig, state) -> dict:
-    """Capacities for a reallocation after an overflow (what was needed plus headroom)."""
+    """Capacities for a reallocation after an overflow (what was needed plus headroom): the
+    neighbour search's, and the model's own buffers' (the hybrid model's active buffer,
+    layers, strips and bands)."""
     spec = cfg.neighbors
     need = state.nbr.needed
     out = {"max_neighbors": _grown(spec.max_neighbors, int(need.neighbors)),
            "column_capacity": _grown(spec.column_capacity, int(need.column)),
            "ghost_capacity": _grown(spec.ghost_capacity, int(need.ghosts))}
-    hs = cfg.hybrid
-    if hs is not None:
-        hn = state.hyb.needed
-        cap = spec.capacity
-        out["hybrid_capacity"] = min(hs.total, _grown(cap, int(hn.active)))
-        out["hybrid_b_capacity"] = _grown(hs.b_capacity, int(hn.layer))
-        out["hybrid_strip_capacity"] = _grown(hs.strip_capacity, int(hn.strip))
-        out["hybrid_band_capacity"] = _grown(hs.band_capacity, int(hn.band))
-        if out["hybrid_capacity"] > cap:
-            # mirror slots scale with the active buffer
-            out["ghost_capacity"] = max(out["ghost_capacity"],
-                                        int(math.ceil(spec.ghost_capacity * out["hybrid_capacity"] / cap)))
-    return out
+    extra = default_model(cfg).grow(state, _grown)
+    if "ghost_capacity" in extra:
+        extra["ghost_capacity"] = max(out["ghost_capacity"], extra["ghost_capacity"])
+    return {**out, **extra}
 
 
 def shrink_capacities(cfg: StepConfig, state) -> dict | None:
-    """Smaller hybrid capacities once the model has engaged, or None.
-
-    A slug that starts outside the hybrid model's straight piece (Sec. 5: in the dip)
-    fills the whole active buffer until the model engages; from then on the front and
-    tail need a fraction of it. Every array of the step is as long as the buffer, so
-    the run is rebuilt once with room for the active particles plus 50 % (the holdup
-    film keeps growing; rounded up to 256 slots, so that repeated shrinks reuse one
-    compiled step) and twice the current wall images.
-    """
-    hs = cfg.hybrid
-    if hs is None or not bool(state.hyb.engaged):
-        return None
-    spec = cfg.neighbors
-    n_act = int(jnp.sum(state.active))
-    want = int(math.ceil((1.5 * n_act + 64) / 256.0)) * 256
-    if want > 0.6 * spec.capacity:
-        return None
-    n_ghost = int(jnp.sum(state.nbr.ghost_valid))
-    return {"max_neighbors": spec.max_neighbors, "column_capacity": spec.column_capacity,
-            "ghost_capacity": max(16, int(math.ceil((2.0 * n_ghost + 64) / 64.0)) * 64),
-            "hybrid_capacity": want, "hybrid_b_capacity": hs.b_capacity,
-            "hybrid_strip_capacity": hs.strip_capacity, "hybrid_band_capacity": hs.band_capacity}
+    """Smaller capacities the run can go on with (the hybrid model once engaged), or None."""
+    return default_model(cfg).shrink(state)
 
 
 def full_state(cfg: StepConfig, state) -> dict:
-    """Particle arrays of a state in scene order (numpy): x, v, p, surface, upstream, active, parked.
-
-    Without the hybrid model these are the state's own arrays (``parked`` all false);
-    with it, the active and parked buffers merged by scene index.
-    """
-    if cfg.hybrid is None:
-        return {"x": np.asarray(state.x), "v": np.asarray(state.v), "p": np.asarray(state.p),
-                "surface": np.asarray(state.surface), "upstream": np.asarray(state.upstream),
-                "active": np.asarray(state.active), "parked": np.zeros(state.active.shape, bool)}
-    from .hybrid import merge
-    return merge(state.hyb, state.x, state.v, state.p, state.active, state.surface, state.upstream,
-                 cfg.hybrid.total)
+    """Particle arrays of a state in scene order (numpy): x, v, p, surface, upstream, active, parked."""
+    return default_model(cfg).particles(state)
 
 
 def carry_over(runner: Runner, cfg: StepConfig, old_cfg: StepConfig, state, prm):
     """Start ``runner`` (new capacities) from a running state, keeping time and counters."""
-    if cfg.hybrid is None:
-        fresh = runner.init(state.x, state.v, state.active, prm)
-        return fresh._replace(p=state.p, p_aux=state.p_aux, t=state.t, step=state.step, rebuilds=state.rebuilds)
-    full = full_state(old_cfg, state)
-    dtype = state.x.dtype
-    fresh = runner.init(jnp.asarray(full["x"], dtype), jnp.asarray(full["v"], dtype), jnp.asarray(full["active"]),
-                        prm, jnp.asarray(full["parked"]), (state.hyb.x_t, state.hyb.x_f))
-    hyb = fresh.hyb._replace(volume_error=state.hyb.volume_error, moves=state.hyb.moves)
-    return fresh._replace(t=state.t, step=state.step, rebuilds=state.rebuilds, hyb=hyb)
+    return runner.model.carry_over(runner.init, state, prm, default_model(old_cfg))
 
 
 # ---------------------------------------------------------------- the driver

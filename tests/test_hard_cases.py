@@ -2,10 +2,13 @@
 
 Each run must finish with no NaN or Inf, no particle outside the walls, CG converged
 at every step (under 10 cg_tol, below the iteration cap), the volume kept within a
-stated bound, and, where theory exists, agree with it:
+stated bound (on runs with density relaxation also by liquid_area, a geometric measure
+independent of the kernel sum), and, where theory exists, agree with it:
 - droplets and isolated particles in free flight: Gamma is singular or nearly so
   (one particle, pairs, a three-particle chain); its regularised inverse must give
   zero or bounded pressure forces, and free fall is exact;
+- a slug with interior particles under a drive pressure, in free flight along the pipe:
+  the linear pressure and the acceleration P / (rho L) of a block;
 - two nearly collinear chains meeting head on (a nearly singular Gamma, particles
   passing through one another): momentum changes by gravity alone;
 - a one-row film on a floor: Gamma is rank one inside the film; it stays on the
@@ -49,6 +52,46 @@ def _healthy(r, walls=(), volume_tol=None):
         assert np.max(np.abs(vol / vol[0] - 1)) < volume_tol, np.max(np.abs(vol / vol[0] - 1))
 
 
+def liquid_area(x, d, D, r=0.7, e=0.25, cell=0.1):
+    """Area (m^2) of the liquid in a straight pipe 0 < y < D, from particle positions x (n, 2).
+
+    A volume measure independent of the kernel sum (which density relaxation drives and
+    the 'fluid_volume' diagnostic reads): on a raster of cell d, the cells within r d of a
+    particle (r = 0.7: the discs cover the hexagonal lattice, which needs d / sqrt(3), and
+    the gap of dy / 2 to the walls), eroded by e d where they border no wall, so that a free
+    surface lies (r - e) d = 0.45 d beyond its outer particles: half a row spacing, where a
+    lattice's own area ends (the initial slug's area is N V plus 0.5 %). A lone particle
+    keeps 0.64 d^2 of its V = 0.87 d^2: the measure does not hold for droplets.
+    """
+    c = cell * d
+    m = r + e + 2 * cell
+    x0, y0 = x[:, 0].min() - m * d, 0.5 * (D - np.ceil(D / c) * c)
+    nx, ny = int(np.ceil((np.ptp(x[:, 0]) + 2 * m * d) / c)) + 1, int(np.ceil(D / c))
+    k, ke = int(np.ceil(r / cell)) + 1, int(np.ceil(e / cell))
+    off = np.stack(np.meshgrid(np.arange(-k, k + 1), np.arange(-k, k + 1)), -1).reshape(-1, 2)
+    cells = (np.floor((x - [x0, y0]) / c).astype(np.int64)[:, None, :] + off).reshape(-1, 2)
+    near = np.sum(((cells + 0.5) * c + [x0, y0] - np.repeat(x, len(off), axis=0)) ** 2, axis=1) <= (r * d) ** 2
+    near &= (cells[:, 1] >= 0) & (cells[:, 1] < ny)
+    # the cells beyond the walls count as covered (the erosion stops at the walls)
+    grid = np.ones((nx + 2 * ke, ny + 2 * ke), bool)
+    grid[:ke] = grid[nx + ke:] = False
+    inside = np.zeros((nx, ny), bool)
+    inside[cells[near, 0], cells[near, 1]] = True
+    grid[ke:nx + ke, ke:ny + ke] = inside
+    for i in range(-ke, ke + 1):
+        for j in range(-ke, ke + 1):
+            if (i * i + j * j) * cell * cell <= e * e:
+                inside &= grid[ke + i:nx + ke + i, ke + j:ny + ke + j]
+    return inside.sum() * c * c
+
+
+def liquid_area_change(r, outputs=slice(None)):
+    """liquid_area / its initial value - 1 at the outputs of a straight-pipe run."""
+    x, act = r.snapshots["x"], r.snapshots["active"]
+    a = np.array([liquid_area(np.asarray(x[k][act[k]], float), r.scene.d, r.scene.D) for k in range(len(x))])
+    return (a / a[0] - 1)[outputs]
+
+
 def test_isolated_particles_and_droplets_fall_freely():
     d = 1e-3
     blob = np.stack(np.meshgrid(np.arange(3) * d, np.arange(3) * d), -1).reshape(-1, 2)
@@ -70,6 +113,38 @@ def test_isolated_particles_and_droplets_fall_freely():
     expect = pos + v0 * t + 0.5 * g * t * t
     np.testing.assert_allclose(r.snapshots["x"][-1], expect, rtol=0, atol=1e-10)
     assert np.max(np.abs(r.snapshots["p"][-1])) == 0.0
+
+
+def test_driven_slug_accelerates_as_a_block_with_a_linear_pressure():
+    """Free flight with interior particles and a nonzero pressure: a 0.1 m slug at rest in a
+    horizontal pipe, P = 2 kPa on its tail and no gravity, friction, shifting or viscosity.
+
+    For short times the flow is a uniform acceleration, so the pressure is harmonic
+    between the faces: linear from P at the tail to 0 at the front, and the slug
+    accelerates at a = P / (rho L) (Eq. B1 at u = 0, f = 0). L is the distance between
+    the outermost tail and front particles: (round(L0 / d) + 1/2) d = 1.0145 L0 here (a
+    block row holds round(L0 / d) + 1 particles, the odd rows d/2 further out); against
+    L0 itself a is 1.3 % low.
+    """
+    L0, P = 0.1, 2e3
+    sc = jslug.scenes.horizontal_slug("coarse", L0=L0, P=P, f=0.0, theta=0.0, dt=2.5e-4, t_end=0.0025,
+                                      output_interval=0.00125, effects=("free_surface", "drive"))
+    r = jslug.simulate(sc)
+    _healthy(r, sc.get_conduit().walls)
+    for k in range(1, len(r.times)):
+        x, v, p, surf = (r.snapshots[q][k] for q in ("x", "v", "p", "surface"))
+        s = x[:, 0]
+        L = s.max() - s.min()
+        assert L == pytest.approx((round(L0 / sc.d) + 0.5) * sc.d, rel=1e-3)
+        # measured 4.0e-3 P (3.8e-3 farther than 3 d from both faces); asserted 1.2e-2 P
+        interior = ~surf
+        assert interior.sum() == 420  # all but the two face columns
+        p_lin = P * (1 - (s - s.min()) / L)
+        err = np.max(np.abs(p - p_lin)[interior]) / P
+        assert err < 1.2e-2, err
+        # measured a / (P / (rho L)) - 1 = 1.5e-3; asserted 5e-3
+        a = np.mean(v[:, 0]) / r.times[k]
+        assert a == pytest.approx(P / (sc.rho * L), rel=5e-3)
 
 
 def test_one_row_film_on_a_floor_stays_on_it():
@@ -147,14 +222,14 @@ def test_slug_travelling_twenty_lengths_sheds_holdup_and_breaks_up():
     """A 3 cm slug (7 rows) pushed by 2 kPa with wall friction travels 20 times its length.
 
     It leaves a holdup film behind it; by Sec. 4.3 the slug shortens by beta/(1-beta) per
-    unit travel, with beta about 0.04 in the paper. Here the loss rate is checked to lie
-    between 0.02 and 0.08 per unit travel; the liquid left behind breaks up into droplets
+    unit travel, with beta about 0.04 in the paper. Here the loss rate is checked against
+    the measured 0.0413 per unit travel (below); the liquid left behind breaks up into droplets
     (detached particles) without blowing up; the step adapts to the accelerating slug (it
     gets faster as it gets shorter). The particle count is exact (no particle is dropped
     or made) and no particle leaves the pipe.
 
     At that rate the slug is mostly used up after about 23 lengths (measured: slope 0.041,
-    78 % of the particles detached and 0.2-0.5 L0 of moving liquid left at 21.6 lengths,
+    78 % of the particles detached and 0.2-0.52 L0 of moving liquid left at 21.6 lengths,
     the last varying between code versions). Before the projection guard (jslug/free_surface.py)
     this run stopped at about 16 lengths: the worn-down slug's ragged tail carried a mode the projection amplified
     every step, and a particle ran away.
@@ -163,16 +238,29 @@ def test_slug_travelling_twenty_lengths_sheds_holdup_and_breaks_up():
     sc = jslug.scenes.horizontal_slug("coarse", L0=L0, P=2e3, dt=1e-4, t_end=0.12, output_interval=0.005,
                                       solver=jslug.Solver(cg_tol=1e-6, density_relaxation=0.05, adaptive_dt=True))
     r = jslug.simulate(sc)
-    _healthy(r, sc.get_conduit().walls, volume_tol=0.01)
+    # fluid_volume: measured 7.4e-4; asserted 2.5e-3
+    _healthy(r, sc.get_conduit().walls, volume_tol=2.5e-3)
     dg = r.diagnostics
     travel = dg["front_position"] - dg["front_position"][0]
     assert travel[-1] > 20 * L0, travel[-1] / L0
     n0 = int(r.snapshots["active"][0].sum())
     assert np.all(r.snapshots["active"].sum(axis=1) == n0)
+    # the liquid area, independent of the kernel sum that density relaxation drives, while at
+    # most 2 % of the particles are detached (the first 7 outputs, 1 L0 of travel): measured
+    # 2.5e-2 (a 19-column slug; its faces roughen), asserted 7.5e-2. Later the droplets dominate
+    # it (30 % less area at 78 % detached: a lone particle counts 0.64 d^2 of its 0.87 d^2); the
+    # exact particle count stands there.
+    whole = dg["n_detached"] <= 0.02 * n0
+    assert whole[:7].all()
+    area = liquid_area_change(r, whole)
+    assert np.max(np.abs(area)) < 7.5e-2, np.max(np.abs(area))
     length = _moving_length(r)
     fit = (travel > 0) & (travel <= 20 * L0)
     slope = -np.polyfit(travel[fit], length[fit], 1)[0]
-    assert 0.02 < slope < 0.08, slope
+    # measured 0.0413 (this one deterministic run); asserted within 15 %: about 4 times the
+    # fit's standard error (4 %, 23 outputs), as code changes that move round-off move the
+    # ragged shedding (ending the fit at 15 or 18 L0 instead of 20 gives 0.0430 and 0.0445)
+    assert slope == pytest.approx(0.0413, rel=0.15), slope
     # at that rate the slug is mostly used up after about 1 / slope lengths
     assert length[-1] < 0.75 * L0, length[-1] / L0
     assert dg["n_detached"][-1] > 0.5 * n0, dg["n_detached"][-1] / n0
@@ -216,7 +304,9 @@ def test_slug_at_46_m_per_s_enters_the_elbow():
     assert np.all(dg["kinetic_energy"] <= ke0 + work + fall), "kinetic energy grew past the work done on it"
     m = r.monitor()
     peak = np.nanmax(m["p_avg"])
-    assert 0.1 * sc.rho * U0**2 < peak < 1.5 * sc.rho * U0**2, peak / (sc.rho * U0**2)
+    # measured 0.228 rho u^2 (one deterministic run); asserted within 15 %: a 5 ms average
+    # of a splash sampled by the few particles near the point (the 0.4 m slug gave 0.22)
+    assert peak / (sc.rho * U0**2) == pytest.approx(0.228, rel=0.15), peak / (sc.rho * U0**2)
 
 
 def test_time_step_at_the_stability_limit():
@@ -227,11 +317,16 @@ def test_time_step_at_the_stability_limit():
     dt = base.max_stable_dt() * (1 - 1e-6)
     sc = base.replace(dt=dt, output_interval=10 * dt, t_end=100 * dt)
     r = jslug.simulate(sc)
-    _healthy(r, sc.get_conduit().walls, volume_tol=0.01)
+    # density relaxation is on (the preset's rows fit the pipe): fluid_volume measured 7.1e-5,
+    # asserted 2.5e-4; the liquid area (independent of the kernel sum) measured 3.6e-3, asserted 1.1e-2
+    _healthy(r, sc.get_conduit().walls, volume_tol=2.5e-4)
+    assert r.scene.solver.density_relaxation > 0
+    area = liquid_area_change(r)
+    assert np.max(np.abs(area)) < 1.1e-2, np.max(np.abs(area))
     fine = jslug.simulate(sc.replace(dt=dt / 4))
     t, u = r.diagnostics["time"], r.diagnostics["front_velocity"]
     sel = t >= 0.005  # the start-up (first outputs) differs by up to 4 %
-    np.testing.assert_allclose(u[sel], fine.diagnostics["front_velocity"][sel], rtol=0.03)  # measured 2.4 %
+    np.testing.assert_allclose(u[sel], fine.diagnostics["front_velocity"][sel], rtol=0.03)  # measured 1.8 %
     ub1 = np.asarray(tanh_velocity(t, P=sc.P, L0=0.2, f=sc.f, D=sc.D))
     assert np.max(np.abs(u[sel] / ub1[sel] - 1)) < 0.05
     with pytest.raises(jslug.SceneError, match=r"dt = .* past the stability estimate.*use dt <="):
@@ -239,12 +334,17 @@ def test_time_step_at_the_stability_limit():
 
 
 def test_float32_slug_at_p1e5_stays_stable():
-    """float32 (cg_tol 1e-5) at P = 1e5 Pa over 400 steps: stable, volume within 1 %, and the
+    """float32 (cg_tol 1e-5) at P = 1e5 Pa over 400 steps: stable, volume kept, and the
     front on (B1) within 3 % as in float64 (Sec. 4.1)."""
     sc = jslug.scenes.horizontal_slug("coarse", L0=0.2, t_end=0.02, output_interval=0.0025,
                                       solver="fast").replace(solver=dict(dtype="float32", cg_tol=1e-5))
     r = jslug.simulate(sc)
-    _healthy(r, sc.get_conduit().walls, volume_tol=0.01)
+    # density relaxation is on (the fast preset keeps the scene's): fluid_volume measured 1.1e-4,
+    # asserted 3.5e-4; the liquid area (independent of the kernel sum) measured 3.4e-3, asserted 1e-2
+    _healthy(r, sc.get_conduit().walls, volume_tol=3.5e-4)
+    assert r.scene.solver.density_relaxation > 0
+    area = liquid_area_change(r)
+    assert np.max(np.abs(area)) < 1e-2, np.max(np.abs(area))
     assert r.snapshots["x"].dtype == np.float32
     t, u = r.diagnostics["time"], r.diagnostics["front_velocity"]
     ub1 = np.asarray(tanh_velocity(t, P=sc.P, L0=0.2, f=sc.f, D=sc.D))

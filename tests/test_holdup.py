@@ -58,17 +58,20 @@ def test_batch_fit_is_one_compilation_and_its_stderr_matches_the_scatter(rng):
     rows = [_synthetic(rng) for _ in range(B)]
     X = np.stack([r[1] for r in rows])
     U = np.stack([r[2] for r in rows])
-    before = holdup._fit_jit._cache_size()
+    before = holdup.compiled_fits()
     res = holdup.fit_beta_batch(X, U, **KW, beta0=np.linspace(0.005, 0.2, B))
-    assert holdup._fit_jit._cache_size() == before + 1
+    assert holdup.compiled_fits() == before + 1
     res2 = holdup.fit_beta_batch(X[::-1].copy(), U[::-1].copy(), **KW, beta0=0.05)
-    assert holdup._fit_jit._cache_size() == before + 1  # same shapes: no recompilation
+    assert holdup.compiled_fits() == before + 1  # same shapes: no recompilation
     assert res.beta.shape == (B,) and np.all(res.converged)
     np.testing.assert_allclose(res2.beta[::-1], res.beta, rtol=1e-6)
     assert np.all(np.abs(res.beta - BETA) < 5e-4)
     # scatter over the noise draws against the curvature-based standard error
     ratio = np.std(res.beta, ddof=1) / np.mean(res.beta_stderr)
-    assert 0.5 < ratio < 2.0, ratio
+    # measured 1.54 with these draws (the old range 0.5 to 2 was about 3 sigma of a 16-draw
+    # std, which scatters by 18 % from one set of draws to the next); the data are fixed by the
+    # seed and the fit is deterministic, so asserted within 10 % of the measured value
+    assert ratio == pytest.approx(1.54, rel=0.1), ratio
     # one row agrees with the single fit
     one = holdup.fit_beta(X[3], U[3], **KW, beta0=0.05)
     assert one.beta == pytest.approx(float(res.beta[3]), rel=1e-6)
@@ -163,9 +166,13 @@ def test_beta_from_a_real_sph_run(p1e6_run):
     # beta alone, and beta with an effective P (the run's slug is slightly faster than B1 early on)
     one = holdup.fit_beta(r, window=window)
     two = holdup.fit_beta(r, window=window, free=("beta", "P"))
-    for fit in (one, two):
+    # beta of one deterministic coarse run, measured 0.0320 (beta alone, stderr 0.0017) and
+    # 0.0204 (with P, stderr 8e-5); asserted within 15 % of the measured values: about 3 times
+    # the one-parameter fit's stderr (5 %), as a change of round-off moves the few-particle holdup
+    # film of the coarse run (the old range 0.005 to 0.2 spanned a factor 40)
+    for fit, measured in ((one, 0.0320), (two, 0.0204)):
         assert fit.converged
-        assert 0.005 < fit.beta < 0.2
+        assert fit.beta == pytest.approx(measured, rel=0.15), fit.beta
     assert abs(two.P / 1e6 - 1.0) < 0.03
     sel = (h["x"] >= window[0]) & (h["x"] <= window[1])
     # the 1D model with the fitted parameters explains the SPH front velocity to 0.2 %
@@ -178,12 +185,13 @@ def test_beta_from_a_real_sph_run(p1e6_run):
     assert arr.beta == pytest.approx(one.beta, rel=1e-9)
     # Eq. (13): the inner length shrinks at a slope of the same order
     length = holdup.beta_from_length(r, window=window)
-    assert 0.005 < length.beta < 0.2
+    assert length.beta == pytest.approx(0.0243, rel=0.15), length.beta  # measured 0.0243 (stderr 2e-4)
     assert abs(length.beta - one.beta) < 0.01
     # Sec. 4.3: the tail-depth estimate settles once a tail has formed
     tail = holdup.beta_from_tail(r)
     late = tail.beta[tail.x > 1.2]
     assert late.size >= 3 and np.all(np.isfinite(late))
-    assert np.all((late > 0.005) & (late < 0.2))
+    # measured 0.0389 to 0.0439 (5 outputs); asserted within 15 % of their middle, 0.0412
+    assert np.all(np.abs(late / 0.0412 - 1) < 0.15), late
     assert np.ptp(late) < 0.01
     assert np.all(np.diff(tail.tail_length[tail.x > 0.5]) > 0)  # the tail lengthens as holdup is laid down

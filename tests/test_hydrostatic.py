@@ -32,7 +32,9 @@ def test_hydrostatic_pressure(run):
     x0 = res.snapshots["x"][0]
     y_top = x0[:, 1].max()          # surface particles carry p = 0: the top row is depth 0
     depth_max = y_top - x0[:, 1].min()
-    tol = 0.02 * RHO * G * depth_max
+    # the error grows about linearly with time (1.1e-6 at the first output, 5.0e-6 at the last)
+    # measured 5.0e-6 rho g H; asserted 1.5e-5
+    tol = 1.5e-5 * RHO * G * depth_max
     for k in range(1, len(res.times)):
         x = res.snapshots["x"][k]
         p = res.snapshots["p"][k]
@@ -48,10 +50,11 @@ def test_hydrostatic_pressure(run):
 def test_at_rest_and_contained(run):
     scene, res = run
     v = res.snapshots["v"]
-    assert np.max(np.linalg.norm(v, axis=-1)) < 1e-2
+    # measured 2.3e-6 m/s; asserted 7e-6 m/s
+    assert np.max(np.linalg.norm(v, axis=-1)) < 7e-6
     x = res.snapshots["x"]
     W = 0.05
     assert np.all(res.snapshots["active"])
     assert np.all(x[..., 1] > 0) and np.all(x[..., 0] > 0) and np.all(x[..., 0] < W)
-    # nothing drifted by more than a small fraction of d
-    assert np.max(np.abs(x[-1] - x[0])) < 0.1 * D
+    # nothing drifted by more than a small fraction of d: measured 4.5e-5 d; asserted 1.5e-4 d
+    assert np.max(np.abs(x[-1] - x[0])) < 1.5e-4 * D

@@ -6,6 +6,7 @@ import jslug
 import jslug.cli
 from jslug import SOLVER_PRESETS, Solver
 from jslug.oned import tanh_velocity
+from test_hard_cases import liquid_area_change  # tests/ is on sys.path (pytest prepend import mode)
 
 
 def test_presets_set_their_fields_and_keep_the_others():
@@ -57,7 +58,8 @@ def test_unknown_preset_and_keys_are_named():
 
 def test_cli_solver_option_and_the_fast_preset(tmp_path, capsys):
     """`jslug run --solver fast` runs with the preset over the scene's settings, and its
-    front follows (B1) within 3 % from t = 4 ms (Sec. 4.1) with few CG iterations."""
+    front follows (B1) within 3 % from t = 4 ms (Sec. 4.1) with few CG iterations and
+    the volume kept."""
     sc = jslug.scenes.horizontal_slug("coarse", L0=0.15, P=1e4, dt=1e-4, t_end=0.006, output_interval=0.002)
     path = tmp_path / "tiny.toml"
     path.write_text(sc.to_toml())
@@ -66,6 +68,13 @@ def test_cli_solver_option_and_the_fast_preset(tmp_path, capsys):
     assert "solver preset 'fast'" in capsys.readouterr().out
     fast = jslug.load(out / "result.h5")
     assert fast.scene.solver.cg_tol == 1e-4 and fast.scene.solver.density_relaxation == 0.05
+    # with density relaxation the kernel sum is driven, so the volume is checked by a geometric
+    # measure independent of it (tests/test_hard_cases.py): measured 2.7e-4, asserted 8e-4;
+    # fluid_volume (the kernel estimate) measured 3.9e-5, asserted 1.2e-4
+    area = liquid_area_change(fast)
+    vol = fast.diagnostics["fluid_volume"]
+    assert np.max(np.abs(area)) < 8e-4, np.max(np.abs(area))
+    assert np.max(np.abs(vol / vol[0] - 1)) < 1.2e-4, np.max(np.abs(vol / vol[0] - 1))
     t, u = fast.diagnostics["time"], fast.diagnostics["front_velocity"]
     ub1 = np.asarray(tanh_velocity(t, P=sc.P, L0=0.15, f=sc.f, D=sc.D))
     sel = t >= 0.004  # after the 2D start-up (5 % off B1 at 2 ms, 2.2 % at 4 ms)

@@ -1,5 +1,4 @@
 """Pressure Poisson equation (jslug.pressure) inside one step of a small hydrostatic tank."""
-import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -72,7 +71,7 @@ def test_one_step_ok(tank):
     s1, info, cfg = tank["s1"], tank["info"], tank["cfg"]
     assert int(s1.status) == 0, step_mod.describe_fault(s1.fault)
     assert int(s1.step) == 1
-    assert 0 < int(info.cg_iters) < cfg.max_cg_iter
+    assert 0 < int(info.cg_iters) < cfg.pressure.max_cg_iter
     assert float(info.cg_residual) <= float(tank["prm"].cg_tol)
     p = np.asarray(s1.p)
     assert np.all(np.isfinite(p)) and p.max() > 0
@@ -112,12 +111,12 @@ def test_reported_residual_is_true_residual(tank):
 
 def test_coarse_preconditioner_same_pressure(tank):
     cfg, prm, s0, s1, info = tank["cfg"], tank["prm"], tank["s0"], tank["s1"], tank["info"]
-    assert cfg.coarse_nodes == 64  # the scene default, used by the fixture's step
-    c0 = dataclasses.replace(cfg, coarse_nodes=0)
+    assert cfg.pressure.coarse_nodes == 64  # the scene default, used by the fixture's step
+    c0 = cfg.replace(coarse_nodes=0)
     _, step0 = step_mod.make_step(c0)
     out0, info0 = jax.jit(step0)(s0, prm)
     assert int(out0.status) == 0
-    assert int(info0.cg_iters) < c0.max_cg_iter and int(info.cg_iters) < cfg.max_cg_iter
+    assert int(info0.cg_iters) < c0.pressure.max_cg_iter and int(info.cg_iters) < cfg.pressure.max_cg_iter
     p0, p64 = np.asarray(out0.p), np.asarray(s1.p)
     scale = np.max(np.abs(p0))
     assert scale > 0
@@ -236,16 +235,17 @@ def _project(cfg, prm, x, v, act):
 
 @pytest.mark.parametrize("volume", [
     "lattice",
-    # Scene.volume_per_particle is the hexagonal-lattice area sqrt(3)/2 d^2, but the
-    # hydrostatic_tank preset fills a square lattice (area d^2): the PPE Laplacian is
-    # 13 % too weak, the pressure 15-20 % too large, and the projection overshoots
-    # (max residual divergence below the surface rows 0.17 of the input, instead of 0.02).
+    # the scene's own particle volume: hydrostatic_tank fills a square lattice and passes
+    # particle_volume = d^2, its area, so this case gives the lattice case's numbers. With the
+    # hexagonal-lattice area sqrt(3)/2 d^2 of Scene.volume_per_particle (the preset's volume
+    # before that fix) the PPE Laplacian is 13 % too weak and the projection overshoots:
+    # max residual divergence below the surface rows 0.17 of the input (measured), not 0.022.
     "scene",
 ])
 def test_projection_removes_divergence(proj_tank, volume):
     cfg, prm, x, v, act = proj_tank
     if volume == "lattice":
-        cfg = dataclasses.replace(cfg, V=PROJ_D**2)
+        cfg = cfg.replace(V=PROJ_D**2)
     xn = np.asarray(x)
     rng = np.random.default_rng(7)
     worst_deep, worst_rms = 0.0, 0.0
@@ -261,18 +261,20 @@ def test_projection_removes_divergence(proj_tank, volume):
         assert deep.sum() >= 300
         worst_deep = max(worst_deep, np.max(d_out[deep]) / ref)
         worst_rms = max(worst_rms, np.sqrt(np.mean(d_out[interior] ** 2) / np.mean(d_in[interior] ** 2)))
-    # below the surface rows: at least a factor 10 (about 45 with the lattice's volume)
-    assert worst_deep < 0.1, f"max |div v| below the surface rows only dropped by {1 / worst_deep:.1f}x"
-    # everywhere in the interior, surface rows included: the rms still drops (about 4x)
-    assert worst_rms < 0.4, worst_rms
+    # below the surface rows: measured 0.022 (a factor 45) in both cases; asserted 0.067
+    assert worst_deep < 0.067, f"max |div v| below the surface rows only dropped by {1 / worst_deep:.1f}x"
+    # everywhere in the interior, surface rows included: measured rms ratio 0.059 (a factor 17);
+    # asserted 0.18
+    assert worst_rms < 0.18, worst_rms
 
 
 def test_tank_particle_volume_is_lattice_area(tank):
-    """The particle volume V = m / rho should be the area per particle of the lattice filled.
+    """The particle volume V = m / rho is the area per particle of the lattice filled.
 
-    hydrostatic_tank fills a square lattice (area d^2 per particle) but the step uses
-    Scene.volume_per_particle = sqrt(3)/2 d^2 (hexagonal lattice). Visible as Gamma
-    (documented as the identity in the bulk) and the Shepard sum being 0.86 in the bulk.
+    hydrostatic_tank fills a square lattice (area d^2 per particle) and passes
+    particle_volume = d^2, so the step's V is d^2: Gamma is the identity and the Shepard
+    sum 1 in the bulk. With Scene.volume_per_particle's hexagonal sqrt(3)/2 d^2 (the
+    preset's volume before that fix) both were 0.86 there.
     """
     cfg, prm, s0 = tank["cfg"], tank["prm"], tank["s0"]
     d = tank["scene"].d
@@ -285,6 +287,7 @@ def test_tank_particle_volume_is_lattice_area(tank):
     assert deep.sum() > 20
     # on the square lattice with mirror walls every deep particle sees the same full stencil
     assert np.ptp(G[deep][:, 0, 0]) < 1e-9
-    np.testing.assert_allclose(G[deep], np.broadcast_to(np.eye(2), G[deep].shape), atol=0.03)
-    np.testing.assert_allclose(shepard[deep], 1.0, atol=0.03)
+    # measured max |G - I| 6.8e-3 and |Shepard sum - 1| 6.2e-3 (70 particles); asserted 0.02
+    np.testing.assert_allclose(G[deep], np.broadcast_to(np.eye(2), G[deep].shape), atol=0.02)
+    np.testing.assert_allclose(shepard[deep], 1.0, atol=0.02)
     assert cfg.V == pytest.approx(d * d, rel=1e-12)

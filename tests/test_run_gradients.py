@@ -8,9 +8,13 @@ the front velocity after 8 mm of travel, the final inner length, the final monit
 pressure (Eq. 14) and the final kinetic energy.
 
 The run has discrete events (free-surface flags, the particles that are the front).
-A difference step must stay below the perturbation that flips one. Here that is
-about 4 Pa in P: at 4 Pa the front-velocity difference is 9 times the derivative.
-f and theta agree to 1e-8 at steps of 1e-5 to 1e-4.
+A difference step must stay below the perturbation that flips one. In P (measured):
+the final inner length jumps between P - 0.28 Pa and P - 0.375 Pa (at steps of
+0.375 to 1.5 Pa its central difference is off by 3 % to 0.7 %, as 1/step), and the
+front velocity between P + 3 Pa and P + 4 Pa (at 4 Pa its difference is 9 times the
+derivative). Below 0.28 Pa the differences are smooth: the step in P is 0.125 Pa, and
+the test checks that it crosses no event (the step 0.0625 Pa gives the same
+difference). f and theta agree to 1e-8 at steps of 2e-5 to 8e-5.
 """
 import jax
 import jax.numpy as jnp
@@ -71,15 +75,27 @@ def jacobian(run):
 def test_jacobian_matches_central_differences(run, jacobian):
     sc, fn, raw, q0 = run
     jac = jacobian
-    steps = {"P": 1.5, "f": 4e-5, "theta": 4e-5}
-    rtol = {"P": 2e-2, "f": 1e-5, "theta": 1e-5}
-    for nm in ("P", "f", "theta"):
+    # measured |AD / FD - 1| at these steps, max over the four outcomes: P 1.5e-8 (the monitor
+    # pressure; the old step of 1.5 Pa crossed the inner-length event: 7e-3), f 7.4e-9,
+    # theta 1.4e-8; asserted P 5e-8, f 2.5e-8, theta 5e-8
+    steps = {"P": 0.125, "f": 4e-5, "theta": 4e-5}
+    rtol = {"P": 5e-8, "f": 2.5e-8, "theta": 5e-8}
+
+    def central(nm, h):
         qp, qm = dict(q0), dict(q0)
-        qp[nm] += steps[nm]
-        qm[nm] -= steps[nm]
-        fd = (np.asarray(fn(qp)[1]) - np.asarray(fn(qm)[1])) / (2 * steps[nm])
+        qp[nm] += h
+        qm[nm] -= h
+        return (np.asarray(fn(qp)[1]) - np.asarray(fn(qm)[1])) / (2 * h)
+
+    for nm in ("P", "f", "theta"):
+        fd = central(nm, steps[nm])
         ad = np.asarray(jac[nm])
         assert np.all(np.isfinite(ad)), nm
+        if nm == "P":
+            # no event lies within the step: half the step gives the same difference (a jump J
+            # crossed by one of them would shift it by J / (2 h); the 0.375 Pa step's was 3e-2);
+            # measured 1.1e-8, asserted 4e-8
+            np.testing.assert_allclose(central(nm, steps[nm] / 2), fd, rtol=4e-8, err_msg="P: event in the step")
         np.testing.assert_allclose(ad, fd, rtol=rtol[nm], err_msg=nm)
     # signs that physics fixes: more drive is faster and raises the pressure in the slug;
     # friction and a steeper rise slow the slug
@@ -97,7 +113,8 @@ def test_checkpointing_does_not_change_the_gradient(run, jacobian):
     g_nc = jax.jit(jax.grad(lambda q: jnp.sum(jnp.asarray(w) * _outcomes(raw_nc(q)))))(q0)
     for nm in q0:
         g_ck = float(np.sum(w * np.asarray(jacobian[nm])))
-        np.testing.assert_allclose(float(g_nc[nm]), g_ck, rtol=1e-7, atol=0, err_msg=nm)
+        # measured 8.1e-11 (P), 1.7e-11 (f), 6.8e-12 (theta); asserted 3e-10
+        np.testing.assert_allclose(float(g_nc[nm]), g_ck, rtol=3e-10, atol=0, err_msg=nm)
 
 
 def test_run_function_rejects_bad_settings():

@@ -4,7 +4,8 @@ model is held to the same checks on a 0.3 m slug in tests/test_hybrid.py.
 
 While the front has travelled less than L0, holdup has hardly slowed the slug
 (Sec. 4.1), so the SPH front velocity must follow (B1) within 3 %; the fluid
-volume (kernel estimate, diagnostics docstring) is kept to 0.1 %, no particle
+volume (kernel estimate, diagnostics docstring) is kept to 1.5e-4 and the liquid area
+(a geometric measure, tests/test_hard_cases.py) to 1.3 %, no particle
 crosses a wall, and every step's CG converged (the run would stop otherwise).
 """
 import numpy as np
@@ -12,9 +13,10 @@ import pytest
 
 import jslug
 from jslug.oned import tanh_velocity
+from test_hard_cases import liquid_area_change  # tests/ is on sys.path (pytest prepend import mode)
 
 
-def _check(sc, t_min=0.002, result=None):
+def check_against_b1(sc, t_min=0.002, result=None):
     r = jslug.simulate(sc) if result is None else result
     assert r.status == "completed", r.fault
     d = r.diagnostics
@@ -25,8 +27,15 @@ def _check(sc, t_min=0.002, result=None):
     sel = (travel < L0) & (d["time"] >= t_min)
     rel = np.abs(d["front_velocity"][sel] / ub1[sel] - 1.0)
     assert rel.max() < 0.03, rel.max()
+    # both runs have density relaxation (the coarse rows fit the pipe), which drives the kernel
+    # sum that fluid_volume reads: measured 4.1e-5 (P = 1e5) and 3.6e-5 (P = 1e6), asserted 1.5e-4;
+    # the liquid area (geometric, independent of it; parked particles included) measured 4.4e-3
+    # and 4.0e-3, asserted 1.3e-2
     vol = d["fluid_volume"]
-    assert np.max(np.abs(vol / vol[0] - 1.0)) < 1e-3
+    assert np.max(np.abs(vol / vol[0] - 1.0)) < 1.5e-4, np.max(np.abs(vol / vol[0] - 1.0))
+    assert sc.solver.density_relaxation > 0
+    area = liquid_area_change(r)
+    assert np.max(np.abs(area)) < 1.3e-2, np.max(np.abs(area))
     x = r.snapshots["x"][r.snapshots["active"]]
     assert np.all(np.isfinite(x))
     assert np.all((x[:, 1] > 0) & (x[:, 1] < sc.D))
@@ -46,7 +55,7 @@ def test_slug_p1e5_follows_b1_over_one_length():
     # the active buffer sized for the holdup film of the whole run
     sc = jslug.scenes.horizontal_slug("coarse", t_end=0.17, output_interval=0.005, dt=0.005 / 60, solver="fast",
                                       hybrid=True).replace(solver=dict(hybrid_capacity=700))
-    r, err = _check(sc)
+    r, err = check_against_b1(sc)
     d = r.diagnostics
     assert np.all(d["hybrid_engaged"][1:] == 1) and np.all(d["n_parked"] > 4 * d["n_active"])
     # holdup: the inner slug shortens as the front advances (Eq. 13 slope -beta/(1-beta))
@@ -56,7 +65,7 @@ def test_slug_p1e5_follows_b1_over_one_length():
 @pytest.mark.xdist_group("p1e6")
 def test_slug_p1e6_follows_b1_over_one_length(p1e6_run):
     r, _ = p1e6_run  # conftest: hybrid, to t = 0.07 s, shared with the holdup tests
-    _check(r.scene, t_min=0.001, result=r)
+    check_against_b1(r.scene, t_min=0.001, result=r)
 
 
 def test_inviscid_scheme_without_pressure_corrections_fails_on_the_tail():

@@ -16,6 +16,7 @@ with ``inner`` and ``x_sep``.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from typing import NamedTuple
 
@@ -238,3 +239,53 @@ class HybridModel:
     def finish(self, out: State, new: State) -> State:
         # what the buffers needed survives the freeze, so the host can size the reallocation
         return out._replace(hyb=out.hyb._replace(needed=new.hyb.needed))
+
+    # ------------------------------------------------------------ host side: the repack
+    def particles(self, state: State) -> dict:
+        """The active and parked buffers merged in scene order (numpy)."""
+        return hm.merge(state.hyb, state.x, state.v, state.p, state.active, state.surface, state.upstream,
+                        self.spec.total)
+
+    def carry_over(self, init, state: State, prm, old_model) -> State:
+        """Merge the old buffers and repack them into these capacities, keeping the split."""
+        full = old_model.particles(state)
+        dtype = state.x.dtype
+        fresh = init(jnp.asarray(full["x"], dtype), jnp.asarray(full["v"], dtype), jnp.asarray(full["active"]),
+                     prm, jnp.asarray(full["parked"]), (state.hyb.x_t, state.hyb.x_f))
+        hyb = fresh.hyb._replace(volume_error=state.hyb.volume_error, moves=state.hyb.moves)
+        return fresh._replace(t=state.t, step=state.step, rebuilds=state.rebuilds, hyb=hyb)
+
+    def grow(self, state: State, grown) -> dict:
+        spec, cap = self.spec, self.cfg.neighbors.capacity
+        hn = state.hyb.needed
+        out = {"hybrid_capacity": min(spec.total, grown(cap, int(hn.active))),
+               "hybrid_b_capacity": grown(spec.b_capacity, int(hn.layer)),
+               "hybrid_strip_capacity": grown(spec.strip_capacity, int(hn.strip)),
+               "hybrid_band_capacity": grown(spec.band_capacity, int(hn.band))}
+        if out["hybrid_capacity"] > cap:
+            # mirror slots scale with the active buffer
+            out["ghost_capacity"] = int(math.ceil(self.cfg.neighbors.ghost_capacity * out["hybrid_capacity"] / cap))
+        return out
+
+    def shrink(self, state: State) -> dict | None:
+        """Smaller buffers once the model has engaged, or None.
+
+        A slug that starts outside the hybrid model's straight piece (Sec. 5: in the dip)
+        fills the whole active buffer until the model engages; from then on the front and
+        tail need a fraction of it. Every array of the step is as long as the buffer, so
+        the run is rebuilt once with room for the active particles plus 50 % (the holdup
+        film keeps growing; rounded up to 256 slots, so that repeated shrinks reuse one
+        compiled step) and twice the current wall images.
+        """
+        if not bool(state.hyb.engaged):
+            return None
+        spec, nspec = self.spec, self.cfg.neighbors
+        n_act = int(jnp.sum(state.active))
+        want = int(math.ceil((1.5 * n_act + 64) / 256.0)) * 256
+        if want > 0.6 * nspec.capacity:
+            return None
+        n_ghost = int(jnp.sum(state.nbr.ghost_valid))
+        return {"max_neighbors": nspec.max_neighbors, "column_capacity": nspec.column_capacity,
+                "ghost_capacity": max(16, int(math.ceil((2.0 * n_ghost + 64) / 64.0)) * 64),
+                "hybrid_capacity": want, "hybrid_b_capacity": spec.b_capacity,
+                "hybrid_strip_capacity": spec.strip_capacity, "hybrid_band_capacity": spec.band_capacity}

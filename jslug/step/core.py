@@ -97,6 +97,27 @@ class FullModel:
     def finish(self, out: State, new: State) -> State:
         return out
 
+    # ---------------------------------------------------------------- host side, between chunks
+    def particles(self, state: State) -> dict:
+        """Particle arrays in scene order (numpy): x, v, p, surface, upstream, active, parked."""
+        import numpy as np
+        return {"x": np.asarray(state.x), "v": np.asarray(state.v), "p": np.asarray(state.p),
+                "surface": np.asarray(state.surface), "upstream": np.asarray(state.upstream),
+                "active": np.asarray(state.active), "parked": np.zeros(state.active.shape, bool)}
+
+    def carry_over(self, init, state: State, prm, old_model) -> State:
+        """A state of these capacities (``init`` is this model's jitted init) from a running one."""
+        fresh = init(state.x, state.v, state.active, prm)
+        return fresh._replace(p=state.p, p_aux=state.p_aux, t=state.t, step=state.step, rebuilds=state.rebuilds)
+
+    def grow(self, state: State, grown) -> dict:
+        """Capacities of the model's own buffers after an overflow (``grown(old, need)`` sizes one)."""
+        return {}
+
+    def shrink(self, state: State) -> dict | None:
+        """Smaller capacities the model can run on from here, or None."""
+        return None
+
 
 def make_step(cfg: StepConfig, *, scheme=CORRECTED_ISPH, linear_solver=None, model=None):
     """Build ``init(x, v, active, prm) -> State`` and ``step(state, prm, t_stop) -> (State, StepInfo)``.
