@@ -316,17 +316,9 @@ class BatchDriver(Driver):
         return out
 
     def carry(self, old_cfg, state):
-        if self.cfg.hybrid is None:
-            fresh = self.runner.batched("init_each")(state.x, state.v, state.active, self.prm)
-            fresh = fresh._replace(p=state.p, p_aux=state.p_aux, t=state.t, step=state.step, rebuilds=state.rebuilds)
-        else:
-            # each member's buffers merged and repacked into the new capacities, stacked again
-            n = int(np.asarray(state.status).shape[0])
-            pick = lambda tree, i: jax.tree_util.tree_map(lambda a: a[i], tree)
-            each = [carry_over(self.runner, self.cfg, old_cfg, pick(state, i), pick(self.prm, i)) for i in range(n)]
-            fresh = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *each)
-            if self.sharding is not None:
-                fresh = jax.device_put(fresh, self.sharding)
+        fresh = self.runner.model.carry_over_batch(self.runner, state, self.prm, default_model(old_cfg))
+        if self.sharding is not None:
+            fresh = jax.device_put(fresh, self.sharding)
         return fresh._replace(status=jnp.where(state.status & OVERFLOW, fresh.status, state.status),
                               fault=state.fault)
 

@@ -28,7 +28,7 @@ from .errors import SceneError
 from .geometry import Conduit, conduit_from_dict, gravity_vector, straight_pipe
 from .kernels import SUPPORT_PER_H, smoothing_length
 from .step import Params, StepConfig
-from .step.types import ParticleSettings, PressureSettings, Resolution, TimeSettings
+from .step.types import ParticleSettings, PressureSettings, TimeSettings
 
 
 @dataclass
@@ -453,7 +453,7 @@ class Scene:
             column_capacity=grow.get("column_capacity", s.column_capacity or col_auto),
             ghost_capacity=grow.get("ghost_capacity", s.ghost_capacity or g_auto),
             radius=radius, skin=s.skin * self.d, walls=conduit.walls)
-        cfg = StepConfig(neighbors=spec, conduit=conduit, resolution=Resolution(self.d, self.h, self.H, V),
+        cfg = StepConfig(neighbors=spec, conduit=conduit, d=self.d, h=self.h, H=self.H, V=V,
                          effects=frozenset(self.effects),
                          pressure=PressureSettings(max_cg_iter=s.max_cg_iter, coarse_nodes=s.coarse_nodes,
                                                    pressure_corrections=s.pressure_corrections,

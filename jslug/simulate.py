@@ -169,15 +169,9 @@ def resume(path, *, t_end: float | None = None, progress: bool = False, throw: b
         x = jnp.asarray(last["x"], dtype)
         v = jnp.asarray(last["v"], dtype)
         p = jnp.asarray(last["p"], dtype)
-        if cfg.hybrid is None:
-            st = runner.init(x, v, jnp.asarray(last["active"]), prm)
-            st = st._replace(p=jnp.where(st.active, p, st.p))
-            if st.p_aux is not None:
-                st = st._replace(p_aux=jnp.broadcast_to(st.p, st.p_aux.shape))
-        else:
-            x_sep = (jnp.asarray(diags["x_t"][n - 1], dtype), jnp.asarray(diags["x_f"][n - 1], dtype))
-            st = runner.init(x, v, jnp.asarray(last["active"] | last["parked"]), prm,
-                             jnp.asarray(last["parked"]), x_sep)
+        x_sep = (jnp.asarray(diags["x_t"][n - 1], dtype), jnp.asarray(diags["x_f"][n - 1], dtype))
+        st = runner.model.restart(runner.init, x, v, p, jnp.asarray(last["active"]), jnp.asarray(last["parked"]),
+                                  prm, x_sep)
         return st._replace(t=jnp.asarray(t_last, dtype), step=jnp.int32(step_count),
                            rebuilds=jnp.int32(rebuilds))
 

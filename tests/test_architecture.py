@@ -77,7 +77,7 @@ def test_step_config_is_nested_and_replace_reaches_the_groups():
     cfg = _scene().build()[0]
     c2 = cfg.replace(projection_guard=False, cfl_max=0.3, wall_gap=0.4, V=2 * cfg.V)
     assert (c2.pressure.projection_guard, c2.time.cfl_max, c2.particles.wall_gap) == (False, 0.3, 0.4)
-    assert c2.V == 2 * cfg.V and c2.resolution.h == cfg.h and c2.neighbors == cfg.neighbors
+    assert c2.V == 2 * cfg.V and c2.h == cfg.h and c2.neighbors == cfg.neighbors
     assert cfg.pressure.projection_guard is True  # the original is unchanged (frozen)
     with pytest.raises(TypeError):
         cfg.replace(no_such_setting=1)

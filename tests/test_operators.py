@@ -210,7 +210,7 @@ def _classify(x, V, walls=()):
     spec = neighbors.NeighborSpec(capacity=n, max_neighbors=64, column_capacity=n,
                                   ghost_capacity=max(4 * n, 1), radius=H + 0.4 * D, skin=0.4 * D,
                                   walls=tuple(walls))
-    cfg = step.StepConfig(neighbors=spec, conduit=Conduit(walls=tuple(walls)), resolution=step.Resolution(D, h, H, V),
+    cfg = step.StepConfig(neighbors=spec, conduit=Conduit(walls=tuple(walls)), d=D, h=h, H=H, V=V,
                           effects=frozenset({"free_surface"}), pressure=step.PressureSettings(projection_guard=False))
     surface, lam, normal, s2 = _classify_jit(cfg, jnp.asarray(x))
     # the same as calling the detector directly

@@ -255,6 +255,18 @@ class HybridModel:
         hyb = fresh.hyb._replace(volume_error=state.hyb.volume_error, moves=state.hyb.moves)
         return fresh._replace(t=state.t, step=state.step, rebuilds=state.rebuilds, hyb=hyb)
 
+    def carry_over_batch(self, runner, state: State, prm, old_model) -> State:
+        """Each member's buffers merged and repacked into the new capacities, stacked again."""
+        n = int(state.status.shape[0])
+        pick = lambda tree, i: jax.tree_util.tree_map(lambda a: a[i], tree)
+        each = [self.carry_over(runner.init, pick(state, i), pick(prm, i), old_model) for i in range(n)]
+        return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *each)
+
+    def restart(self, init, x, v, p, active, parked, prm, x_sep) -> State:
+        """A state from stored arrays: the stored split (parked particles, separation points)
+        is repacked as it was."""
+        return init(x, v, active | parked, prm, parked, x_sep)
+
     def grow(self, state: State, grown) -> dict:
         spec, cap = self.spec, self.cfg.neighbors.capacity
         hn = state.hyb.needed

@@ -19,5 +19,5 @@ from .pairs import (PairData, ghost_offset_values, ghost_offsets, mirror_table, 
                     pair_data, with_ghosts)
 from .stages import CORRECTED_ISPH, PCG, Frame, Scheme  # noqa: F401
 from .surface import classify  # noqa: F401
-from .types import (KNOWN_EFFECTS, ParticleSettings, Params, PressureSettings, Resolution, State,  # noqa: F401
+from .types import (KNOWN_EFFECTS, ParticleSettings, Params, PressureSettings, State,  # noqa: F401
                     StepConfig, StepInfo, TimeSettings, with_values)

@@ -110,6 +110,21 @@ class FullModel:
         fresh = init(state.x, state.v, state.active, prm)
         return fresh._replace(p=state.p, p_aux=state.p_aux, t=state.t, step=state.step, rebuilds=state.rebuilds)
 
+    def carry_over_batch(self, runner, state: State, prm, old_model) -> State:
+        """:meth:`carry_over` for the stacked members of a sweep (``runner``: a driver.Runner)."""
+        fresh = runner.batched("init_each")(state.x, state.v, state.active, prm)
+        return fresh._replace(p=state.p, p_aux=state.p_aux, t=state.t, step=state.step, rebuilds=state.rebuilds)
+
+    def restart(self, init, x, v, p, active, parked, prm, x_sep) -> State:
+        """A state from stored particle arrays (scene order; ``parked`` and ``x_sep``, the stored
+        separation points, matter to the hybrid model): the pressure is the stored one and the
+        correction passes start from it."""
+        st = init(x, v, active, prm)
+        st = st._replace(p=jnp.where(st.active, p, st.p))
+        if st.p_aux is not None:
+            st = st._replace(p_aux=jnp.broadcast_to(st.p, st.p_aux.shape))
+        return st
+
     def grow(self, state: State, grown) -> dict:
         """Capacities of the model's own buffers after an overflow (``grown(old, need)`` sizes one)."""
         return {}

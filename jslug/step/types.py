@@ -16,16 +16,6 @@ from ..effects.registry import KNOWN_EFFECTS  # noqa: F401 (the effects a scene 
 
 
 @dataclass(frozen=True)
-class Resolution:
-    """Particle spacing d, smoothing length h, kernel support H (m) and particle volume V (m^2)."""
-
-    d: float
-    h: float
-    H: float
-    V: float
-
-
-@dataclass(frozen=True)
 class PressureSettings:
     """The PPE and its right-hand side.
 
@@ -89,8 +79,8 @@ class StepConfig:
     Args:
         neighbors: capacities of the neighbour search.
         conduit: walls and axial direction.
-        resolution: d, h, H, V (:class:`Resolution`); ``cfg.d``, ``cfg.h``, ``cfg.H``, ``cfg.V``
-            read them.
+        d: particle spacing, m.  h: smoothing length, m.  H: support radius, m.
+        V: particle volume, m^2.
         effects: declared effects, a subset of KNOWN_EFFECTS.
         pressure: :class:`PressureSettings`.  time: :class:`TimeSettings`.
         particles: :class:`ParticleSettings`.
@@ -102,7 +92,10 @@ class StepConfig:
 
     neighbors: neighbors.NeighborSpec
     conduit: Conduit
-    resolution: Resolution
+    d: float
+    h: float
+    H: float
+    V: float
     effects: frozenset = field(default_factory=frozenset)
     pressure: PressureSettings = PressureSettings()
     time: TimeSettings = TimeSettings()
@@ -117,29 +110,13 @@ class StepConfig:
         """A copy with fields replaced; a nested group's field may be named directly, e.g.
         ``cfg.replace(projection_guard=False, V=1e-4)``."""
         groups = {}
-        for group in ("resolution", "pressure", "time", "particles"):
+        for group in ("pressure", "time", "particles"):
             sub = getattr(self, group)
             names = {f.name for f in dataclasses.fields(sub)}
             mine = {k: kw.pop(k) for k in list(kw) if k in names}
             if mine:
                 groups[group] = dataclasses.replace(sub, **mine)
         return dataclasses.replace(self, **groups, **kw)
-
-    @property
-    def d(self) -> float:
-        return self.resolution.d
-
-    @property
-    def h(self) -> float:
-        return self.resolution.h
-
-    @property
-    def H(self) -> float:
-        return self.resolution.H
-
-    @property
-    def V(self) -> float:
-        return self.resolution.V
 
 
 class Params(NamedTuple):
