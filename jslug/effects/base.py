@@ -19,6 +19,15 @@ class Effect:
         body_force: ``force(cfg, frame, prm, model) -> (N, 2)`` m/s^2, summed into Eq. (4).
         ghost_offset: ``offset(cfg, nl, x, pair_data, prm, v, src) -> (G,)`` Pa or None, added
             to each wall image's pressure (the Neumann condition at the walls).
+        image_area: ``area(cfg, nl, x) -> (G,)``, each wall image's area relative to its
+            source's (folded into the image's kernel values and its Eq. 14 weight).
+        image_velocity: ``part(cfg, frame, prm) -> (N, 2)`` m/s, the part of v* that the
+            wall images carry unmirrored (its normal part is the Neumann offset's).
+        after_correction: ``post(cfg, scheme, frame, x, v, prm, frozen) -> (x, v, records)``
+            applied to the corrected positions and velocities (Eq. 8); ``records`` fills
+            :class:`~jslug.step.StepInfo` fields.
+        record: ``record(cfg, frame, p, v_new, parked, hybrid_state, prm) -> records``, per-step
+            :class:`~jslug.step.StepInfo` fields (monitor pressures).
     """
 
     name: str
@@ -26,3 +35,7 @@ class Effect:
     validate: Callable | None = None
     body_force: Callable | None = None
     ghost_offset: Callable | None = None
+    image_area: Callable | None = None
+    image_velocity: Callable | None = None
+    after_correction: Callable | None = None
+    record: Callable | None = None

@@ -42,5 +42,10 @@ def validate(scene, declared):
                     f"bend's centre: use a bend radius above {0.5 * conduit.D + scene.H:.4g} m or a smaller d")
 
 
+def image_area(cfg, nl, x):
+    from ..step.pairs import ghost_area_factor
+    return ghost_area_factor(cfg, nl, x)
+
+
 EFFECT = Effect("bends", "curved walls: image area factor and centripetal wall pressure", validate=validate,
-                ghost_offset=ghost_offset)
+                ghost_offset=ghost_offset, image_area=image_area)

@@ -14,5 +14,11 @@ def ghost_offset(cfg, nl, x, pd, prm, v, src):
     return boundaries.ghost_pressure_offset(pd.x_all[n:], x[src], prm.rho, prm.g)
 
 
+def image_velocity(cfg, fr, prm):
+    # gravity is not mirrored: its normal part is carried by the pressure offset of the
+    # Neumann condition
+    return prm.g * fr.dt
+
+
 EFFECT = Effect("gravity", "gravity g (-sin theta, -cos theta) in the pipe frame", body_force=force,
-                ghost_offset=ghost_offset)
+                ghost_offset=ghost_offset, image_velocity=image_velocity)

@@ -32,4 +32,12 @@ def validate(scene, declared):
         raise SceneError(f"solver.monitor_window (Eq. 15 averaging window, s) must be positive, got {w!r}")
 
 
-EFFECT = Effect("monitors", "pressure at monitor points, Eqs. (14)-(15)", validate=validate)
+def record(cfg, fr, p, v_new, parked, hs, prm):
+    from ..step.monitors import inner_velocity, monitor_pressure
+    from ..step.pairs import ghost_offset_values
+    off_g = ghost_offset_values(cfg, fr.nl, fr.x, fr.pd, prm, fr.v)
+    return {"monitor_p": monitor_pressure(cfg, fr.nl, fr.pd, fr.x, p, fr.active, off_g, parked),
+            "inner_u": inner_velocity(cfg, fr.x, v_new, fr.active, fr.surface, fr.upstream, hs)}
+
+
+EFFECT = Effect("monitors", "pressure at monitor points, Eqs. (14)-(15)", validate=validate, record=record)

@@ -31,6 +31,12 @@ def ghost_offsets(cfg) -> tuple:
     return tuple((e.name, e.ghost_offset) for e in declared(cfg) if e.ghost_offset is not None)
 
 
+def hooks(cfg, kind: str) -> tuple:
+    """((name, hook), ...) of the declared effects that fill the hook ``kind`` (a field of
+    :class:`~jslug.effects.base.Effect`), in registry order."""
+    return tuple((e.name, getattr(e, kind)) for e in declared(cfg) if getattr(e, kind) is not None)
+
+
 def validate(scene) -> None:
     """Unknown effect names, then every effect's own checks (declared or not)."""
     effects = tuple(scene.effects)
@@ -47,4 +53,4 @@ def describe() -> list:
     return [(e.name, e.summary) for e in REGISTRY.values()]
 
 
-__all__ = ["Effect", "REGISTRY", "KNOWN_EFFECTS", "body_forces", "ghost_offsets", "validate", "describe"]
+__all__ = ["Effect", "REGISTRY", "KNOWN_EFFECTS", "body_forces", "ghost_offsets", "hooks", "validate", "describe"]

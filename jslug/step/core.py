@@ -27,9 +27,8 @@ import jax.numpy as jnp
 
 from .. import neighbors
 from ..effects import registry as effect_registry
+from ..effects import scope
 from . import stages
-from .monitors import inner_velocity, monitor_pressure
-from .pairs import ghost_offset_values
 from .stages import CORRECTED_ISPH, PCG, Frame
 from .surface import classify
 from .types import Params, State, StepConfig, StepInfo
@@ -151,7 +150,8 @@ def make_step(cfg: StepConfig, *, scheme=CORRECTED_ISPH, linear_solver=None, mod
     if model is None:
         model = default_model(cfg, scheme, linear_solver)
     forces = effect_registry.body_forces(cfg)
-    n_mon = len(cfg.monitors) if cfg.has("monitors") else 0
+    after_correction = effect_registry.hooks(cfg, "after_correction")
+    recorders = effect_registry.hooks(cfg, "record")
 
     def step(state: State, prm: Params, t_stop=None):
         TRACES["step"] += 1  # runs only while tracing: counts compilations in tests
@@ -172,24 +172,25 @@ def make_step(cfg: StepConfig, *, scheme=CORRECTED_ISPH, linear_solver=None, mod
             b.ctx, fr, prm, nl, s_ax, nb_off,
             lambda solve: stages.pressure_passes(cfg, scheme, fr, source, nb_off, corr, warm, solve, prm))
         x_new, v_new = stages.correct(cfg, scheme, fr, v_star, sol.p, nb_off, prm)   # (6)-(8)
-        limited = jnp.int32(0)
-        if cfg.has("shifting"):
-            with stages.scope("shifting"):
-                x_new, v_new, limited = stages.shift(cfg, scheme, fr, x_new, v_new, prm, model.frozen(ctx))
+        rec = {"shift_limited": jnp.int32(0), "monitor_p": jnp.zeros((0,), b.x.dtype),
+               "inner_u": jnp.zeros((), b.x.dtype)}
+        for name, post in after_correction:                                # shifting
+            with scope(name):
+                x_new, v_new, r = post(cfg, scheme, fr, x_new, v_new, prm, model.frozen(ctx))
+            rec.update(r)
         x_new, v_new, collisions = stages.walls(cfg, x_new, v_new, b.active)
         hs, end_status, bad_outside, parked, hs_rec = model.end(ctx, state, fr, x_new, v_new, sol.p, prm, s_ax)
-        mon, inner_u = jnp.zeros((0,), b.x.dtype), jnp.zeros((), b.x.dtype)
-        if n_mon:
-            off_g = ghost_offset_values(cfg, nl, b.x, pd, prm, b.v)
-            mon = monitor_pressure(cfg, nl, pd, b.x, sol.p, b.active, off_g, parked)
-            inner_u = inner_velocity(cfg, b.x, v_new, b.active, surface, upstream, hs_rec)
+        for name, record in recorders:                                     # Eq. (14)
+            with scope(name):
+                rec.update(record(cfg, fr, sol.p, v_new, parked, hs_rec, prm))
         cfl = dt * jnp.sqrt(jnp.max(jnp.sum(v_new * v_new, axis=-1))) / cfg.h
         status, fault = stages.check(cfg, state, nl, x_new, v_new, sol.p, b.active, stages.pressure_failed(sol, prm),
                                      cfl, b.status | dt_status | solve_status | end_status, bad_outside)
         new = State(x_new, v_new, sol.p, b.active, surface, upstream, state.t + dt, state.step + 1, nl,
                     status, fault, state.rebuilds + rebuilt.astype(jnp.int32), hs, sol.p_aux)
         out = model.finish(stages.commit(state, new, status, fault), new)
-        return out, StepInfo(out.t, dt, sol.iters, sol.residual, cfl, rebuilt, limited, collisions, mon, inner_u)
+        return out, StepInfo(out.t, dt, sol.iters, sol.residual, cfl, rebuilt, rec["shift_limited"], collisions,
+                             rec["monitor_p"], rec["inner_u"])
 
     return model.init, step
 

@@ -32,14 +32,25 @@ def pair_data(cfg, nl, x) -> PairData:
     src_all = jnp.concatenate([jnp.arange(spec.capacity, dtype=jnp.int32), nl.ghost_src])
     src_pad = jnp.concatenate([src_all, jnp.array([spec.capacity], jnp.int32)])
     nb_src = src_pad[nl.idx]
-    if cfg.has("bends"):
+    jac = image_area(cfg, nl, x)
+    if jac is not None:
         # fold the images' area factor into their kernel values
-        jac = ghost_area_factor(cfg, nl, x)
         vol = operators.gather(jnp.concatenate([jnp.ones((spec.capacity,), x.dtype), jac]), nl.idx)
         pairs = pairs._replace(w=pairs.w * vol, gw=pairs.gw * vol[..., None])
     G = operators.gamma_matrix(pairs, cfg.V)
     Ginv, _ = operators.regularized_inverse(G)
     return PairData(pairs, nb_src, src_all, x_all, G, Ginv)
+
+
+def image_area(cfg, nl, x):
+    """Area of each wall image relative to its source (G,) from the declared effects' hooks
+    (curved walls), or None where every image has its source's area."""
+    jac = None
+    for name, area in effect_registry.hooks(cfg, "image_area"):
+        with scope(name):
+            a = area(cfg, nl, x)
+        jac = a if jac is None else jac * a
+    return jac
 
 
 def mirror_table(cfg, nl, x):

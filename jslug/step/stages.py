@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from .. import boundaries, neighbors, operators, pressure
+from ..effects import registry as effect_registry
 from ..effects import scope
 from ..shifting import shift_displacement
 from ..status import Status
@@ -141,12 +142,16 @@ def pressure_source(cfg, scheme: Scheme, fr: Frame, v_star, prm):
     do not accumulate over thousands of steps.
     """
     spec, nl, x, dt = cfg.neighbors, fr.nl, fr.x, fr.dt
-    if cfg.has("gravity"):
-        with scope("gravity"):
-            _, vg = neighbors.ghost_positions(spec, nl, x, v_star - prm.g * dt)
-            vg = vg + prm.g * dt
-    else:
+    unmirrored = None
+    for name, part in effect_registry.hooks(cfg, "image_velocity"):
+        with scope(name):
+            u = part(cfg, fr, prm)
+        unmirrored = u if unmirrored is None else unmirrored + u
+    if unmirrored is None:
         _, vg = neighbors.ghost_positions(spec, nl, x, v_star)
+    else:
+        _, vg = neighbors.ghost_positions(spec, nl, x, v_star - unmirrored)
+        vg = vg + unmirrored
     div = scheme.divergence(cfg, fr.pd, v_star, jnp.concatenate([v_star, vg]))
     nb_off = ghost_offsets(cfg, nl, x, fr.pd, prm, fr.v)
     source = -(prm.rho / dt) * div
