@@ -48,7 +48,6 @@ def split_position(s, active, surface):
     return jnp.sum(w * s) / jnp.maximum(jnp.sum(w), 1.0)
 
 
-@scoped("drive")
 def separation_points(s, active, surface, upstream):
     """(x_t, x_f): the flow-separation points of Appendix A, m: the largest axial position s
     of the upstream (driven) surface and the smallest of the downstream one (+-inf if none)."""
@@ -58,6 +57,7 @@ def separation_points(s, active, surface, upstream):
     return x_t, x_f
 
 
+@scoped("drive")
 def surface_pressure(s, active, surface, P, split=None):
     """Dirichlet values (N,): P on the upstream surface, 0 elsewhere; and the upstream mask.
 

@@ -113,7 +113,6 @@ class Runner:
         init, step = make_step(cfg, model=self.model)
         self.step = step
         self.init = jax.jit(init)
-        self.controller = controller(cfg)
         self._compiled: dict = {}
 
     def _cached(self, key, make):
@@ -194,7 +193,8 @@ def full_state(cfg: StepConfig, state) -> dict:
 
 
 def carry_over(runner: Runner, cfg: StepConfig, old_cfg: StepConfig, state, prm):
-    """Start ``runner`` (new capacities) from a running state, keeping time and counters."""
+    """Start ``runner`` (new capacities; ``cfg`` is its config) from a running state of
+    ``old_cfg``, keeping time and counters."""
     return runner.model.carry_over(runner.init, state, prm, default_model(old_cfg))
 
 

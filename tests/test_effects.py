@@ -30,6 +30,9 @@ SCENES = {
                                             effects=("gravity", "free_surface", "shifting", "drive", "friction",
                                                      "viscosity", "monitors")),
     "free surface only": lambda: _straight(P=0.0, f=0.0, nu=0.0, effects=("free_surface",)),
+    # the monitors read the separation points, which belong to no effect (not to 'drive')
+    "monitors without drive": lambda: _straight(P=0.0, f=0.0, nu=0.0, monitors=[(0.05, 0.005)],
+                                                effects=("free_surface", "monitors")),
     "no gravity, driven": lambda: _straight(nu=0.0, effects=("free_surface", "drive", "friction")),
     "hybrid slug": lambda: _straight(L0=0.5, hybrid=True),
     "bent pipe": lambda: __import__("conftest").bozkus_coarse_scene(),

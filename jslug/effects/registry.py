@@ -21,20 +21,20 @@ def declared(cfg) -> tuple:
     return tuple(e for name, e in REGISTRY.items() if cfg.has(name))
 
 
-def body_forces(cfg) -> tuple:
-    """((name, force), ...) of the declared effects with a body force (Eq. 4)."""
-    return tuple((e.name, e.body_force) for e in declared(cfg) if e.body_force is not None)
-
-
-def ghost_offsets(cfg) -> tuple:
-    """((name, offset), ...) of the declared effects that add to the wall images' pressure."""
-    return tuple((e.name, e.ghost_offset) for e in declared(cfg) if e.ghost_offset is not None)
-
-
 def hooks(cfg, kind: str) -> tuple:
     """((name, hook), ...) of the declared effects that fill the hook ``kind`` (a field of
     :class:`~jslug.effects.base.Effect`), in registry order."""
     return tuple((e.name, getattr(e, kind)) for e in declared(cfg) if getattr(e, kind) is not None)
+
+
+def body_forces(cfg) -> tuple:
+    """((name, force), ...) of the declared effects with a body force (Eq. 4)."""
+    return hooks(cfg, "body_force")
+
+
+def ghost_offsets(cfg) -> tuple:
+    """((name, offset), ...) of the declared effects that add to the wall images' pressure."""
+    return hooks(cfg, "ghost_offset")
 
 
 def validate(scene) -> None:

@@ -20,6 +20,8 @@ def validate_drive(scene, declared):
 FREE_SURFACE = Effect("free_surface", "free-surface detection (Marrone et al. 2010), Dirichlet rows",
                       validate=validate_free_surface)
 DRIVE = Effect("drive", "driving pressure P at the tail, zero gauge pressure at the front", validate=validate_drive)
+
+
 def shift(cfg, scheme, fr, x, v, prm, frozen):
     from ..step.stages import shift as shift_stage
     x, v, limited = shift_stage(cfg, scheme, fr, x, v, prm, frozen)
