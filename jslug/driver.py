@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import diagnostics as diag_mod
-from .status import OVERFLOW
+from .status import OVERFLOW, is_overflow
 from .step import StepConfig, default_model, make_step
 
 
@@ -192,9 +192,8 @@ def full_state(cfg: StepConfig, state) -> dict:
     return default_model(cfg).particles(state)
 
 
-def carry_over(runner: Runner, cfg: StepConfig, old_cfg: StepConfig, state, prm):
-    """Start ``runner`` (new capacities; ``cfg`` is its config) from a running state of
-    ``old_cfg``, keeping time and counters."""
+def carry_over(runner: Runner, old_cfg: StepConfig, state, prm):
+    """Start ``runner`` (new capacities) from a running state of ``old_cfg``, keeping time and counters."""
     return runner.model.carry_over(runner.init, state, prm, default_model(old_cfg))
 
 
@@ -233,7 +232,7 @@ class Driver:
         return prm
 
     def overflowed(self, state) -> bool:
-        return bool(int(state.status) & OVERFLOW)
+        return is_overflow(state.status)
 
     def grow(self, state) -> dict:
         return grow_capacities(self.cfg, state)
@@ -242,7 +241,7 @@ class Driver:
         return float(state.t)
 
     def carry(self, old_cfg, state):
-        return carry_over(self.runner, self.cfg, old_cfg, state, self.prm)
+        return carry_over(self.runner, old_cfg, state, self.prm)
 
     def run_chunk(self, state, t_target):
         """(new state, raw chunk output): StepInfo stacked over fixed steps, or Totals."""

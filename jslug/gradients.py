@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 
 from .diagnostics import make_diagnostics, reference_kernel_sum
-from .status import OVERFLOW as OVERFLOW_MASK, describe_fault
+from .status import describe_fault, is_overflow
 from .driver import FixedDt
 from .step import make_step
 from .step.types import with_values
@@ -85,7 +85,7 @@ def run_function(scene, t_end: float | None = None, *, chunk: int = 25, checkpoi
     cfg, prm, x, v, act = scene.build(validate=False)
     init, step = make_step(cfg)
     s_first = jax.jit(init)(x, v, act, prm)
-    if int(s_first.status) & OVERFLOW_MASK:
+    if is_overflow(s_first.status):
         raise ValueError(f"the initial neighbour search overflows ({describe_fault(s_first.fault)}, "
                          f"needed {dict((k, int(c)) for k, c in s_first.nbr.needed._asdict().items())}): raise solver.max_neighbors, "
                          "column_capacity or ghost_capacity")

@@ -297,7 +297,7 @@ def test_active_buffer_overflow_grows_never_drops():
     assert grow["hybrid_capacity"] == cfg.hybrid.total
     cfg2, prm2, *_ = sc.build(grow={"hybrid_capacity": grow["hybrid_capacity"]})  # as compiled above
     runner2 = runner_for(cfg2)
-    resumed = carry_over(runner2, cfg2, cfg, state, off)
+    resumed = carry_over(runner2, cfg, state, off)
     after, _ = runner2.fixed(3)(resumed, off)
     assert int(after.status) == 0
     assert int(jnp.sum(after.active)) == cfg.hybrid.total and int(jnp.sum(after.hyb.parked)) == 0

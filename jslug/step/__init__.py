@@ -12,7 +12,7 @@ The step reads like the paper's list (:func:`make_step`):
 6. x^{n+1} = x^n + (v^n + v^{n+1}) dt / 2                           (Eq. 8);
 7. particle shifting (if declared), walls, checks and commit.
 """
-from ..status import OVERFLOW as OVERFLOW_MASK, Status, describe_fault  # noqa: F401
+from ..status import Status, describe_fault  # noqa: F401
 from .core import TRACES, Begin, FullModel, default_model, make_step, warm_starts  # noqa: F401
 from .monitors import inner_velocity, monitor_pressure  # noqa: F401
 from .pairs import (PairData, ghost_offset_values, ghost_offsets, mirror_table, near_free_surface,  # noqa: F401
