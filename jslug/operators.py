@@ -154,3 +154,57 @@ def laplacian_coefficients(pairs: Pairs, V, h):
 def kernel_sum(pairs: Pairs, V, H):
     """Shepard sum sum_j V_j K_ij including the particle itself, (N,)."""
     return V * (jnp.sum(pairs.w, axis=1) + wendland(jnp.zeros((), pairs.r.dtype), H))
+
+
+# ---------------------------------------------------------------- the compatible pair (D, G = -D^T)
+
+def divergence_weights(pairs: Pairs, Ginv, V, mirror):
+    """Weights of the corrected divergence as a linear map of the fluid velocities.
+
+    The corrected divergence (the trace of :func:`corrected_vector_gradient`) reads
+    div v_i = sum_k B_ik . (v_k - v_i) with B_ik = V Gamma_i^-1 grad_i K_ik; a wall image k
+    has the velocity M_k v_src(k) of its source (M_k the free-slip mirror, the identity
+    for a fluid neighbour). So div v_i = sum_k BM_ik . v_src(k) - Bsum_i . v_i with
+    BM_ik = M_k^T B_ik and Bsum_i = sum_k B_ik.
+
+    Args:
+        mirror: (n_all + 1, 2, 2) map from each entry's source velocity to its own
+            (:func:`jslug.step.pairs.mirror_table`).
+    Returns:
+        (B (N, K, 2), BM (N, K, 2), Bsum (N, 2)); B is also the weight of the corrected
+        gradient, grad f_i = sum_k B_ik (f_k - f_i).
+    """
+    B = V * jnp.einsum("nab,nkb->nka", Ginv, pairs.gw)
+    M = mirror[pairs.idx]
+    BM = jnp.einsum("nkba,nkb->nka", M, B)
+    return B, BM, jnp.sum(B, axis=1)
+
+
+def weighted_divergence(BM, Bsum, nb_src, v):
+    """div v (N,) from :func:`divergence_weights`; ``v`` (N, 2) fluid velocities, ``nb_src`` (N, K)
+    each entry's fluid source (N: pad)."""
+    v_pad = jnp.concatenate([v, jnp.zeros((1, 2), v.dtype)])
+    return jnp.einsum("nka,nka->n", BM, v_pad[nb_src]) - jnp.sum(Bsum * v, axis=-1)
+
+
+def weighted_divergence_transpose(BM, Bsum, nb_src, q):
+    """D^T q (N, 2), the transpose of :func:`weighted_divergence`, for q (N,).
+
+    (D^T q)_j = sum over the entries (i, k) whose source is j of BM_ik q_i, minus Bsum_j q_j:
+    -D^T is the gradient compatible with D (the negative adjoint in the particle-volume inner
+    product, the volumes being uniform).
+    """
+    n = q.shape[0]
+    contrib = BM * q[:, None, None]
+    scat = jax.ops.segment_sum(contrib.reshape(-1, 2), nb_src.reshape(-1), num_segments=n + 1)[:n]
+    return scat - Bsum * q[:, None]
+
+
+def weighted_gradient(B, nb_src, f, offset=None):
+    """Corrected gradient (N, 2) of the fluid field f (N,) from the weights B (:func:`divergence_weights`);
+    ``offset`` (N, K) is added to each neighbour's value (the wall images' pressure offsets)."""
+    f_pad = jnp.concatenate([f, jnp.zeros((1,), f.dtype)])
+    df = f_pad[nb_src] - f[:, None]
+    if offset is not None:
+        df = df + offset
+    return jnp.einsum("nk,nka->na", df, B)

@@ -37,6 +37,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from .operators import weighted_divergence, weighted_divergence_transpose, weighted_gradient
+
 
 class PoissonSystem(NamedTuple):
     """Everything the matvec needs (all (N, K) or (N,) arrays)."""
@@ -80,8 +82,13 @@ def operator(coef, nb_src, nb_offset, unknown, unknown_cols=None):
     return PoissonSystem(nb_src, jnp.where(known_nb, 0.0, c_eff), diag, unknown), parts
 
 
-def rhs(sys: PoissonSystem, parts: RhsParts, p_known, source):
-    """Right-hand side (N,) for Dirichlet values ``p_known`` (Pa) and source (Pa/m^2)."""
+def rhs(sys, parts: RhsParts, p_known, source):
+    """Right-hand side (N,) for Dirichlet values ``p_known`` (Pa) and source (Pa/m^2).
+
+    For a :class:`CompatibleSystem` the right-hand side of its increment (:func:`compatible_rhs`).
+    """
+    if isinstance(sys, CompatibleSystem):
+        return compatible_rhs(sys, p_known, source)
     pk_pad = jnp.concatenate([p_known, jnp.zeros((1,), p_known.dtype)])
     rhs_unknown = source + jnp.sum(parts.c_known * pk_pad[sys.nb_src], axis=1) + parts.offset
     return jnp.where(sys.unknown, rhs_unknown, p_known)
@@ -101,11 +108,124 @@ def assemble(coef, nb_src, nb_offset, unknown, p_known, source, unknown_cols=Non
     return sys, rhs(sys, parts, p_known, source)
 
 
-def matvec(sys: PoissonSystem, p):
+def matvec(sys, p):
     """A p for the assembled system (identity on non-unknown rows)."""
+    if isinstance(sys, CompatibleSystem):
+        return compatible_matvec(sys, p)
     p_pad = jnp.concatenate([p, jnp.zeros((1,), p.dtype)])
     lap = sys.diag * p - jnp.sum(sys.coef * p_pad[sys.nb_src], axis=1)
     return jnp.where(sys.unknown, lap, p)
+
+
+class CompatibleSystem(NamedTuple):
+    """The compatible projection's PPE (``solver.scheme = 'compatible'``), for a pressure increment.
+
+    The divergence D is the corrected one (:func:`jslug.operators.weighted_divergence`) and
+    the gradient of the unknown part of the pressure is its negative adjoint, G = -D^T. The
+    pressure is p = lift + delta on the unknown columns C (the lift: the step's starting
+    pressure there, the Dirichlet values elsewhere); the lift's gradient is the corrected one,
+    so a pressure that stops changing has the consistent gradient. With w = v* - (dt/rho)
+    grad(lift), v = w + (dt/rho) D^T delta and D v = 0 on the rows give
+
+        (D D^T + eps L_c) delta = -(rho/dt) D w,
+
+    symmetric positive definite on the rows (L_c: the compact Laplacian of Eq. (5), the
+    pressure stabilisation). v* -> v is then I - G (G^T G + eps L_c)^-1 G^T: an orthogonal
+    projection for eps = 0, and with eps > 0 a map whose eigenvalues lie in (0, 1], so no
+    velocity field is amplified whatever the particle configuration. The stabilisation keeps
+    the wide stencil's checkerboard pressure modes out, at a divergence residual of
+    (dt/rho) eps L_c delta (on the increment only). The compact system gives the
+    preconditioner.
+    """
+
+    compact: PoissonSystem   # the compact Laplacian's rows (stabilisation, preconditioner)
+    B: jax.Array             # (N, K, 2) corrected-gradient weights
+    BM: jax.Array            # (N, K, 2) divergence weights on the entries' sources
+    Bsum: jax.Array          # (N, 2)
+    cols: jax.Array          # (N,) bool unknown columns (the increment's support)
+    lift: jax.Array          # (N,) the step's starting pressure, Pa
+    nb_off: jax.Array        # (N, K) wall-image pressure offsets, Pa
+    eps: jax.Array           # () stabilisation weight
+
+    @property
+    def unknown(self):
+        return self.compact.unknown
+
+    @property
+    def diag(self):
+        return self.compact.diag
+
+    @property
+    def nb_src(self):
+        return self.compact.nb_src
+
+
+def compatible_operator(B, BM, Bsum, coef, nb_src, nb_offset, unknown, lift, eps, unknown_cols=None):
+    """(:class:`CompatibleSystem`, compact :class:`RhsParts`) of one step (arguments as for
+    :func:`operator`; B, BM, Bsum from :func:`jslug.operators.divergence_weights`; ``lift``
+    (N,) the step's starting pressure, Pa; ``eps`` the stabilisation weight)."""
+    compact, parts = operator(coef, nb_src, nb_offset, unknown, unknown_cols)
+    cols = compact.unknown if unknown_cols is None else (compact.unknown | unknown_cols)
+    return CompatibleSystem(compact, B, BM, Bsum, cols, lift, nb_offset, jnp.asarray(eps, lift.dtype)), parts
+
+
+def _lift(sys: CompatibleSystem, p_known):
+    return jnp.where(sys.cols, sys.lift, p_known)
+
+
+def compatible_matvec(sys: CompatibleSystem, q):
+    """(D D^T + eps L_c) q on the rows, the identity elsewhere."""
+    qc = jnp.where(sys.cols, q, 0.0)
+    y = weighted_divergence_transpose(sys.BM, sys.Bsum, sys.nb_src, qc)
+    out = weighted_divergence(sys.BM, sys.Bsum, sys.nb_src, y) + sys.eps * matvec(sys.compact, qc)
+    return jnp.where(sys.unknown, out, q)
+
+
+def compatible_rhs(sys: CompatibleSystem, p_known, source):
+    """Right-hand side of the increment: source + D grad(lift), 0 on the other rows.
+
+    ``source`` is -(rho/dt) D v* (plus any relaxation term), Pa/m^2.
+    """
+    g = weighted_gradient(sys.B, sys.nb_src, _lift(sys, p_known), sys.nb_off)
+    r = source + weighted_divergence(sys.BM, sys.Bsum, sys.nb_src, g)
+    return jnp.where(sys.unknown, r, 0.0)
+
+
+def reference_norm(sys, p_known, source):
+    """The norm a solve's residual is measured against: ||rhs||, or for a compatible system
+    the norm of the right-hand side the total pressure would have (the increment's own
+    right-hand side vanishes in a steady state, and no residual is small against zero)."""
+    if not isinstance(sys, CompatibleSystem):
+        return None
+    g = weighted_gradient(sys.B, sys.nb_src, jnp.where(sys.cols, 0.0, p_known), sys.nb_off)
+    r = jnp.where(sys.unknown, source + weighted_divergence(sys.BM, sys.Bsum, sys.nb_src, g), 0.0)
+    return jnp.sqrt(jnp.sum(r * r))
+
+
+def unknowns_of(sys, p, p_known):
+    """The solve's unknowns for a pressure p (N,): p itself, or a compatible system's increment."""
+    if isinstance(sys, CompatibleSystem):
+        return jnp.where(sys.cols, p - sys.lift, 0.0)
+    return p
+
+
+def pressure_of(sys, x, p_known):
+    """The pressure (N,) from the solve's unknowns x (inverse of :func:`unknowns_of`)."""
+    if isinstance(sys, CompatibleSystem):
+        return jnp.where(sys.cols, sys.lift + x, p_known)
+    return x
+
+
+def coupling_in_unknowns(sys, cpl, p_known):
+    """Coupling rows (:class:`CouplingRows`) acting on the solve's unknowns: for a compatible
+    system the lift's part moves to the right-hand side."""
+    if not isinstance(sys, CompatibleSystem):
+        return cpl
+    lf = _lift(sys, p_known)
+    lf_pad = jnp.concatenate([lf, jnp.zeros((1,), lf.dtype)])
+    n = lf.shape[0]
+    shift = lf_pad[jnp.minimum(cpl.rows, n)] - jnp.sum(cpl.w * lf_pad[cpl.src], axis=1)
+    return cpl._replace(rhs=cpl.rhs - shift)
 
 
 def coarse_space(sys: PoissonSystem, s, n_nodes: int, min_width=0.0):
@@ -175,13 +295,13 @@ def make_preconditioner(sys: PoissonSystem, s=None, n_nodes: int = 0, min_width=
     return apply
 
 
-def pcg(A, b, x0, precond, tol, max_iter):
+def pcg(A, b, x0, precond, tol, max_iter, bnorm=None):
     """Jacobi-preconditioned CG as a while loop.
 
-    Stops when ||b - A x|| <= tol ||b|| (recurrence residual) or after max_iter.
-    Returns (x, iterations).
+    Stops when ||b - A x|| <= tol ||b|| (recurrence residual; ``bnorm`` replaces ||b||)
+    or after max_iter. Returns (x, iterations).
     """
-    bnorm = jnp.sqrt(jnp.sum(b * b))
+    bnorm = jnp.sqrt(jnp.sum(b * b)) if bnorm is None else jnp.maximum(bnorm, jnp.sqrt(jnp.sum(b * b)))
     thresh = tol * jnp.maximum(bnorm, jnp.finfo(b.dtype).tiny)
     r0 = b - A(x0)
     z0 = precond(r0)
@@ -213,12 +333,13 @@ def preconditioner(sys: PoissonSystem, s=None, coarse_nodes: int = 0, coarse_min
     Systems that differ only in their right-hand side (the step's correction passes)
     share one preconditioner: build it once and pass it to :func:`solve`.
     """
+    sys = sys.compact if isinstance(sys, CompatibleSystem) else sys
     return make_preconditioner(jax.lax.stop_gradient(sys), None if s is None else jax.lax.stop_gradient(s),
                                coarse_nodes, coarse_min_width)
 
 
 def solve(sys: PoissonSystem, rhs, p_guess, tol, max_iter, s=None, coarse_nodes: int = 0,
-          coarse_min_width=0.0, precond=None):
+          coarse_min_width=0.0, precond=None, rhs_norm=None):
     """Solve A p = rhs, differentiable implicitly; warm-started from ``p_guess``.
 
     Args:
@@ -226,15 +347,18 @@ def solve(sys: PoissonSystem, rhs, p_guess, tol, max_iter, s=None, coarse_nodes:
         coarse_min_width: smallest spacing of coarse nodes, m.
         precond: a preconditioner from :func:`preconditioner` for this ``sys`` (then ``s``,
             ``coarse_nodes`` and ``coarse_min_width`` are not used).
+        rhs_norm: the norm the residual is relative to, when it is not ||rhs||
+            (:func:`reference_norm`; the larger of the two is used).
     Returns:
         (p (N,), iterations (int32), true relative residual ||rhs - A p|| / ||rhs||).
     """
     minv = precond if precond is not None else preconditioner(sys, s, coarse_nodes, coarse_min_width)
     x0 = jax.lax.stop_gradient(jnp.where(sys.unknown, p_guess, rhs))
     A = lambda q: matvec(sys, q)
+    bn = None if rhs_norm is None else jax.lax.stop_gradient(rhs_norm)
 
     def _solve(Aop, b):
-        x, k = pcg(Aop, b, x0, minv, tol, max_iter)
+        x, k = pcg(Aop, b, x0, minv, tol, max_iter, bn)
         return x, k
 
     def _tsolve(Aop, b):
@@ -243,10 +367,14 @@ def solve(sys: PoissonSystem, rhs, p_guess, tol, max_iter, s=None, coarse_nodes:
         return x, k
 
     p, iters = jax.lax.custom_linear_solve(A, rhs, _solve, _tsolve, symmetric=True, has_aux=True)
-    res = rhs - A(p)
-    rel = jnp.sqrt(jnp.sum(res * res)) / jnp.maximum(jnp.sqrt(jnp.sum(rhs * rhs)),
-                                                      jnp.finfo(rhs.dtype).tiny)
-    return p, iters, jax.lax.stop_gradient(rel)
+    return p, iters, jax.lax.stop_gradient(_relative_residual(rhs - A(p), rhs, bn))
+
+
+def _relative_residual(res, rhs, bnorm=None):
+    den = jnp.sqrt(jnp.sum(rhs * rhs))
+    if bnorm is not None:
+        den = jnp.maximum(den, bnorm)
+    return jnp.sqrt(jnp.sum(res * res)) / jnp.maximum(den, jnp.finfo(rhs.dtype).tiny)
 
 
 class CouplingRows(NamedTuple):
@@ -287,7 +415,7 @@ def row_index(cpl: CouplingRows, n):
     return jnp.full((n,), r, jnp.int32).at[cpl.rows].set(jnp.arange(r, dtype=jnp.int32), mode="drop")
 
 
-def bicgstab(A, b, x0, precond, tol, max_iter):
+def bicgstab(A, b, x0, precond, tol, max_iter, bnorm=None):
     """Right-preconditioned BiCGStab (van der Vorst 1992) as a while loop.
 
     For the non-symmetric systems of the hybrid model. Stops when
@@ -296,7 +424,7 @@ def bicgstab(A, b, x0, precond, tol, max_iter):
     Returns (x, iterations); one iteration is two matvecs.
     """
     dot = lambda u, v: jnp.sum(u * v)
-    bnorm = jnp.sqrt(dot(b, b))
+    bnorm = jnp.sqrt(dot(b, b)) if bnorm is None else jnp.maximum(bnorm, jnp.sqrt(dot(b, b)))
     thresh = tol * jnp.maximum(bnorm, jnp.finfo(b.dtype).tiny)
     r0 = b - A(x0)
     one = jnp.ones((), b.dtype)
@@ -340,7 +468,7 @@ def bicgstab(A, b, x0, precond, tol, max_iter):
 
 
 def solve_coupled(sys: PoissonSystem, cpl: CouplingRows, rhs, p_guess, tol, max_iter, s=None,
-                  coarse_nodes: int = 0, coarse_min_width=0.0, precond=None):
+                  coarse_nodes: int = 0, coarse_min_width=0.0, precond=None, rhs_norm=None):
     """Solve the Poisson system with coupling rows (hybrid model), differentiable implicitly.
 
     The coupling rows make the operator non-symmetric, so the Krylov method is
@@ -363,14 +491,13 @@ def solve_coupled(sys: PoissonSystem, cpl: CouplingRows, rhs, p_guess, tol, max_
     rhs = rhs.at[cpl.rows].set(cpl.scale * cpl.rhs, mode="drop")
     x0 = jax.lax.stop_gradient(jnp.where(sys.unknown | is_row, p_guess, rhs))
     A = lambda q: coupled_matvec(sys, cpl, q, row_of)
+    bn = None if rhs_norm is None else jax.lax.stop_gradient(rhs_norm)
 
     def _solve(Aop, b):
-        return bicgstab(Aop, b, x0, precond, tol, max_iter)
+        return bicgstab(Aop, b, x0, precond, tol, max_iter, bn)
 
     def _tsolve(Aop, b):
         return bicgstab(Aop, b, jnp.zeros_like(b), precond, tol, max_iter)
 
     p, iters = jax.lax.custom_linear_solve(A, rhs, _solve, _tsolve, symmetric=False, has_aux=True)
-    res = rhs - A(p)
-    rel = jnp.sqrt(jnp.sum(res * res)) / jnp.maximum(jnp.sqrt(jnp.sum(rhs * rhs)), jnp.finfo(rhs.dtype).tiny)
-    return p, iters, jax.lax.stop_gradient(rel)
+    return p, iters, jax.lax.stop_gradient(_relative_residual(rhs - A(p), rhs, bn))

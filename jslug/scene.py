@@ -80,6 +80,12 @@ class Solver:
         free-surface (Dirichlet) row; False leaves Marrone's classification alone. With
         interior rows there the discrete projection amplifies velocity fields every step
         (particles run away at ragged tails); see jslug/free_surface.py, jslug/stability.py.
+    scheme: the discrete operators: 'paper' (the corrected divergence and gradient of Eqs. 5-6
+        with the compact Laplacian) or 'compatible' (the gradient of the pressure increment is
+        the negative adjoint of the corrected divergence: a projection that cannot amplify
+        velocity fields on any particle configuration; docs/theory.md).
+    stabilization: the compatible scheme's pressure stabilisation eps (compact Laplacian added to
+        D D^T; eps = 0 leaves the wide stencil's checkerboard modes in the pressure).
     density_relaxation: share of a particle's kernel-sum error the PPE removes per step (0: off).
         Only for lattices that fit the walls (rows dy/2 from each wall): a mismatched
         wall row reads as a density error and is pushed violently into place.
@@ -104,6 +110,8 @@ class Solver:
     coarse_nodes: int = 64
     pressure_corrections: int = 2
     projection_guard: bool = True
+    scheme: str = "paper"
+    stabilization: float = 0.1
     density_relaxation: float = 0.0
     adaptive_dt: bool = False
     cfl_max: float = 0.5
@@ -366,6 +374,13 @@ class Scene:
         if not isinstance(s.projection_guard, bool):
             raise SceneError(f"solver.projection_guard must be true or false (false: Marrone's free-surface "
                              f"classification alone), got {s.projection_guard!r}")
+        from .step.stages import SCHEMES
+        if s.scheme not in SCHEMES:
+            raise SceneError(f"solver.scheme must be one of {', '.join(repr(k) for k in SCHEMES)}, got {s.scheme!r}")
+        if not (isinstance(s.stabilization, (int, float)) and math.isfinite(s.stabilization)
+                and 0 <= s.stabilization <= 10):
+            raise SceneError(f"solver.stabilization must be a number in [0, 10] (the compatible scheme's "
+                             f"pressure stabilisation, e.g. 0.1), got {s.stabilization!r}")
         if s.density_relaxation > 0.5:
             raise SceneError(f"solver.density_relaxation = {s.density_relaxation} overcorrects (values above "
                              "0.5 oscillate): use a value in [0, 0.5], e.g. 0.05")
@@ -458,6 +473,7 @@ class Scene:
                          pressure=PressureSettings(max_cg_iter=s.max_cg_iter, coarse_nodes=s.coarse_nodes,
                                                    pressure_corrections=s.pressure_corrections,
                                                    projection_guard=bool(s.projection_guard),
+                                                   scheme=s.scheme, stabilization=float(s.stabilization),
                                                    density_relaxation=float(s.density_relaxation),
                                                    sigma_ref=self.lattice_kernel_sum()),
                          time=TimeSettings(adaptive_dt=s.adaptive_dt, cfl_max=s.cfl_max, cfl_target=s.cfl_target,

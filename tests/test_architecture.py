@@ -34,7 +34,7 @@ def _two_steps(cfg, prm, x, v, act, **parts):
 
 def test_scheme_and_linear_solver_are_parts_the_step_uses():
     cfg, prm, x, v, act = _scene().build()
-    calls = {"gradient": 0, "divergence": 0, "system": 0}
+    calls = {"gradient": 0, "divergence": 0, "system": 0, "pressure_gradient": 0}
 
     def counted(name, fn):
         def wrapped(*a):
@@ -42,10 +42,10 @@ def test_scheme_and_linear_solver_are_parts_the_step_uses():
             return fn(*a)
         return wrapped
 
-    scheme = Scheme(pair_data=CORRECTED_ISPH.pair_data, laplacian=CORRECTED_ISPH.laplacian,
-                    divergence=counted("divergence", CORRECTED_ISPH.divergence),
-                    gradient=counted("gradient", CORRECTED_ISPH.gradient),
-                    vector_gradient=CORRECTED_ISPH.vector_gradient)
+    scheme = CORRECTED_ISPH._replace(divergence=counted("divergence", CORRECTED_ISPH.divergence),
+                                     gradient=counted("gradient", CORRECTED_ISPH.gradient),
+                                     pressure_gradient=counted("pressure_gradient", CORRECTED_ISPH.pressure_gradient))
+    assert isinstance(scheme, Scheme)
 
     class CountingPCG(PCG):
         def system(self, *a, **kw):
@@ -55,9 +55,9 @@ def test_scheme_and_linear_solver_are_parts_the_step_uses():
     ref = _two_steps(cfg, prm, x, v, act)
     new = _two_steps(cfg, prm, x, v, act, scheme=scheme, linear_solver=CountingPCG())
     assert int(ref.status) == 0 and int(new.status) == 0
-    # two steps traced, each with one divergence (Eq. 5), the passes' gradients and Eq. (6), one PPE system
-    assert calls["divergence"] == 2 and calls["system"] == 2
-    assert calls["gradient"] == 2 * (cfg.pressure.pressure_corrections + 1)
+    # two steps traced, each with one divergence (Eq. 5), the passes' gradients, Eq. (6), one PPE system
+    assert calls["divergence"] == 2 and calls["system"] == 2 and calls["pressure_gradient"] == 2
+    assert calls["gradient"] == 2 * cfg.pressure.pressure_corrections
     for k in ("x", "v", "p"):
         np.testing.assert_array_equal(np.asarray(getattr(new, k)), np.asarray(getattr(ref, k)), err_msg=k)
 

@@ -168,18 +168,22 @@ class HybridModel:
         cut = ctx.bt | ctx.bf
 
         def coupled_solver():
-            sys0, parts, pc = self.linear.system(cfg, fr.coef, fr.pd.nb_src, nb_off, unknown & ~cut, s_ax,
-                                                 unknown_cols=cut)
+            sys0, parts, pc = self.linear.system(cfg, self.scheme.poisson(cfg, fr, nb_off, unknown & ~cut, cut), s_ax)
             scale = jnp.sum(jnp.where(sys0.unknown, sys0.diag, 0.0)) / jnp.maximum(jnp.sum(sys0.unknown), 1)
             cpl = pressure.CouplingRows(c_rows, c_src, c_w, c_rhs, scale)
 
             def solve(src, pk, guess):
-                return pressure.solve_coupled(sys0, cpl, pressure.rhs(sys0, parts, pk, src), guess,
-                                              prm.cg_tol, cfg.pressure.max_cg_iter, precond=pc)
+                x, it, res = pressure.solve_coupled(sys0, pressure.coupling_in_unknowns(sys0, cpl, pk),
+                                                    pressure.rhs(sys0, parts, pk, src),
+                                                    pressure.unknowns_of(sys0, guess, pk), prm.cg_tol,
+                                                    cfg.pressure.max_cg_iter, precond=pc,
+                                                    rhs_norm=pressure.reference_norm(sys0, pk, src))
+                return pressure.pressure_of(sys0, x, pk), it, res, x
             return solve
 
         def plain_solver():
-            return self.linear.solver(cfg, prm, self.linear.system(cfg, fr.coef, fr.pd.nb_src, nb_off, unknown, s_ax))
+            return self.linear.solver(cfg, prm, self.linear.system(cfg, self.scheme.poisson(cfg, fr, nb_off, unknown, None),
+                                                                   s_ax))
 
         over_b = ((layer_n > spec.b_capacity) | (strip_n > spec.strip_capacity) | (band_n > spec.band_capacity))
         # a probe support wider than a neighbour list: grow the lists (as for a particle's)

@@ -15,9 +15,9 @@ The step reads like the paper's list (:func:`make_step`):
 from ..status import Status, describe_fault  # noqa: F401
 from .core import TRACES, Begin, FullModel, default_model, make_step, warm_starts  # noqa: F401
 from .monitors import inner_velocity, monitor_pressure  # noqa: F401
-from .pairs import (PairData, ghost_offset_values, ghost_offsets, mirror_table, near_free_surface,  # noqa: F401
-                    pair_data, with_ghosts)
-from .stages import CORRECTED_ISPH, PCG, Frame, Scheme  # noqa: F401
+from .pairs import (PairData, compatible_pair_data, ghost_offset_values, ghost_offsets, mirror_table,  # noqa: F401
+                    near_free_surface, pair_data, with_ghosts)
+from .stages import COMPATIBLE_ISPH, CORRECTED_ISPH, PCG, SCHEMES, Frame, Scheme, scheme_for  # noqa: F401
 from .surface import classify  # noqa: F401
 from .types import (KNOWN_EFFECTS, ParticleSettings, Params, PressureSettings, State,  # noqa: F401
                     StepConfig, StepInfo, TimeSettings, with_values)

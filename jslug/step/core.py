@@ -29,7 +29,7 @@ from .. import neighbors
 from ..effects import registry as effect_registry
 from ..effects import scope
 from . import stages
-from .stages import CORRECTED_ISPH, PCG, Frame
+from .stages import PCG, Frame, scheme_for
 from .surface import classify
 from .types import Params, State, StepConfig, StepInfo
 
@@ -83,7 +83,8 @@ class FullModel:
 
     def solve(self, ctx, fr, prm, nl, s_ax, nb_off, passes):
         """(PressureSolution, neighbour list, status bits, ctx) of the step's PPE passes."""
-        system = self.linear.system(self.cfg, fr.coef, fr.pd.nb_src, nb_off, fr.active & ~fr.surface, s_ax)
+        system = self.linear.system(self.cfg, self.scheme.poisson(self.cfg, fr, nb_off, fr.active & ~fr.surface, None),
+                                    s_ax)
         return passes(self.linear.solver(self.cfg, prm, system)), nl, jnp.int32(0), ctx
 
     def frozen(self, ctx):
@@ -133,7 +134,7 @@ class FullModel:
         return None
 
 
-def make_step(cfg: StepConfig, *, scheme=CORRECTED_ISPH, linear_solver=None, model=None):
+def make_step(cfg: StepConfig, *, scheme=None, linear_solver=None, model=None):
     """Build ``init(x, v, active, prm) -> State`` and ``step(state, prm, t_stop) -> (State, StepInfo)``.
 
     ``t_stop`` (s) limits an adaptive step so that output times are hit exactly;
@@ -142,11 +143,13 @@ def make_step(cfg: StepConfig, *, scheme=CORRECTED_ISPH, linear_solver=None, mod
     parked buffers itself (``init(x, v, active, prm, inner, x_sep)`` repacks a split).
 
     Args:
-        scheme: the discrete operators (:data:`jslug.step.stages.CORRECTED_ISPH`).
+        scheme: the discrete operators (default: the one ``cfg.pressure.scheme`` names,
+            :data:`jslug.step.stages.SCHEMES`).
         linear_solver: the PPE solve (default :class:`jslug.step.stages.PCG`).
         model: the part that decides what the 2D solve holds (default: from the effects).
     """
     linear_solver = PCG() if linear_solver is None else linear_solver
+    scheme = scheme_for(cfg) if scheme is None else scheme
     if model is None:
         model = default_model(cfg, scheme, linear_solver)
     forces = effect_registry.body_forces(cfg)
@@ -162,16 +165,17 @@ def make_step(cfg: StepConfig, *, scheme=CORRECTED_ISPH, linear_solver=None, mod
         surface, upstream, p_known, lam, normal, extra = classify(         # free surface, P at the tail
             cfg, pd, b.x, b.active, prm.P, return_extra=True, nl=nl, coef=coef, **model.classify_kw(b.ctx))
         dt, dt_status = stages.time_step(cfg, prm, b.v, state.t, t_stop)
-        fr = Frame(b.x, b.v, b.active, nl, pd, coef, surface, upstream, p_known, lam, normal, extra, dt, b.ctx)
+        fr = Frame(b.x, b.v, b.active, nl, pd, coef, surface, upstream, p_known, lam, normal, extra, dt, b.ctx,
+                   b.p_prev)
         v_star = stages.auxiliary_velocity(cfg, forces, fr, prm, model)   # (4) with the body forces
         source, nb_off = stages.pressure_source(cfg, scheme, fr, v_star, prm)
         s_ax = cfg.conduit.axial(b.x)
-        corr = stages.correction_terms(cfg, fr)
+        corr = stages.correction_terms(cfg, scheme, fr)
         warm = [b.p_aux[k] for k in range(cfg.pressure.pressure_corrections)] + [b.p_prev]
         sol, nl, solve_status, ctx = model.solve(                               # (5) and its correction passes
             b.ctx, fr, prm, nl, s_ax, nb_off,
             lambda solve: stages.pressure_passes(cfg, scheme, fr, source, nb_off, corr, warm, solve, prm))
-        x_new, v_new = stages.correct(cfg, scheme, fr, v_star, sol.p, nb_off, prm)   # (6)-(8)
+        x_new, v_new = stages.correct(cfg, scheme, fr, v_star, sol, nb_off, prm)   # (6)-(8)
         rec = {"shift_limited": jnp.int32(0), "monitor_p": jnp.zeros((0,), b.x.dtype),
                "inner_u": jnp.zeros((), b.x.dtype)}
         for name, post in after_correction:                                # shifting
@@ -195,9 +199,10 @@ def make_step(cfg: StepConfig, *, scheme=CORRECTED_ISPH, linear_solver=None, mod
     return model.init, step
 
 
-def default_model(cfg: StepConfig, scheme=CORRECTED_ISPH, linear_solver=None):
+def default_model(cfg: StepConfig, scheme=None, linear_solver=None):
     """The model the scene's effects call for: the hybrid one with 'hybrid', else the full one."""
     linear_solver = PCG() if linear_solver is None else linear_solver
+    scheme = scheme_for(cfg) if scheme is None else scheme
     if cfg.hybrid is not None and not cfg.has("hybrid"):
         raise ValueError("StepConfig.hybrid is set but 'hybrid' is not among the effects")
     if cfg.has("hybrid"):

@@ -21,6 +21,7 @@ class PairData(NamedTuple):
     x_all: jax.Array       # (n_all, 2) positions of fluid and ghost entries, m
     G: jax.Array           # (N, 2, 2) Gamma of Eq. (9)
     Ginv: jax.Array        # (N, 2, 2) its regularised inverse
+    weights: object = None  # (B, BM, Bsum) of operators.divergence_weights (compatible scheme), or None
 
 
 def pair_data(cfg, nl, x) -> PairData:
@@ -40,6 +41,13 @@ def pair_data(cfg, nl, x) -> PairData:
     G = operators.gamma_matrix(pairs, cfg.V)
     Ginv, _ = operators.regularized_inverse(G)
     return PairData(pairs, nb_src, src_all, x_all, G, Ginv)
+
+
+def compatible_pair_data(cfg, nl, x) -> PairData:
+    """:func:`pair_data` with the weights of the corrected divergence and gradient as linear maps
+    (:func:`jslug.operators.divergence_weights`), for the compatible scheme."""
+    pd = pair_data(cfg, nl, x)
+    return pd._replace(weights=operators.divergence_weights(pd.pairs, pd.Ginv, cfg.V, mirror_table(cfg, nl, x)))
 
 
 def image_area(cfg, nl, x):

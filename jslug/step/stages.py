@@ -18,52 +18,116 @@ from ..effects import registry as effect_registry
 from ..effects import scope
 from ..shifting import shift_displacement
 from ..status import Status
-from .pairs import PairData, ghost_offsets, near_free_surface, pair_data, with_ghosts
+from .pairs import PairData, compatible_pair_data, ghost_offsets, near_free_surface, pair_data, with_ghosts
 from .surface import surface_depth
 
 
 class Scheme(NamedTuple):
-    """The discretisation of a step: pair data and the three operators of the projection.
+    """The discretisation of a step: pair data and the operators of the projection.
 
-    pair_data(cfg, nl, x) -> PairData;  laplacian(cfg, pd) -> (N, K) coefficients c_ij;
+    pair_data(cfg, nl, x) -> PairData;  laplacian(cfg, pd) -> (N, K) compact Laplacian
+    coefficients c_ij (the classification guard, the preconditioner, and the paper's PPE);
     divergence(cfg, pd, v_i, v_all) -> (N,);  gradient(cfg, pd, f_i, f_all, offset) -> (N, 2);
-    vector_gradient(cfg, pd, v_i, v_all) -> (N, 2, 2).
+    vector_gradient(cfg, pd, v_i, v_all) -> (N, 2, 2);
+    poisson(cfg, fr, nb_off, rows, cols) -> (system, rhs parts) of Eq. (5) on the rows
+    (``cols``: extra unknown columns, the hybrid model's cut faces, or None);
+    pressure_gradient(cfg, fr, sol, nb_off) -> (N, 2), the gradient of Eqs. (6)-(7);
+    laplacian_defect: the correction passes move the compact Laplacian's first-order defect
+    to the right-hand side (its PPE is the compact Laplacian).
     """
 
+    name: str
     pair_data: Callable
     laplacian: Callable
     divergence: Callable
     gradient: Callable
     vector_gradient: Callable
+    poisson: Callable
+    pressure_gradient: Callable
+    laplacian_defect: bool
+
+
+def _paper_gradient(cfg, fr, sol, nb_off):
+    return operators.corrected_gradient(fr.pd.pairs, sol.p, with_ghosts(sol.p, fr.nl, cfg.neighbors.capacity),
+                                        fr.pd.Ginv, cfg.V, nb_off)
 
 
 #: the paper's scheme: corrected gradient (Eq. 6) and divergence, Shao-Lo Laplacian (Eq. 5)
 CORRECTED_ISPH = Scheme(
+    name="paper",
     pair_data=pair_data,
     laplacian=lambda cfg, pd: operators.laplacian_coefficients(pd.pairs, cfg.V, cfg.h),
     divergence=lambda cfg, pd, v, v_all: operators.divergence(pd.pairs, v, v_all, pd.Ginv, cfg.V),
     gradient=lambda cfg, pd, f, f_all, off: operators.corrected_gradient(pd.pairs, f, f_all, pd.Ginv, cfg.V, off),
     vector_gradient=lambda cfg, pd, v, v_all: operators.corrected_vector_gradient(pd.pairs, v, v_all, pd.Ginv,
                                                                                   cfg.V),
+    poisson=lambda cfg, fr, nb_off, rows, cols: pressure.operator(fr.coef, fr.pd.nb_src, nb_off, rows,
+                                                                  unknown_cols=cols),
+    pressure_gradient=_paper_gradient,
+    laplacian_defect=True,
 )
+
+
+def _compatible_poisson(cfg, fr, nb_off, rows, cols):
+    B, BM, Bsum = fr.pd.weights
+    return pressure.compatible_operator(B, BM, Bsum, fr.coef, fr.pd.nb_src, nb_off, rows, fr.p_lift,
+                                        cfg.pressure.stabilization, unknown_cols=cols)
+
+
+def _compatible_gradient(cfg, fr, sol, nb_off):
+    """grad(lift) with the corrected gradient plus -D^T of the increment (the compatible part)."""
+    B, BM, Bsum = fr.pd.weights
+    dp = sol.x
+    g = operators.weighted_gradient(B, fr.pd.nb_src, sol.p, nb_off)
+    return (g - operators.weighted_gradient(B, fr.pd.nb_src, dp)
+            - operators.weighted_divergence_transpose(BM, Bsum, fr.pd.nb_src, dp))
+
+
+#: the compatible scheme: the corrected divergence D (with free-slip wall images) and its
+#: negative adjoint -D^T as the gradient of the pressure increment, so that the PPE operator
+#: D D^T (+ a compact-Laplacian stabilisation) is SPD and the projection cannot amplify
+#: (:class:`jslug.pressure.CompatibleSystem`)
+COMPATIBLE_ISPH = CORRECTED_ISPH._replace(
+    name="compatible",
+    pair_data=compatible_pair_data,
+    divergence=lambda cfg, pd, v, v_all: operators.weighted_divergence(pd.weights[1], pd.weights[2], pd.nb_src, v),
+    poisson=_compatible_poisson,
+    pressure_gradient=_compatible_gradient,
+    laplacian_defect=False,
+)
+
+#: the schemes a scene may name (``solver.scheme``)
+SCHEMES = {"paper": CORRECTED_ISPH, "compatible": COMPATIBLE_ISPH}
+
+
+def scheme_for(cfg) -> Scheme:
+    """The scheme ``cfg.pressure.scheme`` names."""
+    try:
+        return SCHEMES[cfg.pressure.scheme]
+    except KeyError:
+        raise ValueError(f"unknown scheme {cfg.pressure.scheme!r}; known: {', '.join(SCHEMES)}") from None
 
 
 class PCG:
     """The default PPE solve: Jacobi plus axial coarse-space preconditioned CG (jslug.pressure)."""
 
-    def system(self, cfg, coef, nb_src, nb_off, unknown, s, unknown_cols=None):
-        """(operator, right-hand-side parts, preconditioner) of one step's Poisson rows."""
-        sys0, parts = pressure.operator(coef, nb_src, nb_off, unknown, unknown_cols=unknown_cols)
+    def system(self, cfg, op, s):
+        """(operator, right-hand-side parts, preconditioner) of one step's Poisson rows; ``op`` is
+        the scheme's (system, rhs parts) (:attr:`Scheme.poisson`), ``s`` the axial coordinate."""
+        sys0, parts = op
         pc = pressure.preconditioner(sys0, s=s, coarse_nodes=cfg.pressure.coarse_nodes, coarse_min_width=4.0 * cfg.H)
         return sys0, parts, pc
 
     def solver(self, cfg, prm, system):
-        """solve(source, p_known, guess) -> (p, iterations, residual) on ``system``."""
+        """solve(source, p_known, guess) -> (p, iterations, residual, unknowns) on ``system``
+        (the unknowns: p, or the compatible scheme's increment)."""
         sys0, parts, pc = system
 
         def solve(src, pk, guess):
-            return pressure.solve(sys0, pressure.rhs(sys0, parts, pk, src), guess, prm.cg_tol, cfg.pressure.max_cg_iter,
-                                  precond=pc)
+            x, it, res = pressure.solve(sys0, pressure.rhs(sys0, parts, pk, src), pressure.unknowns_of(sys0, guess, pk),
+                                        prm.cg_tol, cfg.pressure.max_cg_iter, precond=pc,
+                                        rhs_norm=pressure.reference_norm(sys0, pk, src))
+            return pressure.pressure_of(sys0, x, pk), it, res, x
         return solve
 
 
@@ -84,6 +148,7 @@ class Frame(NamedTuple):
     extra: jax.Array      # (N,) guarded rows (a layer or more inside)
     dt: jax.Array         # s
     ctx: object = None    # the model's data of this step (the hybrid model's split; None: full model)
+    p_lift: object = None  # (N,) the step's starting pressure, Pa (the compatible scheme's lift)
 
 
 class PressureSolution(NamedTuple):
@@ -92,6 +157,7 @@ class PressureSolution(NamedTuple):
     iters: jax.Array      # CG iterations of all passes
     residual: jax.Array   # relative residual of the last pass
     failed: jax.Array     # bool: a pass did not converge
+    x: object = None      # (N,) the last solve's unknowns: p, or the compatible scheme's increment
 
 
 # ---------------------------------------------------------------- 0. neighbours, dt
@@ -167,15 +233,16 @@ class Corrections(NamedTuple):
     """What the correction passes of Eq. (5) need besides the pressure: surface depth, first-order defect."""
 
     depth: jax.Array      # (N,) depth of each surface particle below the outermost layer, m
-    m_i: jax.Array        # (N, 2) first-order moment of the Laplacian, sum_j c_ij (x_j - x_i)
+    m_i: object           # (N, 2) first-order moment of the Laplacian, sum_j c_ij (x_j - x_i), or None
 
 
-def correction_terms(cfg, fr: Frame):
-    """:class:`Corrections` of the step (None without correction passes)."""
+def correction_terms(cfg, scheme: Scheme, fr: Frame):
+    """:class:`Corrections` of the step (None without correction passes; no defect term when the
+    scheme's PPE is not the compact Laplacian)."""
     if not cfg.pressure.pressure_corrections:
         return None
-    return Corrections(surface_depth(fr.pd, fr.x, fr.surface, fr.normal),
-                       jnp.einsum("nk,nka->na", fr.coef, -fr.pd.pairs.dx))
+    m_i = jnp.einsum("nk,nka->na", fr.coef, -fr.pd.pairs.dx) if scheme.laplacian_defect else None
+    return Corrections(surface_depth(fr.pd, fr.x, fr.surface, fr.normal), m_i)
 
 
 def pressure_passes(cfg, scheme: Scheme, fr: Frame, source, nb_off, corr, warm, solve, prm) -> PressureSolution:
@@ -199,18 +266,18 @@ def pressure_passes(cfg, scheme: Scheme, fr: Frame, source, nb_off, corr, warm, 
         # guarded rows lie a layer or more deep: they take the value at their depth everywhere.
         pk = jnp.where(fr.upstream | fr.extra, fr.p_known - corr.depth * jnp.sum(g * fr.normal, axis=-1),
                        fr.p_known)
-        return source - jnp.sum(corr.m_i * g, axis=-1), pk
+        return (source if corr.m_i is None else source - jnp.sum(corr.m_i * g, axis=-1)), pk
 
-    p_, iters, res = solve(source, fr.p_known, warm[0])
+    p_, iters, res, x_ = solve(source, fr.p_known, warm[0])
     cap = iters >= cfg.pressure.max_cg_iter
     seen = []
     for k in range(cfg.pressure.pressure_corrections):
         seen.append(p_)
         src_k, pk_k = corrected_problem(p_)
-        p_, it_k, res = solve(src_k, pk_k, warm[k + 1])
+        p_, it_k, res, x_ = solve(src_k, pk_k, warm[k + 1])
         iters = iters + it_k
         cap = cap | (it_k >= cfg.pressure.max_cg_iter)
-    return PressureSolution(p_, jnp.stack(seen) if seen else None, iters, res, cap)
+    return PressureSolution(p_, jnp.stack(seen) if seen else None, iters, res, cap, x_)
 
 
 def pressure_failed(sol: PressureSolution, prm):
@@ -220,7 +287,7 @@ def pressure_failed(sol: PressureSolution, prm):
 
 # ---------------------------------------------------------------- 4.-6. Eqs. (6)-(8)
 
-def correct(cfg, scheme: Scheme, fr: Frame, v_star, p, nb_off, prm):
+def correct(cfg, scheme: Scheme, fr: Frame, v_star, sol: PressureSolution, nb_off, prm):
     """Eqs. (6)-(8): a = -grad p / rho with the corrected gradient, v^{n+1} = v* + a dt,
     x^{n+1} = x^n + (v^n + v^{n+1}) dt / 2.
 
@@ -228,8 +295,7 @@ def correct(cfg, scheme: Scheme, fr: Frame, v_star, p, nb_off, prm):
     out of the dynamics (the divergence of g dt is zero), so, as in every projection
     method, it is added to v*.
     """
-    n = cfg.neighbors.capacity
-    grad_p = scheme.gradient(cfg, fr.pd, p, with_ghosts(p, fr.nl, n), nb_off)
+    grad_p = scheme.pressure_gradient(cfg, fr, sol, nb_off)
     a = -grad_p / prm.rho
     v_new = jnp.where(fr.active[:, None], v_star + a * fr.dt, 0.0)
     x_new = jnp.where(fr.active[:, None], fr.x + 0.5 * (fr.v + v_new) * fr.dt, fr.x)

@@ -29,6 +29,12 @@ class PressureSettings:
             (:func:`jslug.free_surface.dirichlet_rows`; False: Marrone's classification alone).
         density_relaxation: fraction of the kernel-sum error removed per step (0: off).
         sigma_ref: kernel sum of the undisturbed lattice.
+        scheme: the discrete operators, a key of :data:`jslug.step.stages.SCHEMES`: 'paper'
+            (Eqs. 5-6: corrected divergence and gradient, compact Laplacian) or 'compatible'
+            (the gradient of the pressure increment is the negative adjoint of the corrected
+            divergence, so the projection cannot amplify; :class:`jslug.pressure.CompatibleSystem`).
+        stabilization: the compatible scheme's weight eps of the compact Laplacian added to
+            D D^T (keeps checkerboard pressure modes out; >= 0).
     """
 
     max_cg_iter: int = 1000
@@ -37,6 +43,8 @@ class PressureSettings:
     projection_guard: bool = True
     density_relaxation: float = 0.0
     sigma_ref: float = 1.0
+    scheme: str = "paper"
+    stabilization: float = 0.1
 
 
 @dataclass(frozen=True)
