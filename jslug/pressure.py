@@ -202,6 +202,18 @@ def reference_norm(sys, p_known, source):
     return jnp.sqrt(jnp.sum(r * r))
 
 
+def with_lift(sys, lift):
+    """A compatible system whose increment is taken from ``lift`` (N,), Pa (another system: itself).
+
+    The correction passes lift each solve from the previous pass's pressure: the last
+    increment is then small, and with it the part of the gradient that is -D^T (consistent
+    in the bulk only) rather than the corrected one.
+    """
+    if lift is None or not isinstance(sys, CompatibleSystem):
+        return sys
+    return sys._replace(lift=lift)
+
+
 def unknowns_of(sys, p, p_known):
     """The solve's unknowns for a pressure p (N,): p itself, or a compatible system's increment."""
     if isinstance(sys, CompatibleSystem):

@@ -6,11 +6,14 @@ One step projects the auxiliary velocity v* onto (discretely) divergence-free fi
 
 with q = (dt/rho) p, D the corrected divergence, G the corrected gradient (Eq. 6) and
 A the compact Laplacian of Eq. (5). The map v* -> v is linear, Pi = I + G A^-1 D,
-independent of dt. An exact projection has eigenvalues 0 and 1. This one is an
-approximate projection (A is not D G), and on particles with a truncated support
+independent of dt. An exact projection has eigenvalues 0 and 1. The paper's scheme is
+an approximate projection (A is not D G), and on particles with a truncated support
 it can have eigenvalues above one: a velocity field living there grows by that
 factor every step, whatever dt is, until the particles run away. Smaller steps fail
-sooner, as observed.
+sooner, as observed. The compatible scheme (``solver.scheme = 'compatible'``) takes
+G = -D^T and A = D D^T + eps L_c, so Pi = I - G A^-1 G^T is symmetric with eigenvalues
+in (0, 1] on every configuration; the matrix here is built with the scheme the
+configuration names.
 
 :func:`projection_matrix` builds Pi for a state by forward-mode differentiation of
 the step's own operators (neighbour list, ghosts, Gamma, classification), so it is
@@ -27,8 +30,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import neighbors, operators, pressure
-from .step import StepConfig, classify, pair_data, with_ghosts
+from . import neighbors, pressure
+from .step import StepConfig, classify
+from .step.stages import Frame, PressureSolution, scheme_for
 
 
 def projection_matrix(cfg: StepConfig, prm, x, active, projection_guard=None):
@@ -61,21 +65,26 @@ def projection_matrix(cfg: StepConfig, prm, x, active, projection_guard=None):
 @partial(jax.jit, static_argnums=0)
 def _projection(cfg: StepConfig, prm, x, active, nl):
     spec = cfg.neighbors
-    geo = pair_data(cfg, nl, x)
+    scheme = scheme_for(cfg)
+    geo = scheme.pair_data(cfg, nl, x)
     surface, _, _, _, _ = classify(cfg, geo, x, active, prm.P, nl=nl)
     unknown = active & ~surface
-    coef = operators.laplacian_coefficients(geo.pairs, cfg.V, cfg.h)
+    coef = scheme.laplacian(cfg, geo)
     zero = jnp.zeros_like(coef)
-    sys0, _ = pressure.operator(coef, geo.nb_src, zero, unknown)
     n = x.shape[0]
+    zn = jnp.zeros((n,), x.dtype)
+    fr = Frame(x, jnp.zeros_like(x), active, nl, geo, coef, surface, jnp.zeros_like(surface), zn, zn,
+               jnp.zeros_like(x), jnp.zeros_like(surface), jnp.ones((), x.dtype), None, zn)
+    sys0, _ = scheme.poisson(cfg, fr, zero, unknown, None)
     A = jax.vmap(lambda e: pressure.matvec(sys0, e))(jnp.eye(n, dtype=x.dtype)).T
 
     def project(vflat):
         v = vflat.reshape(n, 2)
         _, vg = neighbors.ghost_positions(spec, nl, x, v)
-        div = operators.divergence(geo.pairs, v, jnp.concatenate([v, vg]), geo.Ginv, cfg.V)
+        div = scheme.divergence(cfg, geo, v, jnp.concatenate([v, vg]))
         q = jnp.linalg.solve(A, jnp.where(sys0.unknown, -div, 0.0))
-        g = operators.corrected_gradient(geo.pairs, q, with_ghosts(q, nl, n), geo.Ginv, cfg.V, zero)
+        sol = PressureSolution(q, None, jnp.int32(0), zn[0], jnp.array(False), q)
+        g = scheme.pressure_gradient(cfg, fr, sol, zero)
         return (v - jnp.where(active[:, None], g, 0.0)).reshape(-1)
 
     return jax.jacfwd(project)(jnp.zeros(2 * n, x.dtype)), surface

@@ -119,15 +119,17 @@ class PCG:
         return sys0, parts, pc
 
     def solver(self, cfg, prm, system):
-        """solve(source, p_known, guess) -> (p, iterations, residual, unknowns) on ``system``
-        (the unknowns: p, or the compatible scheme's increment)."""
+        """solve(source, p_known, guess, lift=None) -> (p, iterations, residual, unknowns) on
+        ``system`` (the unknowns: p, or the compatible scheme's increment from ``lift``,
+        default the step's starting pressure)."""
         sys0, parts, pc = system
 
-        def solve(src, pk, guess):
-            x, it, res = pressure.solve(sys0, pressure.rhs(sys0, parts, pk, src), pressure.unknowns_of(sys0, guess, pk),
+        def solve(src, pk, guess, lift=None):
+            sys_ = pressure.with_lift(sys0, lift)
+            x, it, res = pressure.solve(sys_, pressure.rhs(sys_, parts, pk, src), pressure.unknowns_of(sys_, guess, pk),
                                         prm.cg_tol, cfg.pressure.max_cg_iter, precond=pc,
-                                        rhs_norm=pressure.reference_norm(sys0, pk, src))
-            return pressure.pressure_of(sys0, x, pk), it, res, x
+                                        rhs_norm=pressure.reference_norm(sys_, pk, src))
+            return pressure.pressure_of(sys_, x, pk), it, res, x
         return solve
 
 
@@ -274,7 +276,7 @@ def pressure_passes(cfg, scheme: Scheme, fr: Frame, source, nb_off, corr, warm, 
     for k in range(cfg.pressure.pressure_corrections):
         seen.append(p_)
         src_k, pk_k = corrected_problem(p_)
-        p_, it_k, res, x_ = solve(src_k, pk_k, warm[k + 1])
+        p_, it_k, res, x_ = solve(src_k, pk_k, warm[k + 1], p_)
         iters = iters + it_k
         cap = cap | (it_k >= cfg.pressure.max_cg_iter)
     return PressureSolution(p_, jnp.stack(seen) if seen else None, iters, res, cap, x_)
