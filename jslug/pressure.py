@@ -120,22 +120,22 @@ def matvec(sys, p):
 class CompatibleSystem(NamedTuple):
     """The compatible projection's PPE (``solver.scheme = 'compatible'``), for a pressure increment.
 
-    The divergence D is the corrected one (:func:`jslug.operators.weighted_divergence`) and
-    the gradient of the unknown part of the pressure is its negative adjoint, G = -D^T. The
-    pressure is p = lift + delta on the unknown columns C (the lift: the step's starting
-    pressure there, the Dirichlet values elsewhere); the lift's gradient is the corrected one,
-    so a pressure that stops changing has the consistent gradient. With w = v* - (dt/rho)
-    grad(lift), v = w + (dt/rho) D^T delta and D v = 0 on the rows give
+    The divergence D is the corrected one (:func:`jslug.operators.weighted_divergence`, wall
+    images mirroring their sources' velocities) and the gradient of the increment is its
+    negative adjoint, G = -D^T. The pressure is p = lift + delta on the unknown columns C; the
+    lift solves the compact Laplacian with the Dirichlet values and wall offsets and no source
+    (:func:`solve_pressure`), and its gradient is the corrected one. With
+    w = v* - (dt/rho) grad(lift), v = w + (dt/rho) D^T delta and D v = 0 on the rows give
 
         (D D^T + eps L_c) delta = -(rho/dt) D w,
 
     symmetric positive definite on the rows (L_c: the compact Laplacian of Eq. (5), the
-    pressure stabilisation). v* -> v is then I - G (G^T G + eps L_c)^-1 G^T: an orthogonal
-    projection for eps = 0, and with eps > 0 a map whose eigenvalues lie in (0, 1], so no
-    velocity field is amplified whatever the particle configuration. The stabilisation keeps
-    the wide stencil's checkerboard pressure modes out, at a divergence residual of
-    (dt/rho) eps L_c delta (on the increment only). The compact system gives the
-    preconditioner.
+    pressure stabilisation). As the lift does not depend on v*, v* -> v is affine with the
+    linear part I - G (G^T G + eps L_c)^-1 G^T: an orthogonal projection for eps = 0, and
+    for eps > 0 a symmetric map with eigenvalues in (0, 1]; no velocity field is amplified,
+    whatever the particle configuration. The stabilisation keeps the wide stencil's
+    checkerboard pressure modes out, at a divergence residual of (dt/rho) eps L_c delta (on
+    the increment only). The compact system also gives the preconditioner.
     """
 
     compact: PoissonSystem   # the compact Laplacian's rows (stabilisation, preconditioner)
@@ -143,7 +143,7 @@ class CompatibleSystem(NamedTuple):
     BM: jax.Array            # (N, K, 2) divergence weights on the entries' sources
     Bsum: jax.Array          # (N, 2)
     cols: jax.Array          # (N,) bool unknown columns (the increment's support)
-    lift: jax.Array          # (N,) the step's starting pressure, Pa
+    lift: jax.Array          # (N,) the lift on the unknown columns, Pa
     nb_off: jax.Array        # (N, K) wall-image pressure offsets, Pa
     eps: jax.Array           # () stabilisation weight
 
@@ -163,7 +163,7 @@ class CompatibleSystem(NamedTuple):
 def compatible_operator(B, BM, Bsum, coef, nb_src, nb_offset, unknown, lift, eps, unknown_cols=None):
     """(:class:`CompatibleSystem`, compact :class:`RhsParts`) of one step (arguments as for
     :func:`operator`; B, BM, Bsum from :func:`jslug.operators.divergence_weights`; ``lift``
-    (N,) the step's starting pressure, Pa; ``eps`` the stabilisation weight)."""
+    (N,) the lift, Pa (:func:`solve_pressure` sets it); ``eps`` the stabilisation weight)."""
     compact, parts = operator(coef, nb_src, nb_offset, unknown, unknown_cols)
     cols = compact.unknown if unknown_cols is None else (compact.unknown | unknown_cols)
     return CompatibleSystem(compact, B, BM, Bsum, cols, lift, nb_offset, jnp.asarray(eps, lift.dtype)), parts
@@ -203,12 +203,7 @@ def reference_norm(sys, p_known, source):
 
 
 def with_lift(sys, lift):
-    """A compatible system whose increment is taken from ``lift`` (N,), Pa (another system: itself).
-
-    The correction passes lift each solve from the previous pass's pressure: the last
-    increment is then small, and with it the part of the gradient that is -D^T (consistent
-    in the bulk only) rather than the corrected one.
-    """
+    """A compatible system whose increment is taken from ``lift`` (N,), Pa (another system: itself)."""
     if lift is None or not isinstance(sys, CompatibleSystem):
         return sys
     return sys._replace(lift=lift)

@@ -74,7 +74,7 @@ def _projection(cfg: StepConfig, prm, x, active, nl):
     n = x.shape[0]
     zn = jnp.zeros((n,), x.dtype)
     fr = Frame(x, jnp.zeros_like(x), active, nl, geo, coef, surface, jnp.zeros_like(surface), zn, zn,
-               jnp.zeros_like(x), jnp.zeros_like(surface), jnp.ones((), x.dtype), None, zn)
+               jnp.zeros_like(x), jnp.zeros_like(surface), jnp.ones((), x.dtype), None)
     sys0, _ = scheme.poisson(cfg, fr, zero, unknown, None)
     A = jax.vmap(lambda e: pressure.matvec(sys0, e))(jnp.eye(n, dtype=x.dtype)).T
 

@@ -172,15 +172,10 @@ class HybridModel:
             scale = jnp.sum(jnp.where(sys0.unknown, sys0.diag, 0.0)) / jnp.maximum(jnp.sum(sys0.unknown), 1)
             cpl = pressure.CouplingRows(c_rows, c_src, c_w, c_rhs, scale)
 
-            def solve(src, pk, guess, lift=None):
-                sys_ = pressure.with_lift(sys0, lift)
-                x, it, res = pressure.solve_coupled(sys_, pressure.coupling_in_unknowns(sys_, cpl, pk),
-                                                    pressure.rhs(sys_, parts, pk, src),
-                                                    pressure.unknowns_of(sys_, guess, pk), prm.cg_tol,
-                                                    cfg.pressure.max_cg_iter, precond=pc,
-                                                    rhs_norm=pressure.reference_norm(sys_, pk, src))
-                return pressure.pressure_of(sys_, x, pk), it, res, x
-            return solve
+            def solve(system, b, x0, rhs_norm=None, p_known=None):
+                return pressure.solve_coupled(system, pressure.coupling_in_unknowns(system, cpl, p_known), b, x0,
+                                              prm.cg_tol, cfg.pressure.max_cg_iter, precond=pc, rhs_norm=rhs_norm)
+            return sys0, parts, solve
 
         def plain_solver():
             return self.linear.solver(cfg, prm, self.linear.system(cfg, self.scheme.poisson(cfg, fr, nb_off, unknown, None),

@@ -165,16 +165,15 @@ def make_step(cfg: StepConfig, *, scheme=None, linear_solver=None, model=None):
         surface, upstream, p_known, lam, normal, extra = classify(         # free surface, P at the tail
             cfg, pd, b.x, b.active, prm.P, return_extra=True, nl=nl, coef=coef, **model.classify_kw(b.ctx))
         dt, dt_status = stages.time_step(cfg, prm, b.v, state.t, t_stop)
-        fr = Frame(b.x, b.v, b.active, nl, pd, coef, surface, upstream, p_known, lam, normal, extra, dt, b.ctx,
-                   b.p_prev)
+        fr = Frame(b.x, b.v, b.active, nl, pd, coef, surface, upstream, p_known, lam, normal, extra, dt, b.ctx)
         v_star = stages.auxiliary_velocity(cfg, forces, fr, prm, model)   # (4) with the body forces
         source, nb_off = stages.pressure_source(cfg, scheme, fr, v_star, prm)
         s_ax = cfg.conduit.axial(b.x)
-        corr = stages.correction_terms(cfg, scheme, fr)
+        corr = stages.correction_terms(cfg, fr)
         warm = [b.p_aux[k] for k in range(cfg.pressure.pressure_corrections)] + [b.p_prev]
         sol, nl, solve_status, ctx = model.solve(                               # (5) and its correction passes
             b.ctx, fr, prm, nl, s_ax, nb_off,
-            lambda solve: stages.pressure_passes(cfg, scheme, fr, source, nb_off, corr, warm, solve, prm))
+            lambda solver: scheme.passes(cfg, scheme, fr, source, nb_off, corr, warm, solver, prm))
         x_new, v_new = stages.correct(cfg, scheme, fr, v_star, sol, nb_off, prm)   # (6)-(8)
         rec = {"shift_limited": jnp.int32(0), "monitor_p": jnp.zeros((0,), b.x.dtype),
                "inner_u": jnp.zeros((), b.x.dtype)}

@@ -32,8 +32,8 @@ class Scheme(NamedTuple):
     poisson(cfg, fr, nb_off, rows, cols) -> (system, rhs parts) of Eq. (5) on the rows
     (``cols``: extra unknown columns, the hybrid model's cut faces, or None);
     pressure_gradient(cfg, fr, sol, nb_off) -> (N, 2), the gradient of Eqs. (6)-(7);
-    laplacian_defect: the correction passes move the compact Laplacian's first-order defect
-    to the right-hand side (its PPE is the compact Laplacian).
+    passes(cfg, scheme, fr, source, nb_off, corr, warm, solver, prm) -> PressureSolution:
+    Eq. (5) with its correction passes (:func:`pressure_passes`, :func:`compatible_passes`).
     """
 
     name: str
@@ -44,68 +44,7 @@ class Scheme(NamedTuple):
     vector_gradient: Callable
     poisson: Callable
     pressure_gradient: Callable
-    laplacian_defect: bool
-
-
-def _paper_gradient(cfg, fr, sol, nb_off):
-    return operators.corrected_gradient(fr.pd.pairs, sol.p, with_ghosts(sol.p, fr.nl, cfg.neighbors.capacity),
-                                        fr.pd.Ginv, cfg.V, nb_off)
-
-
-#: the paper's scheme: corrected gradient (Eq. 6) and divergence, Shao-Lo Laplacian (Eq. 5)
-CORRECTED_ISPH = Scheme(
-    name="paper",
-    pair_data=pair_data,
-    laplacian=lambda cfg, pd: operators.laplacian_coefficients(pd.pairs, cfg.V, cfg.h),
-    divergence=lambda cfg, pd, v, v_all: operators.divergence(pd.pairs, v, v_all, pd.Ginv, cfg.V),
-    gradient=lambda cfg, pd, f, f_all, off: operators.corrected_gradient(pd.pairs, f, f_all, pd.Ginv, cfg.V, off),
-    vector_gradient=lambda cfg, pd, v, v_all: operators.corrected_vector_gradient(pd.pairs, v, v_all, pd.Ginv,
-                                                                                  cfg.V),
-    poisson=lambda cfg, fr, nb_off, rows, cols: pressure.operator(fr.coef, fr.pd.nb_src, nb_off, rows,
-                                                                  unknown_cols=cols),
-    pressure_gradient=_paper_gradient,
-    laplacian_defect=True,
-)
-
-
-def _compatible_poisson(cfg, fr, nb_off, rows, cols):
-    B, BM, Bsum = fr.pd.weights
-    return pressure.compatible_operator(B, BM, Bsum, fr.coef, fr.pd.nb_src, nb_off, rows, fr.p_lift,
-                                        cfg.pressure.stabilization, unknown_cols=cols)
-
-
-def _compatible_gradient(cfg, fr, sol, nb_off):
-    """grad(lift) with the corrected gradient plus -D^T of the increment (the compatible part)."""
-    B, BM, Bsum = fr.pd.weights
-    dp = sol.x
-    g = operators.weighted_gradient(B, fr.pd.nb_src, sol.p, nb_off)
-    return (g - operators.weighted_gradient(B, fr.pd.nb_src, dp)
-            - operators.weighted_divergence_transpose(BM, Bsum, fr.pd.nb_src, dp))
-
-
-#: the compatible scheme: the corrected divergence D (with free-slip wall images) and its
-#: negative adjoint -D^T as the gradient of the pressure increment, so that the PPE operator
-#: D D^T (+ a compact-Laplacian stabilisation) is SPD and the projection cannot amplify
-#: (:class:`jslug.pressure.CompatibleSystem`)
-COMPATIBLE_ISPH = CORRECTED_ISPH._replace(
-    name="compatible",
-    pair_data=compatible_pair_data,
-    divergence=lambda cfg, pd, v, v_all: operators.weighted_divergence(pd.weights[1], pd.weights[2], pd.nb_src, v),
-    poisson=_compatible_poisson,
-    pressure_gradient=_compatible_gradient,
-    laplacian_defect=False,
-)
-
-#: the schemes a scene may name (``solver.scheme``)
-SCHEMES = {"paper": CORRECTED_ISPH, "compatible": COMPATIBLE_ISPH}
-
-
-def scheme_for(cfg) -> Scheme:
-    """The scheme ``cfg.pressure.scheme`` names."""
-    try:
-        return SCHEMES[cfg.pressure.scheme]
-    except KeyError:
-        raise ValueError(f"unknown scheme {cfg.pressure.scheme!r}; known: {', '.join(SCHEMES)}") from None
+    passes: Callable
 
 
 class PCG:
@@ -119,18 +58,14 @@ class PCG:
         return sys0, parts, pc
 
     def solver(self, cfg, prm, system):
-        """solve(source, p_known, guess, lift=None) -> (p, iterations, residual, unknowns) on
-        ``system`` (the unknowns: p, or the compatible scheme's increment from ``lift``,
-        default the step's starting pressure)."""
+        """(system, rhs parts, solve) with solve(system, rhs, x0, rhs_norm=None, p_known=None) ->
+        (x, iterations, relative residual): PCG with this step's preconditioner on ``system``
+        (the scheme's system or the compact one inside it)."""
         sys0, parts, pc = system
 
-        def solve(src, pk, guess, lift=None):
-            sys_ = pressure.with_lift(sys0, lift)
-            x, it, res = pressure.solve(sys_, pressure.rhs(sys_, parts, pk, src), pressure.unknowns_of(sys_, guess, pk),
-                                        prm.cg_tol, cfg.pressure.max_cg_iter, precond=pc,
-                                        rhs_norm=pressure.reference_norm(sys_, pk, src))
-            return pressure.pressure_of(sys_, x, pk), it, res, x
-        return solve
+        def solve(system_, b, x0, rhs_norm=None, p_known=None):
+            return pressure.solve(system_, b, x0, prm.cg_tol, cfg.pressure.max_cg_iter, precond=pc, rhs_norm=rhs_norm)
+        return sys0, parts, solve
 
 
 class Frame(NamedTuple):
@@ -150,7 +85,6 @@ class Frame(NamedTuple):
     extra: jax.Array      # (N,) guarded rows (a layer or more inside)
     dt: jax.Array         # s
     ctx: object = None    # the model's data of this step (the hybrid model's split; None: full model)
-    p_lift: object = None  # (N,) the step's starting pressure, Pa (the compatible scheme's lift)
 
 
 class PressureSolution(NamedTuple):
@@ -235,19 +169,30 @@ class Corrections(NamedTuple):
     """What the correction passes of Eq. (5) need besides the pressure: surface depth, first-order defect."""
 
     depth: jax.Array      # (N,) depth of each surface particle below the outermost layer, m
-    m_i: object           # (N, 2) first-order moment of the Laplacian, sum_j c_ij (x_j - x_i), or None
+    m_i: jax.Array        # (N, 2) first-order moment of the Laplacian, sum_j c_ij (x_j - x_i)
 
 
-def correction_terms(cfg, scheme: Scheme, fr: Frame):
-    """:class:`Corrections` of the step (None without correction passes; no defect term when the
-    scheme's PPE is not the compact Laplacian)."""
+def correction_terms(cfg, fr: Frame):
+    """:class:`Corrections` of the step (None without correction passes)."""
     if not cfg.pressure.pressure_corrections:
         return None
-    m_i = jnp.einsum("nk,nka->na", fr.coef, -fr.pd.pairs.dx) if scheme.laplacian_defect else None
-    return Corrections(surface_depth(fr.pd, fr.x, fr.surface, fr.normal), m_i)
+    return Corrections(surface_depth(fr.pd, fr.x, fr.surface, fr.normal),
+                       jnp.einsum("nk,nka->na", fr.coef, -fr.pd.pairs.dx))
 
 
-def pressure_passes(cfg, scheme: Scheme, fr: Frame, source, nb_off, corr, warm, solve, prm) -> PressureSolution:
+def _correct_with(cfg, scheme: Scheme, fr: Frame, nb_off, corr, source, p_):
+    """Right-hand side and Dirichlet values corrected with the gradient of ``p_``."""
+    n = cfg.neighbors.capacity
+    g = scheme.gradient(cfg, fr.pd, p_, with_ghosts(p_, fr.nl, n), nb_off)
+    # on the upstream surface only: the tail face is Rayleigh-Taylor unstable under the
+    # drive and needs it; on the (stable) front, a particle ahead of the face would make
+    # its neighbours "deeper", raise their pressure and push itself further out. The
+    # guarded rows lie a layer or more deep: they take the value at their depth everywhere.
+    pk = jnp.where(fr.upstream | fr.extra, fr.p_known - corr.depth * jnp.sum(g * fr.normal, axis=-1), fr.p_known)
+    return source - jnp.sum(corr.m_i * g, axis=-1), pk
+
+
+def pressure_passes(cfg, scheme: Scheme, fr: Frame, source, nb_off, corr, warm, solver, prm) -> PressureSolution:
     """Eq. (5) and ``cfg.pressure.pressure_corrections`` correction passes with one operator.
 
     Each pass evaluates the free-surface Dirichlet value at each upstream surface particle's
@@ -255,31 +200,58 @@ def pressure_passes(cfg, scheme: Scheme, fr: Frame, source, nb_off, corr, warm, 
     m_i . grad p to the right-hand side (``corr``, :func:`correction_terms`). ``warm`` holds
     one start per solve: each solve starts from its own result of the previous step (a pass
     moves the pressure far from the previous solve's, but little from the same pass one
-    step earlier).
+    step earlier). ``solver``: (system, rhs parts, solve) of the linear-solver part.
     """
-    n = cfg.neighbors.capacity
+    sys0, parts, solve = solver
 
-    def corrected_problem(p_):
-        """Right-hand side and Dirichlet values corrected with the gradient of ``p_``."""
-        g = scheme.gradient(cfg, fr.pd, p_, with_ghosts(p_, fr.nl, n), nb_off)
-        # on the upstream surface only: the tail face is Rayleigh-Taylor unstable under the
-        # drive and needs it; on the (stable) front, a particle ahead of the face would make
-        # its neighbours "deeper", raise their pressure and push itself further out. The
-        # guarded rows lie a layer or more deep: they take the value at their depth everywhere.
-        pk = jnp.where(fr.upstream | fr.extra, fr.p_known - corr.depth * jnp.sum(g * fr.normal, axis=-1),
-                       fr.p_known)
-        return (source if corr.m_i is None else source - jnp.sum(corr.m_i * g, axis=-1)), pk
+    def one(src, pk, guess):
+        return solve(sys0, pressure.rhs(sys0, parts, pk, src), guess, None, pk)
 
-    p_, iters, res, x_ = solve(source, fr.p_known, warm[0])
+    p_, iters, res = one(source, fr.p_known, warm[0])
     cap = iters >= cfg.pressure.max_cg_iter
     seen = []
     for k in range(cfg.pressure.pressure_corrections):
         seen.append(p_)
-        src_k, pk_k = corrected_problem(p_)
-        p_, it_k, res, x_ = solve(src_k, pk_k, warm[k + 1], p_)
+        src_k, pk_k = _correct_with(cfg, scheme, fr, nb_off, corr, source, p_)
+        p_, it_k, res = one(src_k, pk_k, warm[k + 1])
         iters = iters + it_k
         cap = cap | (it_k >= cfg.pressure.max_cg_iter)
-    return PressureSolution(p_, jnp.stack(seen) if seen else None, iters, res, cap, x_)
+    return PressureSolution(p_, jnp.stack(seen) if seen else None, iters, res, cap)
+
+
+def compatible_passes(cfg, scheme: Scheme, fr: Frame, source, nb_off, corr, warm, solver, prm) -> PressureSolution:
+    """The compatible scheme's PPE: the lift, then the increment (:class:`jslug.pressure.CompatibleSystem`).
+
+    The lift solves the compact Laplacian with the Dirichlet values and wall offsets and no
+    source, with the correction passes of :func:`pressure_passes` (each pass evaluates the
+    upstream Dirichlet values at depth and removes the Laplacian's first-order defect, both
+    with the previous lift's gradient): it depends on the positions alone, not on v*, so
+    v* -> v stays the compatible projection. The increment then makes the velocity
+    divergence-free with D D^T + eps L_c.
+    """
+    sys0, parts, solve = solver
+    compact = sys0.compact
+    zero = jnp.zeros_like(source)
+
+    def lift_pass(src, pk, guess):
+        return solve(compact, pressure.rhs(compact, parts, pk, src), guess, None, pk)
+
+    lift, iters, _ = lift_pass(zero, fr.p_known, warm[0])
+    cap = iters >= cfg.pressure.max_cg_iter
+    pk = fr.p_known
+    seen = []
+    for k in range(cfg.pressure.pressure_corrections):
+        seen.append(lift)
+        src_k, pk = _correct_with(cfg, scheme, fr, nb_off, corr, zero, lift)
+        lift, it_k, _ = lift_pass(src_k, pk, warm[k + 1])
+        iters = iters + it_k
+        cap = cap | (it_k >= cfg.pressure.max_cg_iter)
+    sys_ = pressure.with_lift(sys0, lift)
+    dp, it_k, res = solve(sys_, pressure.rhs(sys_, parts, pk, source), pressure.unknowns_of(sys_, warm[-1], pk),
+                          pressure.reference_norm(sys_, pk, source), pk)
+    cap = cap | (it_k >= cfg.pressure.max_cg_iter)
+    return PressureSolution(pressure.pressure_of(sys_, dp, pk), jnp.stack(seen) if seen else None, iters + it_k,
+                            res, cap, dp)
 
 
 def pressure_failed(sol: PressureSolution, prm):
@@ -363,3 +335,66 @@ def commit(state, new, status, fault):
     keep = state._replace(status=status, fault=fault)
     out = jax.tree_util.tree_map(lambda a_, b_: jnp.where(fatal, a_, b_), keep, new)
     return out._replace(nbr=out.nbr._replace(needed=state.nbr.needed.max(new.nbr.needed)))
+
+
+# ---------------------------------------------------------------- the schemes
+
+def _paper_gradient(cfg, fr, sol, nb_off):
+    return operators.corrected_gradient(fr.pd.pairs, sol.p, with_ghosts(sol.p, fr.nl, cfg.neighbors.capacity),
+                                        fr.pd.Ginv, cfg.V, nb_off)
+
+
+#: the paper's scheme: corrected gradient (Eq. 6) and divergence, Shao-Lo Laplacian (Eq. 5)
+CORRECTED_ISPH = Scheme(
+    name="paper",
+    pair_data=pair_data,
+    laplacian=lambda cfg, pd: operators.laplacian_coefficients(pd.pairs, cfg.V, cfg.h),
+    divergence=lambda cfg, pd, v, v_all: operators.divergence(pd.pairs, v, v_all, pd.Ginv, cfg.V),
+    gradient=lambda cfg, pd, f, f_all, off: operators.corrected_gradient(pd.pairs, f, f_all, pd.Ginv, cfg.V, off),
+    vector_gradient=lambda cfg, pd, v, v_all: operators.corrected_vector_gradient(pd.pairs, v, v_all, pd.Ginv,
+                                                                                  cfg.V),
+    poisson=lambda cfg, fr, nb_off, rows, cols: pressure.operator(fr.coef, fr.pd.nb_src, nb_off, rows,
+                                                                  unknown_cols=cols),
+    pressure_gradient=_paper_gradient,
+    passes=pressure_passes,
+)
+
+
+def _compatible_poisson(cfg, fr, nb_off, rows, cols):
+    B, BM, Bsum = fr.pd.weights
+    return pressure.compatible_operator(B, BM, Bsum, fr.coef, fr.pd.nb_src, nb_off, rows, jnp.zeros_like(fr.lam),
+                                        cfg.pressure.stabilization, unknown_cols=cols)
+
+
+def _compatible_gradient(cfg, fr, sol, nb_off):
+    """grad(lift) with the corrected gradient plus -D^T of the increment (the compatible part)."""
+    B, BM, Bsum = fr.pd.weights
+    dp = sol.x
+    g = operators.weighted_gradient(B, fr.pd.nb_src, sol.p, nb_off)
+    return (g - operators.weighted_gradient(B, fr.pd.nb_src, dp)
+            - operators.weighted_divergence_transpose(BM, Bsum, fr.pd.nb_src, dp))
+
+
+#: the compatible scheme: the corrected divergence D (with free-slip wall images) and its
+#: negative adjoint -D^T as the gradient of the pressure increment, so that the PPE operator
+#: D D^T (+ a compact-Laplacian stabilisation) is SPD and the projection cannot amplify
+#: (:class:`jslug.pressure.CompatibleSystem`)
+COMPATIBLE_ISPH = CORRECTED_ISPH._replace(
+    name="compatible",
+    pair_data=compatible_pair_data,
+    divergence=lambda cfg, pd, v, v_all: operators.weighted_divergence(pd.weights[1], pd.weights[2], pd.nb_src, v),
+    poisson=_compatible_poisson,
+    pressure_gradient=_compatible_gradient,
+    passes=compatible_passes,
+)
+
+#: the schemes a scene may name (``solver.scheme``)
+SCHEMES = {"paper": CORRECTED_ISPH, "compatible": COMPATIBLE_ISPH}
+
+
+def scheme_for(cfg) -> Scheme:
+    """The scheme ``cfg.pressure.scheme`` names."""
+    try:
+        return SCHEMES[cfg.pressure.scheme]
+    except KeyError:
+        raise ValueError(f"unknown scheme {cfg.pressure.scheme!r}; known: {', '.join(SCHEMES)}") from None
