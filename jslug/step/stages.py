@@ -231,12 +231,17 @@ def compatible_passes(cfg, scheme: Scheme, fr: Frame, source, nb_off, corr, warm
     """
     sys0, parts, solve = solver
     compact = sys0.compact
-    zero = jnp.zeros_like(source)
+    zero = src0 = jnp.zeros_like(source)
+    if cfg.has("gravity"):
+        # the hydrostatic gradient rho g is known: its first-order defect starts the passes,
+        # so the lift holds a hydrostatic field exactly whatever the number of passes
+        m_i = corr.m_i if corr is not None else jnp.einsum("nk,nka->na", fr.coef, -fr.pd.pairs.dx)
+        src0 = -jnp.sum(m_i * (prm.rho * prm.g), axis=-1)
 
     def lift_pass(src, pk, guess):
         return solve(compact, pressure.rhs(compact, parts, pk, src), guess, None, pk)
 
-    lift, iters, _ = lift_pass(zero, fr.p_known, warm[0])
+    lift, iters, _ = lift_pass(src0, fr.p_known, warm[0])
     cap = iters >= cfg.pressure.max_cg_iter
     pk = fr.p_known
     seen = []
