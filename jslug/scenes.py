@@ -111,6 +111,53 @@ def hydrostatic_tank(width: float = 0.1, depth: float = 0.1, d: float = 0.005, *
     return Scene(**kw)
 
 
+def dam_break_time(a: float, T: float, g: float = 9.81) -> float:
+    """Time t, s, of the dimensionless dam-break time T = t sqrt(2 g / a) (column width a, m)."""
+    return T / math.sqrt(2.0 * g / a)
+
+
+def dam_break(a: float = 0.1, a_over_d: int = 40, T_end: float = 8.0, T_out: float = 0.25,
+              scheme: str = "compatible", **overrides) -> Scene:
+    """A column of water a wide and 2a high collapses in a tank 4a wide (free-slip walls).
+
+    The classic test of a free-surface solver: the surge runs along the bottom, hits the far
+    wall at T = t sqrt(2 g / a) of about 2.4, climbs it and falls back as a plunging jet.
+    The column fills a square lattice whose outer particles sit d/2 from the walls (an
+    equilibrium of the mirror walls). Inviscid; the time step is adaptive (CFL 0.25),
+    ``dt`` its largest value. The tank is open at the top, 4a high by default (no lid).
+
+    Args:
+        a: column width, m.  a_over_d: particles across the column (a / d, an integer).
+        T_end, T_out: end time and output interval in units of sqrt(a / (2 g)).
+        scheme: ``solver.scheme`` ('compatible' by default: the paper's scheme, inviscid,
+            lets particles run away at the impact).
+        overrides: any :class:`Scene` field (``solver=`` replaces the default solver).
+    """
+    if not (isinstance(a, (int, float)) and math.isfinite(a) and a > 0):
+        raise ValueError(f"a (column width, m) must be positive, got {a!r}")
+    if not (isinstance(a_over_d, int) and a_over_d >= 4):
+        raise ValueError(f"a_over_d (particles across the column) must be an integer >= 4, got {a_over_d!r}")
+    d = a / a_over_d
+    nx, ny = a_over_d, 2 * a_over_d
+    X, Y = np.meshgrid((np.arange(nx) + 0.5) * d, (np.arange(ny) + 0.5) * d)
+    pos = np.stack([X.ravel(), Y.ravel()], axis=1)
+    W = 4.0 * a
+    conduit = Conduit(walls=(LineWall((0.0, 0.0), (0.0, 1.0)), LineWall((0.0, 0.0), (1.0, 0.0)),
+                             LineWall((W, 0.0), (-1.0, 0.0))), axis=(1.0, 0.0))
+    g = float(overrides.get("g", 9.81))
+    t_unit = dam_break_time(a, 1.0, g)
+    # outputs on a whole number of largest steps: dt_max = T_out t_unit / n
+    U = math.sqrt(2.0 * g * 2.0 * a)
+    n = max(1, math.ceil(T_out * t_unit / (0.25 * 1.5 * d / U)))
+    dt = T_out * t_unit / n
+    kw = dict(name="dam_break", d=d, D=None, conduit=conduit, positions=pos, particle_volume=d * d, dt=dt,
+              t_end=T_end * t_unit, output_interval=T_out * t_unit,
+              effects=("gravity", "free_surface", "shifting"),
+              solver=Solver(scheme=scheme, projection_guard=(scheme == "paper"), adaptive_dt=True))
+    kw.update(overrides)
+    return Scene(**kw)
+
+
 def pipe_lattice(centreline: Centreline, D: float, s0: float, s1: float, d: float):
     """Particles (n, 2) filling a pipe for centreline arc length s in [s0, s1], m.
 
@@ -294,6 +341,7 @@ PRESETS = {
     "horizontal_slug": horizontal_slug,
     "inclined_straight_pipe": inclined_straight_pipe,
     "hydrostatic_tank": hydrostatic_tank,
+    "dam_break": dam_break,
     "bozkus_pipe": bozkus_pipe,
     "u_bend": u_bend,
 }
