@@ -17,6 +17,7 @@ ragged-tail state tests/test_stability.py checks (tests/data/ragged_tail_dd8.npz
 
     python benchmarks/projection_spectrum.py               # about 10 minutes on 2 cores
     python benchmarks/projection_spectrum.py --save-state  # also write the test's state
+    python benchmarks/projection_spectrum.py --compatible  # the compatible scheme (about 5 minutes)
 """
 from __future__ import annotations
 
@@ -147,5 +148,65 @@ def main():
     print(f"wrote {OUT / 'projection_spectrum.md'}")
 
 
+def compatible():
+    """The compatible scheme (solver.scheme = 'compatible'): its spectral radius on the stored ragged
+    state and along an inviscid run with the guard off, with stabilisation eps = 0.1 and 0."""
+    d = np.load(DATA / "ragged_tail_dd8.npz")
+    sc, _ = scene(D_over_d=8.0, cfl=0.1)
+    sc = sc.replace(nu=0.0, effects=tuple(e for e in sc.effects if e != "viscosity"),
+                    solver=dataclasses.replace(sc.solver, scheme="compatible", projection_guard=False,
+                                               max_neighbors=64))
+    cfg, prm, _, _, _ = sc.build(validate=False)
+    n = cfg.neighbors.capacity
+    rows = []
+
+    def measure(label, x_, act_):
+        x = np.zeros((n, 2))
+        act = np.zeros(n, bool)
+        x[: len(x_)], act[: len(x_)] = x_, act_
+        row = {"state": label}
+        for eps in (0.1, 0.0):
+            c = cfg.replace(stabilization=eps)
+            Pi, _ = stability.projection_matrix(c, prm, x, act)
+            ev = np.linalg.eigvals(Pi)
+            row[f"radius_eps{eps}"] = float(np.max(np.abs(ev)))
+            row[f"asym_eps{eps}"] = float(np.max(np.abs(Pi - Pi.T)))
+        r_paper, _ = stability.spectral_radius(cfg.replace(scheme="paper"), prm, x, act, projection_guard=False)
+        row["radius_paper_unguarded"] = r_paper
+        rows.append(row)
+        print(row, flush=True)
+
+    measure(f"stored ragged tail (t = {float(d['t']) * 1e3:.2f} ms)", d["x"], d["active"])
+    t0 = time.perf_counter()
+    res = jslug.simulate(sc, throw=False, snapshots=True)
+    wall = time.perf_counter() - t0
+    print(f"inviscid compatible run: {res.status} at t = {res.times[-1]:.4f} s ({wall:.0f} s)")
+    for k in range(0, len(res.times), 4):
+        measure(f"inviscid compatible run, t = {res.times[k] * 1e3:.2f} ms", res.snapshots["x"][k],
+                res.snapshots["active"][k])
+    worst = max(max(r["radius_eps0.1"], r["radius_eps0.0"]) for r in rows)
+    lines = ["# Spectral radius of the compatible projection (benchmarks/projection_spectrum.py --compatible)", "",
+             "The D/d = 8 slug of benchmarks/accuracy_cost.py at CFL 0.1, inviscid, projection guard off, "
+             "scheme 'compatible' (the gradient of the pressure increment is -D^T; PPE D D^T + eps L_c). "
+             "Each row: the largest |eigenvalue| of v* -> v with eps = 0.1 (the default) and eps = 0, the "
+             "largest asymmetry |Pi - Pi^T| (the map is symmetric by construction), and the paper's scheme "
+             "(Marrone's classification alone) on the same state.", "",
+             f"Inviscid run: {res.status} at t = {res.times[-1] * 1e3:.1f} ms ({wall:.0f} s). "
+             f"Largest radius over all states: {worst:.15f} (bound: 1 + 1e-10).", "",
+             "| state | radius, eps = 0.1 | radius, eps = 0 | asymmetry | paper's scheme |", "|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['state']} | {r['radius_eps0.1']:.12f} | {r['radius_eps0.0']:.12f} | "
+                     f"{max(r['asym_eps0.1'], r['asym_eps0.0']):.1e} | {r['radius_paper_unguarded']:.4f} |")
+    meta = {"machine": platform.platform(), "jax": jax.__version__}
+    lines += ["", f"Machine: {meta['machine']}, jax {meta['jax']}."]
+    OUT.mkdir(exist_ok=True)
+    (OUT / "projection_spectrum_compatible.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+    (OUT / "projection_spectrum_compatible.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {OUT / 'projection_spectrum_compatible.md'}")
+
+
 if __name__ == "__main__":
-    main()
+    if "--compatible" in sys.argv:
+        compatible()
+    else:
+        main()

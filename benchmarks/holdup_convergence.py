@@ -1,0 +1,225 @@
+"""The holdup coefficient of the Sec. 4 slug, converged in d, with a band (issue 17).
+
+The runs: the Sec. 4 slug (D = 0.01 m, L0 = 1 m, f = 0.02, gravity, rho = 1000 kg/m^3),
+hybrid model, compatible scheme, P = 1e5 Pa (to a travel of 3 m) and 1e6 Pa (6 m), at
+D/d in RESOLUTIONS (the paper's d = 0.5 mm is D/d = 20), inviscid and with the preset
+viscosity nu = NU_ALPHA h sqrt(2 P / rho). Each run is a scene file under
+benchmarks/holdup/ run by ``jslug run``, so a long one continues with
+``jslug run --resume``; only the summaries (JSON) stay in the repository.
+
+For each run it estimates beta three ways, each with its standard error:
+- from the (B2) velocity fit (:func:`jslug.holdup.fit_beta`, travel > L0 / 2);
+- from the slope of the inner length against the travel (Eq. 13, :func:`beta_from_length`);
+- from the tail depth (Sec. 4.3, :func:`beta_from_tail`, the mean over travel > L0 / 2);
+then, per estimate and P, the spread over the resolutions, the observed order and a
+Richardson-extrapolated value with a band (the difference between the extrapolation and
+the finest run, or the finest run's standard error, whichever is larger).
+
+    python benchmarks/holdup_convergence.py --write           # the scene files
+    jslug run benchmarks/holdup/<name>.toml --out benchmarks/holdup/out/<name>   # each run
+    python benchmarks/holdup_convergence.py --summarise       # summaries from the results
+    python benchmarks/holdup_convergence.py --report          # table and plot from the summaries
+
+Writes benchmarks/results/holdup_convergence.{json,md,png}.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import jslug
+
+HERE = Path(__file__).parent
+SCENES = HERE / "holdup"
+OUT = HERE / "results"
+D, L0, F, RHO = 0.01, 1.0, 0.02, 1000.0
+RESOLUTIONS = (10, 14, 20)
+TRAVEL = {1e5: 3.0, 1e6: 6.0}
+PAPER = {"velocity fit": {1e5: 0.0415, 1e6: 0.0435}, "tail depth": {1e5: 0.040, 1e6: 0.040}}
+
+
+def name(P, D_over_d, viscous):
+    return f"sec4_P{P:.0e}_Dd{D_over_d}_{'visc' if viscous else 'inviscid'}".replace("+0", "")
+
+
+def t_end_for(P, travel):
+    """Time (s) the (B1) slug needs for ``travel``, plus 30 % for the holdup's slowing."""
+    U = math.sqrt(2.0 * P * D / (F * RHO * L0))      # terminal velocity of (B1)
+    tau = L0 * U / (P / RHO)                          # its time constant
+    # x(t) = U tau ln cosh(t / tau): invert for the travel
+    t = tau * math.acosh(math.exp(travel / (U * tau)))
+    return 1.3 * t
+
+
+def scene(P, D_over_d, viscous):
+    d = D / D_over_d
+    U = math.sqrt(2.0 * P / RHO)
+    h = 1.5 * d
+    n_out = 20
+    dt_out = 0.005 if P < 5e5 else 0.0025
+    dt = dt_out / math.ceil(dt_out / (0.25 * h / U))
+    t_end = dt_out * math.ceil(t_end_for(P, TRAVEL[P]) / dt_out)
+    effects = ("gravity", "free_surface", "shifting", "drive", "friction", "hybrid") + (("viscosity",) if viscous else ())
+    kw = {} if viscous else {"nu": 0.0}
+    sv = jslug.Solver(scheme="compatible", projection_guard=False)
+    del n_out
+    return jslug.scenes.horizontal_slug("sec4-p1e5", L0=L0, D=D, d=d, P=P, f=F, dt=dt, t_end=t_end,
+                                        output_interval=dt_out, effects=effects, solver=sv,
+                                        name=name(P, D_over_d, viscous), **kw)
+
+
+def runs():
+    for P in (1e5, 1e6):
+        for q in RESOLUTIONS:
+            for viscous in (False, True):
+                yield P, q, viscous
+
+
+def write():
+    SCENES.mkdir(exist_ok=True)
+    for P, q, viscous in runs():
+        sc = scene(P, q, viscous)
+        path = SCENES / f"{sc.name}.toml"
+        path.write_text(sc.to_toml())
+        print(f"{path}: {len(sc.particles()[0])} particles, dt = {sc.dt:.3g} s, t_end = {sc.t_end:.3g} s")
+
+
+def estimates(result_path, P):
+    """beta three ways (with standard errors) and the travel reached, from one result file."""
+    res = jslug.load(result_path)
+    dg = res.diagnostics
+    t = np.asarray(dg["time"])
+    travel = np.asarray(dg["front_position"]) - float(dg["front_position"][0])
+    u = np.asarray(dg["front_velocity"])
+    out = {"status": res.status, "t_last": float(t[-1]), "travel": float(np.nanmax(travel)),
+           "wall_s": float(res.timing.get("run_s", float("nan")))}
+    late = (L0 / 2, float(np.nanmax(travel)))
+    try:
+        fit = jslug.holdup.fit_beta(travel, u, t=t, P=P, L0=L0, f=F, D=D, rho=RHO, window=late)
+        out["velocity fit"] = (float(fit.beta), float(fit.stderr))
+    except (jslug.holdup.HoldupError, ValueError) as e:
+        out["velocity fit"] = (float("nan"), float("nan"))
+        out["velocity fit error"] = str(e)
+    try:
+        ln = jslug.holdup.beta_from_length(travel, np.asarray(dg["inner_length"]), window=late)
+        out["length slope"] = (float(ln.beta), float(ln.stderr))
+    except (jslug.holdup.HoldupError, ValueError) as e:
+        out["length slope"] = (float("nan"), float("nan"))
+        out["length slope error"] = str(e)
+    try:
+        tl = jslug.holdup.beta_from_tail(res)
+        b = np.asarray(tl.beta, float)
+        tr = np.asarray(tl.travel, float)
+        m = np.isfinite(b) & (tr > L0 / 2)
+        out["tail depth"] = (float(np.mean(b[m])), float(np.std(b[m]) / math.sqrt(max(m.sum(), 1))) if m.any()
+                             else float("nan"))
+    except (jslug.holdup.HoldupError, ValueError, AttributeError) as e:
+        out["tail depth"] = (float("nan"), float("nan"))
+        out["tail depth error"] = str(e)
+    return out
+
+
+def summarise():
+    summary = {}
+    for P, q, viscous in runs():
+        n = name(P, q, viscous)
+        path = SCENES / "out" / n / "result.h5"
+        if not path.exists():
+            continue
+        summary[n] = {"P": P, "D_over_d": q, "viscous": viscous, **estimates(path, P)}
+        print(n, summary[n])
+    OUT.mkdir(exist_ok=True)
+    (OUT / "holdup_convergence.json").write_text(json.dumps(summary, indent=1))
+
+
+def extrapolate(hs, betas, errs):
+    """(observed order, extrapolated value, band) from up to three resolutions (coarse to fine)."""
+    hs, betas, errs = (np.asarray(a, float) for a in (hs, betas, errs))
+    ok = np.isfinite(betas)
+    hs, betas, errs = hs[ok], betas[ok], errs[ok]
+    if len(betas) < 2:
+        return float("nan"), float("nan"), float("nan")
+    order = float("nan")
+    if len(betas) >= 3:
+        e1, e2 = betas[-3] - betas[-2], betas[-2] - betas[-1]
+        r = hs[-3] / hs[-2]
+        if e1 * e2 > 0 and abs(e2) < abs(e1):
+            order = math.log(abs(e1 / e2)) / math.log(r)
+    p = order if math.isfinite(order) else 1.0
+    r = hs[-2] / hs[-1]
+    ext = betas[-1] + (betas[-1] - betas[-2]) / (r ** p - 1.0)
+    band = max(abs(ext - betas[-1]), float(errs[-1]) if math.isfinite(errs[-1]) else 0.0)
+    return order, float(ext), float(band)
+
+
+def report():
+    summary = json.loads((OUT / "holdup_convergence.json").read_text())
+    lines = ["# Holdup coefficient of the Sec. 4 slug against d (benchmarks/holdup_convergence.py)", "",
+             "D = 0.01 m, L0 = 1 m, f = 0.02, gravity, hybrid model, compatible scheme. Travel: 3 m at "
+             "P = 1e5 Pa, 6 m at 1e6 Pa (runs that stopped early say how far they got). beta +- its "
+             "standard error; estimates over travel > L0 / 2.", "",
+             "| run | P (Pa) | D/d | viscosity | status | travel (m) | velocity fit | length slope | tail depth | run (s) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for n, r in sorted(summary.items(), key=lambda kv: (kv[1]["P"], kv[1]["viscous"], kv[1]["D_over_d"])):
+        cells = [f"{r[k][0]:.4f} +- {r[k][1]:.4f}" if math.isfinite(r[k][0]) else "-" for k in
+                 ("velocity fit", "length slope", "tail depth")]
+        lines.append(f"| {n} | {r['P']:.0e} | {r['D_over_d']} | {'preset' if r['viscous'] else 'none'} | "
+                     f"{r['status']} | {r['travel']:.2f} | " + " | ".join(cells) + f" | {r['wall_s']:.0f} |")
+    lines += ["", "Extrapolation in d (observed order from three resolutions, else order 1 assumed):", "",
+              "| P (Pa) | viscosity | estimate | values coarse to fine | order | extrapolated | band | paper |",
+              "|---|---|---|---|---|---|---|---|"]
+    for P in (1e5, 1e6):
+        for viscous in (False, True):
+            rows = [r for r in summary.values() if r["P"] == P and r["viscous"] == viscous]
+            rows.sort(key=lambda r: r["D_over_d"])
+            if len(rows) < 2:
+                continue
+            for key in ("velocity fit", "length slope", "tail depth"):
+                hs = [D / r["D_over_d"] for r in rows]
+                b = [r[key][0] for r in rows]
+                e = [r[key][1] for r in rows]
+                order, ext, band = extrapolate(hs, b, e)
+                paper = PAPER.get(key, {}).get(P, float("nan"))
+                lines.append(f"| {P:.0e} | {'preset' if viscous else 'none'} | {key} | "
+                             + ", ".join(f"{v:.4f}" for v in b) + f" | {order:.2f} | {ext:.4f} | {band:.4f} | "
+                             + (f"{paper:.4f}" if math.isfinite(paper) else "-") + " |")
+    (OUT / "holdup_convergence.md").write_text("\n".join(lines) + "\n")
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+        for i, P in enumerate((1e5, 1e6)):
+            for viscous, mk in ((False, "o"), (True, "s")):
+                for key, c in (("velocity fit", "C0"), ("length slope", "C1"), ("tail depth", "C2")):
+                    rows = sorted((r for r in summary.values() if r["P"] == P and r["viscous"] == viscous),
+                                  key=lambda r: r["D_over_d"])
+                    if not rows:
+                        continue
+                    ax[i].errorbar([D / r["D_over_d"] * 1e3 for r in rows], [r[key][0] for r in rows],
+                                   yerr=[r[key][1] for r in rows], marker=mk, color=c, ls="-" if not viscous else ":",
+                                   label=f"{key}{' (viscous)' if viscous else ''}")
+            for key, ls in (("velocity fit", "--"), ("tail depth", "-.")):
+                ax[i].axhline(PAPER[key][P], color="k", ls=ls, lw=0.8, label=f"paper, {key}")
+            ax[i].set_xlabel("d (mm)")
+            ax[i].set_ylabel("beta")
+            ax[i].set_title(f"P = {P:.0e} Pa")
+        ax[0].legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(OUT / "holdup_convergence.png", dpi=100)
+    except ImportError:
+        pass
+    print(f"wrote {OUT / 'holdup_convergence.md'}")
+
+
+if __name__ == "__main__":
+    if "--write" in sys.argv:
+        write()
+    if "--summarise" in sys.argv:
+        summarise()
+    if "--report" in sys.argv:
+        report()

@@ -1,0 +1,248 @@
+"""The compatible scheme (solver.scheme = 'compatible'): a projection that cannot amplify.
+
+The gradient of the pressure increment is the negative adjoint of the corrected divergence
+(jslug.pressure.CompatibleSystem): the PPE operator D D^T + eps L_c is symmetric positive
+definite and v* -> v is I - G (G^T G + eps L_c)^-1 G^T, with eigenvalues in (0, 1] on any
+particle configuration. These tests check the algebra on the stored ragged tail (where the
+paper's scheme amplifies by 1.16 a step), the hydrostatic tank, and inviscid runs with the
+projection guard off: a driven slug against (B1) at two CFL numbers, and the dam break.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jslug
+from jslug import neighbors, operators, pressure, stability
+from jslug import step as S
+from jslug.oned import tanh_velocity
+
+pytestmark = pytest.mark.xdist_group("compatible")
+
+DATA = Path(__file__).parent / "data" / "ragged_tail_dd8.npz"
+sys.path.insert(0, str(Path(__file__).parent.parent / "benchmarks"))
+
+
+def _ragged(**solver):
+    from accuracy_cost import scene
+    sc, _ = scene(D_over_d=8.0, cfl=0.1)
+    sc = sc.replace(solver=dataclasses.replace(sc.solver, max_neighbors=64, pressure_corrections=0,
+                                               scheme="compatible", projection_guard=False, **solver))
+    cfg, prm, _, _, _ = sc.build(validate=False)
+    d = np.load(DATA)
+    n = cfg.neighbors.capacity
+    x, act = np.zeros((n, 2)), np.zeros(n, bool)
+    x[: len(d["x"])], act[: len(d["x"])] = d["x"], d["active"]
+    return cfg, prm, x, act
+
+
+@pytest.fixture(scope="module")
+def ragged():
+    return _ragged()
+
+
+def _operators(cfg, prm, x, act):
+    x, act = jnp.asarray(x), jnp.asarray(act)
+    nl = neighbors.build(cfg.neighbors, x, act)
+    pd = S.compatible_pair_data(cfg, nl, x)
+    surface = S.classify(cfg, pd, x, act, prm.P, nl=nl)[0]
+    return nl, pd, surface
+
+
+def test_divergence_weights_reproduce_the_corrected_divergence_and_its_transpose(ragged):
+    cfg, prm, x, act = ragged
+    nl, pd, _ = _operators(cfg, prm, x, act)
+    B, BM, Bsum = pd.weights
+    key = jax.random.PRNGKey(0)
+    v = jnp.where(jnp.asarray(act)[:, None], jax.random.normal(key, x.shape), 0.0)
+    q = jnp.where(jnp.asarray(act), jax.random.normal(jax.random.PRNGKey(1), (x.shape[0],)), 0.0)
+    _, vg = neighbors.ghost_positions(cfg.neighbors, nl, jnp.asarray(x), v)
+    ref = operators.divergence(pd.pairs, v, jnp.concatenate([v, vg]), pd.Ginv, cfg.V)
+    div = operators.weighted_divergence(BM, Bsum, pd.nb_src, v)
+    np.testing.assert_allclose(np.asarray(div), np.asarray(ref), rtol=1e-12, atol=1e-9 * float(jnp.max(jnp.abs(ref))))
+    # <q, D v> = <D^T q, v>: the gradient -D^T is the negative adjoint of the divergence
+    lhs = float(jnp.sum(q * div))
+    rhs = float(jnp.sum(operators.weighted_divergence_transpose(BM, Bsum, pd.nb_src, q) * v))
+    assert abs(lhs - rhs) <= 1e-12 * abs(lhs)
+    # the corrected gradient from the same weights
+    g = operators.weighted_gradient(B, pd.nb_src, q)
+    g_ref = operators.corrected_gradient(pd.pairs, q, S.with_ghosts(q, nl, x.shape[0]), pd.Ginv, cfg.V)
+    np.testing.assert_allclose(np.asarray(g), np.asarray(g_ref), rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(g_ref))))
+
+
+def test_compatible_operator_is_symmetric_positive_definite(ragged):
+    cfg, prm, x, act = ragged
+    nl, pd, surface = _operators(cfg, prm, x, act)
+    coef = operators.laplacian_coefficients(pd.pairs, cfg.V, cfg.h)
+    B, BM, Bsum = pd.weights
+    unknown = jnp.asarray(act) & ~surface
+    sys0, _ = pressure.compatible_operator(B, BM, Bsum, coef, pd.nb_src, jnp.zeros_like(coef), unknown,
+                                           jnp.zeros(x.shape[0]), cfg.pressure.stabilization)
+    n = x.shape[0]
+    A = np.asarray(jax.vmap(lambda e: pressure.matvec(sys0, e))(jnp.eye(n))).T
+    rows = np.asarray(sys0.unknown)
+    Au = A[np.ix_(rows, rows)]
+    np.testing.assert_allclose(Au, Au.T, atol=1e-12 * np.abs(Au).max())
+    ev = np.linalg.eigvalsh(Au)
+    assert ev.min() > 0, ev.min()
+    # the rows that are not unknowns are identity rows
+    np.testing.assert_array_equal(A[~rows][:, ~rows], np.eye(int((~rows).sum())))
+
+
+def test_projection_cannot_amplify_on_the_ragged_tail(ragged):
+    """Largest eigenvalue <= 1 + 1e-10 where the paper's scheme has 1.16 (projection_spectrum.md);
+    with eps = 0 an orthogonal projection: eigenvalues 0 and 1, Pi^2 = Pi, Pi = Pi^T."""
+    cfg, prm, x, act = ragged
+    for eps in (cfg.pressure.stabilization, 0.0):
+        Pi, _ = stability.projection_matrix(cfg.replace(stabilization=eps), prm, x, act)
+        ev = np.linalg.eigvalsh(0.5 * (Pi + Pi.T))
+        np.testing.assert_allclose(Pi, Pi.T, atol=1e-10)
+        assert ev.max() <= 1 + 1e-10 and ev.min() >= -1e-10, (eps, ev.min(), ev.max())
+        if eps == 0.0:
+            np.testing.assert_allclose(Pi @ Pi, Pi, atol=1e-8)
+        else:
+            # the stabilisation leaves no eigenvalue at 0: measured smallest 5.8e-3
+            assert ev.min() > 1e-3
+    # the paper's scheme on the same state, for the record of what this replaces
+    r_paper, _ = stability.spectral_radius(cfg.replace(scheme="paper"), prm, x, act, projection_guard=False)
+    assert r_paper > 1.1
+
+
+def test_hydrostatic_tank_is_held_to_round_off():
+    """The lift holds the hydrostatic field exactly: measured 2.0e-9 rho g H and 8.9e-11 m/s over
+    500 steps (the paper's scheme: 5.0e-6 and 2.3e-6, tests/test_hydrostatic.py)."""
+    sc = jslug.scenes.hydrostatic_tank(width=0.05, depth=0.05, d=0.005)
+    sc = sc.replace(solver=dataclasses.replace(sc.solver, scheme="compatible", projection_guard=False))
+    r = jslug.simulate(sc, t_end=0.1)
+    assert r.status == "completed", r.fault
+    x0 = r.snapshots["x"][0]
+    y_top = x0[:, 1].max()
+    H = y_top - x0[:, 1].min()
+    err = max(np.max(np.abs(r.snapshots["p"][k] - 1000 * 9.81 * (y_top - r.snapshots["x"][k][:, 1])))
+              for k in range(1, len(r.times)))
+    assert err < 1e-8 * 1000 * 9.81 * H
+    assert np.max(np.linalg.norm(r.snapshots["v"], axis=-1)) < 1e-9
+    # one CG iteration a solve (measured mean 1.04 per step over the three solves)
+    assert np.mean(r.steps["cg_iters"]) < 3
+
+
+# ---------------------------------------------------------------- inviscid driven slug, two CFL numbers
+
+L0_SLUG, D_SLUG, P_SLUG, F_SLUG, DD = 0.05, 0.01, 1e4, 0.02, 12.0
+
+
+def _slug(cfl):
+    d = D_SLUG / DD
+    h = 1.5 * d
+    U = math.sqrt(2 * P_SLUG / 1000.0)
+    dt_out = 0.0025
+    dt = dt_out / math.ceil(dt_out / (cfl * h / U))
+    return jslug.scenes.horizontal_slug(
+        "coarse", L0=L0_SLUG, D=D_SLUG, d=d, P=P_SLUG, f=F_SLUG, dt=dt, t_end=0.03, output_interval=dt_out, nu=0.0,
+        effects=("gravity", "free_surface", "drive", "friction", "shifting"),
+        solver=jslug.Solver(scheme="compatible", projection_guard=False, cfl_max=1.5))
+
+
+@pytest.fixture(scope="module")
+def slug_pair():
+    return {cfl: jslug.simulate(_slug(cfl), throw=False) for cfl in (0.4, 0.2)}
+
+
+def test_inviscid_slug_follows_b1_at_two_cfl_numbers(slug_pair):
+    """No viscosity, no projection guard: both runs complete (the CFL numbers are nominal, at
+    sqrt(2 P / rho); the slug outruns that speed, hence cfl_max = 1.5) and its mean velocity stays
+    within 2 % of (B1) through 1.8 slug lengths of travel."""
+    u = {}
+    for cfl, r in slug_pair.items():
+        assert r.status == "completed", (cfl, r.fault)
+        dg = r.diagnostics
+        t = np.asarray(dg["time"])
+        ub1 = np.asarray(tanh_velocity(t, P=P_SLUG, L0=L0_SLUG, f=F_SLUG, D=D_SLUG, rho=1000.0))
+        um = np.asarray(dg["mean_axial_velocity"])
+        travel = np.asarray(dg["front_position"]) - dg["front_position"][0]
+        assert travel[-1] > 1.5 * L0_SLUG
+        err = np.max(np.abs(um[t >= 0.005] / ub1[t >= 0.005] - 1))
+        # measured 0.5 % (CFL 0.4) and 0.6 % (CFL 0.2)
+        assert err < 0.02, (cfl, err)
+        # no particle faster than 3 times the 1D slug speed (measured 1.2 times)
+        vmax = np.max(r.steps["cfl"] / r.steps["dt"]) * r.scene.h
+        assert vmax < 3 * np.max(ub1), (cfl, vmax / np.max(ub1))
+        u[cfl] = um
+    # the two time steps agree: measured RMS difference 2e-3 of the final velocity
+    assert np.sqrt(np.mean((u[0.4] - u[0.2]) ** 2)) < 1e-2 * np.max(np.abs(u[0.2]))
+
+
+def test_inviscid_slug_conserves_particles_volume_and_energy(slug_pair):
+    for cfl, r in slug_pair.items():
+        act = r.snapshots["active"]
+        assert all(int(a.sum()) == int(act[0].sum()) for a in act)
+        # no density relaxation here, so the kernel-sum volume is not driven by the solver (the
+        # raster liquid_area of tests/test_hard_cases.py counts the one-particle film the slug
+        # leaves along the wall as wider than it is: +5.7 %). The kernel sum reads a free surface
+        # as less dense, so the volume rises while the tail face slumps and lengthens: measured
+        # +1.1 % at t = 10 ms (CFL 0.4), back to 0.4 % at the end; asserted 2 %
+        assert r.scene.solver.density_relaxation == 0.0
+        vol = np.asarray(r.diagnostics["fluid_volume"])
+        assert np.max(np.abs(vol / vol[0] - 1)) < 0.02, (cfl, vol / vol[0] - 1)
+        # kinetic energy below the drive's work: the gas behind the slug expands by the volume the
+        # front face sweeps (the liquid, film included, keeps its volume), so the work is
+        # P D (front travel); friction only takes energy out. From a travel of 2 d on (at the
+        # first output, 0.7 d, the front particle's position is no measure of the face's travel);
+        # measured ratio KE / work at most 0.965
+        dg = r.diagnostics
+        travel = np.asarray(dg["front_position"]) - dg["front_position"][0]
+        work = P_SLUG * D_SLUG * travel
+        ke = np.asarray(dg["kinetic_energy"])
+        far = travel > 2 * r.scene.d
+        assert far.sum() >= len(far) - 2
+        assert np.all(ke[far] <= work[far]), (cfl, (ke[far] / work[far]).max())
+
+
+# ---------------------------------------------------------------- dam break
+
+def test_dam_break_to_T2_keeps_particles_volume_and_energy():
+    a, aod = 0.1, 16
+    sc = jslug.scenes.dam_break(a=a, a_over_d=aod, T_end=2.0, T_out=0.5)
+    assert sc.solver.scheme == "compatible" and "viscosity" not in sc.effects
+    r = jslug.simulate(sc, throw=False)
+    assert r.status == "completed", r.fault
+    g, d = 9.81, a / aod
+    m = sc.rho * sc.particle_volume
+    T = np.asarray(r.times) * math.sqrt(2 * g / a)
+    np.testing.assert_allclose(T[-1], 2.0, rtol=1e-9)
+    xs, vs = r.snapshots["x"], r.snapshots["v"]
+    assert all(len(x) == aod * 2 * aod for x in xs)
+    pe0 = m * g * np.sum(xs[0][:, 1])
+    # the kernel-sum volume (no density relaxation drives it here): measured -1.8 % at T = 2. The
+    # particles cluster in the surge (mean nearest-neighbour distance 0.79 d at T = 2, the paper's
+    # scheme alike), so a raster area of discs around the particles loses 17 % and is no measure.
+    vol = np.asarray(r.diagnostics["fluid_volume"])
+    assert np.max(np.abs(vol / vol[0] - 1)) < 0.03, vol / vol[0] - 1
+    for x, v, Tk in zip(xs[1:], vs[1:], T[1:]):
+        # no particle faster than 3 sqrt(2 g 2a)
+        assert np.max(np.linalg.norm(v, axis=1)) < 3 * math.sqrt(2 * g * 2 * a)
+        # kinetic energy against the potential energy released: the discrete scheme makes
+        # 1.6 % too much at a/d = 20 and 1.0 % at a/d = 40 (first order in d; the paper's
+        # scheme 3-4 % at a/d = 20); asserted: at most 3 % at a/d = 16
+        ke = 0.5 * m * np.sum(v * v)
+        released = pe0 - m * g * np.sum(x[:, 1])
+        assert ke <= 1.03 * released, (Tk, ke / released)
+    # the surge front at T = 2 (measured 2.58 a at a/d = 20, 2.63 a at a/d = 40)
+    front = xs[-1][:, 0].max() / a
+    assert 2.4 < front < 2.8, front
+
+
+def test_scheme_and_stabilization_are_validated():
+    with pytest.raises(jslug.SceneError, match="solver.scheme"):
+        jslug.scenes.hydrostatic_tank(solver=jslug.Solver(scheme="exact")).validate()
+    with pytest.raises(jslug.SceneError, match="solver.stabilization"):
+        jslug.scenes.hydrostatic_tank(solver=jslug.Solver(scheme="compatible", stabilization=-1.0)).validate()
+    with pytest.raises(ValueError, match="a_over_d"):
+        jslug.scenes.dam_break(a_over_d=2.5)
