@@ -192,14 +192,15 @@ def compatible_rhs(sys: CompatibleSystem, p_known, source):
 
 
 def reference_norm(sys, p_known, source):
-    """The norm a solve's residual is measured against: ||rhs||, or for a compatible system
-    the norm of the right-hand side the total pressure would have (the increment's own
-    right-hand side vanishes in a steady state, and no residual is small against zero)."""
+    """The norm a solve's residual is measured against: ||rhs||, or for a compatible system the
+    norms of the two parts of its right-hand side, -(rho/dt) D v* and D grad(lift), taken apart
+    (in a steady state they cancel, and no residual is small against their difference, zero)."""
     if not isinstance(sys, CompatibleSystem):
         return None
-    g = weighted_gradient(sys.B, sys.nb_src, jnp.where(sys.cols, 0.0, p_known), sys.nb_off)
-    r = jnp.where(sys.unknown, source + weighted_divergence(sys.BM, sys.Bsum, sys.nb_src, g), 0.0)
-    return jnp.sqrt(jnp.sum(r * r))
+    g = weighted_gradient(sys.B, sys.nb_src, _lift(sys, p_known), sys.nb_off)
+    r = jnp.where(sys.unknown, weighted_divergence(sys.BM, sys.Bsum, sys.nb_src, g), 0.0)
+    s = jnp.where(sys.unknown, source, 0.0)
+    return jnp.sqrt(jnp.sum(r * r) + jnp.sum(s * s))
 
 
 def with_lift(sys, lift):

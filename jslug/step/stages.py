@@ -238,8 +238,16 @@ def compatible_passes(cfg, scheme: Scheme, fr: Frame, source, nb_off, corr, warm
         m_i = corr.m_i if corr is not None else jnp.einsum("nk,nka->na", fr.coef, -fr.pd.pairs.dx)
         src0 = -jnp.sum(m_i * (prm.rho * prm.g), axis=-1)
 
+    def start(system, b, guess):
+        # a warm start worse than none is dropped: the lift's later passes and the increment
+        # have right-hand sides that can vanish (a steady state), against which the previous
+        # step's values are noise no relative tolerance can reach
+        r = b - pressure.matvec(system, jnp.where(system.unknown, guess, b))
+        return jnp.where(jnp.sum(r * r) <= jnp.sum(b * b), guess, jnp.zeros_like(guess))
+
     def lift_pass(src, pk, guess):
-        return solve(compact, pressure.rhs(compact, parts, pk, src), guess, None, pk)
+        b = pressure.rhs(compact, parts, pk, src)
+        return solve(compact, b, start(compact, b, guess), None, pk)
 
     lift, iters, _ = lift_pass(src0, fr.p_known, warm[0])
     cap = iters >= cfg.pressure.max_cg_iter
@@ -252,7 +260,8 @@ def compatible_passes(cfg, scheme: Scheme, fr: Frame, source, nb_off, corr, warm
         iters = iters + it_k
         cap = cap | (it_k >= cfg.pressure.max_cg_iter)
     sys_ = pressure.with_lift(sys0, lift)
-    dp, it_k, res = solve(sys_, pressure.rhs(sys_, parts, pk, source), pressure.unknowns_of(sys_, warm[-1], pk),
+    b = pressure.rhs(sys_, parts, pk, source)
+    dp, it_k, res = solve(sys_, b, start(sys_, b, pressure.unknowns_of(sys_, warm[-1], pk)),
                           pressure.reference_norm(sys_, pk, source), pk)
     cap = cap | (it_k >= cfg.pressure.max_cg_iter)
     return PressureSolution(pressure.pressure_of(sys_, dp, pk), jnp.stack(seen) if seen else None, iters + it_k,

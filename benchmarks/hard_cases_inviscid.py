@@ -1,0 +1,114 @@
+"""The hard-case suite (tests/test_hard_cases.py) inviscid with the compatible scheme (issue 17).
+
+Each test function of tests/test_hard_cases.py runs with every scene it simulates rewritten:
+no 'viscosity' effect (nu = 0), solver.scheme = 'compatible', projection guard off, shifting
+as the test declares it, density relaxation as the test sets it. The tests' own assertions
+were measured on the paper's scheme with the presets' viscosity; they are recorded (pass or
+the first failed assertion), but the criteria here are the issue's "complete":
+- the run completes (no fault);
+- no particle faster than 3 times the 1D slug speed sqrt(2 P / rho) (or, without a drive,
+  sqrt(2 g extent), the scene's own velocity scale);
+- the particle count is exact;
+- the kernel-sum volume within 1 % (on runs without density relaxation, where the solver does
+  not drive the kernel sum).
+
+    python benchmarks/hard_cases_inviscid.py    # about 10 minutes on 2 cores
+
+Writes benchmarks/results/hard_cases_inviscid.{json,md}.
+"""
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import json
+import platform
+import sys
+import time
+import traceback
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import jslug
+
+ROOT = Path(__file__).parent.parent
+OUT = Path(__file__).parent / "results"
+sys.path.insert(0, str(ROOT / "tests"))
+
+import test_hard_cases as hc  # noqa: E402
+
+RECORDS: list = []
+_simulate = jslug.simulate
+
+
+def inviscid(sc):
+    return sc.replace(nu=0.0, effects=tuple(e for e in sc.effects if e != "viscosity"),
+                      solver=dataclasses.replace(sc.solver, scheme="compatible", projection_guard=False))
+
+
+def simulate(sc, *a, **kw):
+    sc = inviscid(sc if isinstance(sc, jslug.Scene) else jslug.Scene.from_toml(sc))
+    kw["throw"] = False
+    r = _simulate(sc, *a, **kw)
+    rec = {"scene": sc.name, "particles": int(len(sc.particles()[0])), "status": r.status, "fault": r.fault,
+           "t_last": float(r.times[-1]) if len(r.times) else 0.0}
+    U = sc.velocity_scale()
+    if r.snapshots and len(r.snapshots.get("v", [])):
+        v = r.snapshots["v"]
+        act = r.snapshots["active"]
+        rec["vmax_over_U"] = float(max(np.max(np.linalg.norm(v[k][act[k]], axis=1)) for k in range(len(v)))) / U
+        rec["count_exact"] = bool(all(int(a_.sum()) == int(act[0].sum()) for a_ in act))
+    vol = np.asarray(r.diagnostics.get("fluid_volume", [np.nan]))
+    rec["volume_change"] = float(np.nanmax(np.abs(vol / vol[0] - 1)))
+    rec["density_relaxation"] = float(sc.solver.density_relaxation)
+    RECORDS.append(rec)
+    return r
+
+
+def main():
+    jslug.simulate = simulate
+    hc.jslug.simulate = simulate
+    tests = [(n, f) for n, f in inspect.getmembers(hc, inspect.isfunction) if n.startswith("test_")]
+    rows = []
+    for name, fn in tests:
+        if inspect.signature(fn).parameters:
+            continue
+        start = len(RECORDS)
+        t0 = time.perf_counter()
+        try:
+            fn()
+            outcome = "passed"
+        except AssertionError as e:
+            outcome = "assertion: " + (str(e).splitlines()[0][:120] if str(e) else traceback.format_exc().splitlines()[-2][:120])
+        except Exception as e:  # noqa: BLE001 (recorded, the study goes on)
+            outcome = f"{type(e).__name__}: {str(e)[:120]}"
+        runs = RECORDS[start:]
+        ok = all(r["status"] == "completed" and r.get("vmax_over_U", 0) < 3 and r.get("count_exact", True)
+                 and (r["density_relaxation"] > 0 or r["volume_change"] < 0.01) for r in runs)
+        rows.append({"test": name, "outcome": outcome, "complete": ok, "runs": runs, "wall_s": time.perf_counter() - t0})
+        print(name, outcome, ok, runs, flush=True)
+    meta = {"machine": platform.platform(), "jax": jax.__version__}
+    OUT.mkdir(exist_ok=True)
+    (OUT / "hard_cases_inviscid.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1, default=str))
+    L = ["# The hard cases inviscid with the compatible scheme (benchmarks/hard_cases_inviscid.py)", "",
+         "Every scene of tests/test_hard_cases.py without the 'viscosity' effect (nu = 0), "
+         "`solver.scheme = 'compatible'`, projection guard off. 'complete': every run of the test completed, no "
+         "particle above 3 times the scene's velocity scale (sqrt(2 P / rho), or sqrt(2 g extent) without a "
+         "drive), the particle count exact, the kernel-sum volume within 1 % where density relaxation is off. "
+         "'test's assertions': the test's own checks, measured on the paper's scheme with the presets' "
+         "viscosity (a failure there is a different answer, not necessarily a worse one).", "",
+         "| test | complete | runs: status, max speed / scale, volume change | test's assertions | wall (s) |",
+         "|---|---|---|---|---|"]
+    for r in rows:
+        runs = "; ".join(f"{x['status']}, {x.get('vmax_over_U', float('nan')):.2f}, {x['volume_change']:.2%}"
+                         + (f" ({x['fault']})" if x["status"] != "completed" else "") for x in r["runs"])
+        L.append(f"| {r['test']} | {'yes' if r['complete'] else 'no'} | {runs} | {r['outcome'].replace('|', '/')} | "
+                 f"{r['wall_s']:.0f} |")
+    L += ["", f"Machine: {meta['machine']}, jax {meta['jax']}."]
+    (OUT / "hard_cases_inviscid.md").write_text("\n".join(L) + "\n")
+    print(f"wrote {OUT / 'hard_cases_inviscid.md'}")
+
+
+if __name__ == "__main__":
+    main()
