@@ -69,7 +69,9 @@ def slug(scheme, D_over_d, cfl):
            "t_last": float(t[-1]), "fault": r.fault, "wall_s": wall,
            "err_b1_front": float(np.max(np.abs(u[early] / ub1[early] - 1))) if early.any() else float("nan"),
            "err_b1_mean": float(np.max(np.abs(um[early] / ub1[early] - 1))) if early.any() else float("nan"),
-           "beta": float("nan"), "vmax_over_b1": float(r.timing.get("cfl_max", float("nan")) * sc.h / dt / ub1.max()),
+           "beta": float("nan"),
+           "vmax_over_b1": float(np.max(r.steps["cfl"] / r.steps["dt"]) * sc.h / ub1.max()) if len(r.steps["cfl"])
+           else float("nan"),
            "cg_per_step": float(np.mean(dg["cg_iters"][1:]))}
     if r.status == "completed":
         rec["beta"] = float(jslug.holdup.fit_beta(xf[t >= 0.005], u[t >= 0.005], P=P, L0=L0, f=F, D=D, rho=RHO).beta)

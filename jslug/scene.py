@@ -84,8 +84,8 @@ class Solver:
         with the compact Laplacian) or 'compatible' (the gradient of the pressure increment is
         the negative adjoint of the corrected divergence: a projection that cannot amplify
         velocity fields on any particle configuration; docs/theory.md).
-    stabilization: the compatible scheme's pressure stabilisation eps (compact Laplacian added to
-        D D^T; eps = 0 leaves the wide stencil's checkerboard modes in the pressure).
+    stabilization: the compatible scheme's pressure stabilisation eps > 0 (the compact Laplacian
+        added to D D^T; without it D D^T is singular on the wide stencil's checkerboard modes).
     density_relaxation: share of a particle's kernel-sum error the PPE removes per step (0: off).
         Only for lattices that fit the walls (rows dy/2 from each wall): a mismatched
         wall row reads as a density error and is pushed violently into place.
@@ -378,9 +378,10 @@ class Scene:
         if s.scheme not in SCHEMES:
             raise SceneError(f"solver.scheme must be one of {', '.join(repr(k) for k in SCHEMES)}, got {s.scheme!r}")
         if not (isinstance(s.stabilization, (int, float)) and math.isfinite(s.stabilization)
-                and 0 <= s.stabilization <= 10):
-            raise SceneError(f"solver.stabilization must be a number in [0, 10] (the compatible scheme's "
-                             f"pressure stabilisation, e.g. 0.1), got {s.stabilization!r}")
+                and 0 < s.stabilization <= 10):
+            raise SceneError(f"solver.stabilization must be a number in (0, 10] (the compatible scheme's "
+                             f"pressure stabilisation, e.g. 0.1; 0 leaves D D^T singular on the wide stencil's "
+                             f"checkerboard modes and CG does not converge), got {s.stabilization!r}")
         if s.density_relaxation > 0.5:
             raise SceneError(f"solver.density_relaxation = {s.density_relaxation} overcorrects (values above "
                              "0.5 oscillate): use a value in [0, 0.5], e.g. 0.05")

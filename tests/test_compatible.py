@@ -116,7 +116,7 @@ def test_projection_cannot_amplify_on_the_ragged_tail(ragged):
 
 
 def test_hydrostatic_tank_is_held_to_round_off():
-    """The lift holds the hydrostatic field exactly: measured 2.0e-9 rho g H and 8.9e-11 m/s over
+    """The lift holds the hydrostatic field exactly: measured 3.2e-9 rho g H and 4.0e-11 m/s over
     500 steps (the paper's scheme: 5.0e-6 and 2.3e-6, tests/test_hydrostatic.py)."""
     sc = jslug.scenes.hydrostatic_tank(width=0.05, depth=0.05, d=0.005)
     sc = sc.replace(solver=dataclasses.replace(sc.solver, scheme="compatible", projection_guard=False))
@@ -129,7 +129,7 @@ def test_hydrostatic_tank_is_held_to_round_off():
               for k in range(1, len(r.times)))
     assert err < 1e-8 * 1000 * 9.81 * H
     assert np.max(np.linalg.norm(r.snapshots["v"], axis=-1)) < 1e-9
-    # one CG iteration a solve (measured mean 1.04 per step over the three solves)
+    # measured 0.34 CG iterations a step over its four solves (most start converged)
     assert np.mean(r.steps["cg_iters"]) < 3
 
 
@@ -169,14 +169,14 @@ def test_inviscid_slug_follows_b1_at_two_cfl_numbers(slug_pair):
         travel = np.asarray(dg["front_position"]) - dg["front_position"][0]
         assert travel[-1] > 1.5 * L0_SLUG
         err = np.max(np.abs(um[t >= 0.005] / ub1[t >= 0.005] - 1))
-        # measured 0.5 % (CFL 0.4) and 0.6 % (CFL 0.2)
+        # measured 0.53 % (CFL 0.4) and 0.55 % (CFL 0.2); the issue's bound 2 %
         assert err < 0.02, (cfl, err)
-        # no particle faster than 3 times the 1D slug speed (measured 1.2 times)
+        # no particle faster than 3 times the 1D slug speed (measured 1.11 and 1.13 times)
         vmax = np.max(r.steps["cfl"] / r.steps["dt"]) * r.scene.h
         assert vmax < 3 * np.max(ub1), (cfl, vmax / np.max(ub1))
         u[cfl] = um
-    # the two time steps agree: measured RMS difference 2e-3 of the final velocity
-    assert np.sqrt(np.mean((u[0.4] - u[0.2]) ** 2)) < 1e-2 * np.max(np.abs(u[0.2]))
+    # the two time steps agree: measured RMS difference 3.6e-4 of the largest velocity
+    assert np.sqrt(np.mean((u[0.4] - u[0.2]) ** 2)) < 1.2e-3 * np.max(np.abs(u[0.2]))
 
 
 def test_inviscid_slug_conserves_particles_volume_and_energy(slug_pair):
@@ -187,7 +187,7 @@ def test_inviscid_slug_conserves_particles_volume_and_energy(slug_pair):
         # raster liquid_area of tests/test_hard_cases.py counts the one-particle film the slug
         # leaves along the wall as wider than it is: +5.7 %). The kernel sum reads a free surface
         # as less dense, so the volume rises while the tail face slumps and lengthens: measured
-        # +1.1 % at t = 10 ms (CFL 0.4), back to 0.4 % at the end; asserted 2 %
+        # +1.1 % (CFL 0.4) and +1.2 % (CFL 0.2) at t = 10 ms, 0.4 % and 0.1 % at the end; asserted 2 %
         assert r.scene.solver.density_relaxation == 0.0
         vol = np.asarray(r.diagnostics["fluid_volume"])
         assert np.max(np.abs(vol / vol[0] - 1)) < 0.02, (cfl, vol / vol[0] - 1)
@@ -195,7 +195,7 @@ def test_inviscid_slug_conserves_particles_volume_and_energy(slug_pair):
         # front face sweeps (the liquid, film included, keeps its volume), so the work is
         # P D (front travel); friction only takes energy out. From a travel of 2 d on (at the
         # first output, 0.7 d, the front particle's position is no measure of the face's travel);
-        # measured ratio KE / work at most 0.965
+        # measured ratio KE / work at most 0.965 (CFL 0.4) and 0.961 (CFL 0.2)
         dg = r.diagnostics
         travel = np.asarray(dg["front_position"]) - dg["front_position"][0]
         work = P_SLUG * D_SLUG * travel
@@ -220,29 +220,30 @@ def test_dam_break_to_T2_keeps_particles_volume_and_energy():
     xs, vs = r.snapshots["x"], r.snapshots["v"]
     assert all(len(x) == aod * 2 * aod for x in xs)
     pe0 = m * g * np.sum(xs[0][:, 1])
-    # the kernel-sum volume (no density relaxation drives it here): measured -1.8 % at T = 2. The
+    # the kernel-sum volume (no density relaxation drives it here): measured -2.2 % at T = 2. The
     # particles cluster in the surge (mean nearest-neighbour distance 0.79 d at T = 2, the paper's
     # scheme alike), so a raster area of discs around the particles loses 17 % and is no measure.
     vol = np.asarray(r.diagnostics["fluid_volume"])
     assert np.max(np.abs(vol / vol[0] - 1)) < 0.03, vol / vol[0] - 1
     for x, v, Tk in zip(xs[1:], vs[1:], T[1:]):
-        # no particle faster than 3 sqrt(2 g 2a)
+        # no particle faster than 3 sqrt(2 g 2a) (measured at most 0.94 times it)
         assert np.max(np.linalg.norm(v, axis=1)) < 3 * math.sqrt(2 * g * 2 * a)
         # kinetic energy against the potential energy released: the discrete scheme makes
-        # 1.6 % too much at a/d = 20 and 1.0 % at a/d = 40 (first order in d; the paper's
-        # scheme 3-4 % at a/d = 20); asserted: at most 3 % at a/d = 16
+        # 2.1 % too much at a/d = 20 and 1.1 % at a/d = 40 (first order in d; the paper's
+        # scheme 3-4 % at a/d = 20); measured 2.6 % at a/d = 16, asserted 3 %
         ke = 0.5 * m * np.sum(v * v)
         released = pe0 - m * g * np.sum(x[:, 1])
         assert ke <= 1.03 * released, (Tk, ke / released)
-    # the surge front at T = 2 (measured 2.58 a at a/d = 20, 2.63 a at a/d = 40)
+    # the surge front at T = 2: measured 2.55 a here (2.58 a at a/d = 20, 2.63 a at a/d = 40)
     front = xs[-1][:, 0].max() / a
-    assert 2.4 < front < 2.8, front
+    assert 2.45 < front < 2.65, front
 
 
 def test_scheme_and_stabilization_are_validated():
     with pytest.raises(jslug.SceneError, match="solver.scheme"):
         jslug.scenes.hydrostatic_tank(solver=jslug.Solver(scheme="exact")).validate()
-    with pytest.raises(jslug.SceneError, match="solver.stabilization"):
-        jslug.scenes.hydrostatic_tank(solver=jslug.Solver(scheme="compatible", stabilization=-1.0)).validate()
+    for eps in (-1.0, 0.0):
+        with pytest.raises(jslug.SceneError, match="solver.stabilization"):
+            jslug.scenes.hydrostatic_tank(solver=jslug.Solver(scheme="compatible", stabilization=eps)).validate()
     with pytest.raises(ValueError, match="a_over_d"):
         jslug.scenes.dam_break(a_over_d=2.5)

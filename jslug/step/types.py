@@ -34,7 +34,8 @@ class PressureSettings:
             (the gradient of the pressure increment is the negative adjoint of the corrected
             divergence, so the projection cannot amplify; :class:`jslug.pressure.CompatibleSystem`).
         stabilization: the compatible scheme's weight eps of the compact Laplacian added to
-            D D^T (keeps checkerboard pressure modes out; >= 0).
+            D D^T (keeps checkerboard pressure modes out; > 0 for a run, 0 only for the dense
+            projection matrix of :mod:`jslug.stability`).
     """
 
     max_cg_iter: int = 1000
