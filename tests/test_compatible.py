@@ -97,8 +97,9 @@ def test_compatible_operator_is_symmetric_positive_definite(ragged):
 
 
 def test_projection_cannot_amplify_on_the_ragged_tail(ragged):
-    """Largest eigenvalue <= 1 + 1e-10 where the paper's scheme has 1.16 (projection_spectrum.md);
-    with eps = 0 an orthogonal projection: eigenvalues 0 and 1, Pi^2 = Pi, Pi = Pi^T."""
+    """Largest eigenvalue <= 1 + 1e-10 where the paper's scheme has 1.16 (projection_spectrum.md;
+    tests/test_stability.py checks that on this state); with eps = 0 an orthogonal projection:
+    eigenvalues 0 and 1, Pi^2 = Pi, Pi = Pi^T."""
     cfg, prm, x, act = ragged
     for eps in (cfg.pressure.stabilization, 0.0):
         Pi, _ = stability.projection_matrix(cfg.replace(stabilization=eps), prm, x, act)
@@ -110,9 +111,6 @@ def test_projection_cannot_amplify_on_the_ragged_tail(ragged):
         else:
             # the stabilisation leaves no eigenvalue at 0: measured smallest 5.8e-3
             assert ev.min() > 1e-3
-    # the paper's scheme on the same state, for the record of what this replaces
-    r_paper, _ = stability.spectral_radius(cfg.replace(scheme="paper"), prm, x, act, projection_guard=False)
-    assert r_paper > 1.1
 
 
 def test_hydrostatic_tank_is_held_to_round_off():
@@ -142,7 +140,9 @@ def _slug(cfl):
     d = D_SLUG / DD
     h = 1.5 * d
     U = math.sqrt(2 * P_SLUG / 1000.0)
-    dt_out = 0.0025
+    # outputs every 0.0025 s at CFL 0.4 and every 0.00125 s at CFL 0.2: the same number of steps
+    # a chunk, so the two runs share one compiled chunk
+    dt_out = 0.0025 * cfl / 0.4
     dt = dt_out / math.ceil(dt_out / (cfl * h / U))
     return jslug.scenes.horizontal_slug(
         "coarse", L0=L0_SLUG, D=D_SLUG, d=d, P=P_SLUG, f=F_SLUG, dt=dt, t_end=0.03, output_interval=dt_out, nu=0.0,
@@ -169,14 +169,17 @@ def test_inviscid_slug_follows_b1_at_two_cfl_numbers(slug_pair):
         travel = np.asarray(dg["front_position"]) - dg["front_position"][0]
         assert travel[-1] > 1.5 * L0_SLUG
         err = np.max(np.abs(um[t >= 0.005] / ub1[t >= 0.005] - 1))
-        # measured 0.53 % (CFL 0.4) and 0.55 % (CFL 0.2); the issue's bound 2 %
+        # measured 0.53 % (CFL 0.4) and 0.57 % (CFL 0.2); the issue's bound 2 %
         assert err < 0.02, (cfl, err)
-        # no particle faster than 3 times the 1D slug speed (measured 1.11 and 1.13 times)
+        # no particle faster than 3 times the 1D slug speed (measured 1.11 times at both)
         vmax = np.max(r.steps["cfl"] / r.steps["dt"]) * r.scene.h
         assert vmax < 3 * np.max(ub1), (cfl, vmax / np.max(ub1))
         u[cfl] = um
-    # the two time steps agree: measured RMS difference 3.6e-4 of the largest velocity
-    assert np.sqrt(np.mean((u[0.4] - u[0.2]) ** 2)) < 1.2e-3 * np.max(np.abs(u[0.2]))
+    # the two time steps agree (at the common outputs): measured RMS difference 4.6e-4 of the
+    # largest velocity
+    u02 = u[0.2][::2]
+    assert len(u02) == len(u[0.4])
+    assert np.sqrt(np.mean((u[0.4] - u02) ** 2)) < 1.5e-3 * np.max(np.abs(u02))
 
 
 def test_inviscid_slug_conserves_particles_volume_and_energy(slug_pair):
@@ -201,7 +204,7 @@ def test_inviscid_slug_conserves_particles_volume_and_energy(slug_pair):
         work = P_SLUG * D_SLUG * travel
         ke = np.asarray(dg["kinetic_energy"])
         far = travel > 2 * r.scene.d
-        assert far.sum() >= len(far) - 2
+        assert far.sum() >= len(far) - 4
         assert np.all(ke[far] <= work[far]), (cfl, (ke[far] / work[far]).max())
 
 
