@@ -207,16 +207,25 @@ def pressure_passes(cfg, scheme: Scheme, fr: Frame, source, nb_off, corr, warm, 
     def one(src, pk, guess):
         return solve(sys0, pressure.rhs(sys0, parts, pk, src), guess, None, pk)
 
-    p_, iters, res = one(source, fr.p_known, warm[0])
+    p_, seen, iters, cap, res, _ = _pass_loop(cfg, scheme, fr, nb_off, corr, source, source, warm, one)
+    return PressureSolution(p_, seen, iters, res, cap)
+
+
+def _pass_loop(cfg, scheme, fr, nb_off, corr, base, first, warm, one):
+    """The first solve (source ``first``) and the correction passes (each from ``base`` and the
+    previous pass's pressure): (p, the passes' pressures, iterations, iteration cap hit,
+    last residual, last Dirichlet values)."""
+    p_, iters, res = one(first, fr.p_known, warm[0])
     cap = iters >= cfg.pressure.max_cg_iter
+    pk = fr.p_known
     seen = []
     for k in range(cfg.pressure.pressure_corrections):
         seen.append(p_)
-        src_k, pk_k = _correct_with(cfg, scheme, fr, nb_off, corr, source, p_)
-        p_, it_k, res = one(src_k, pk_k, warm[k + 1])
+        src_k, pk = _correct_with(cfg, scheme, fr, nb_off, corr, base, p_)
+        p_, it_k, res = one(src_k, pk, warm[k + 1])
         iters = iters + it_k
         cap = cap | (it_k >= cfg.pressure.max_cg_iter)
-    return PressureSolution(p_, jnp.stack(seen) if seen else None, iters, res, cap)
+    return p_, (jnp.stack(seen) if seen else None), iters, cap, res, pk
 
 
 def compatible_passes(cfg, scheme: Scheme, fr: Frame, source, nb_off, corr, warm, solver, prm) -> PressureSolution:
@@ -249,23 +258,13 @@ def compatible_passes(cfg, scheme: Scheme, fr: Frame, source, nb_off, corr, warm
         b = pressure.rhs(compact, parts, pk, src)
         return solve(compact, b, start(compact, b, guess), None, pk)
 
-    lift, iters, _ = lift_pass(src0, fr.p_known, warm[0])
-    cap = iters >= cfg.pressure.max_cg_iter
-    pk = fr.p_known
-    seen = []
-    for k in range(cfg.pressure.pressure_corrections):
-        seen.append(lift)
-        src_k, pk = _correct_with(cfg, scheme, fr, nb_off, corr, zero, lift)
-        lift, it_k, _ = lift_pass(src_k, pk, warm[k + 1])
-        iters = iters + it_k
-        cap = cap | (it_k >= cfg.pressure.max_cg_iter)
+    lift, seen, iters, cap, _, pk = _pass_loop(cfg, scheme, fr, nb_off, corr, zero, src0, warm, lift_pass)
     sys_ = pressure.with_lift(sys0, lift)
     b = pressure.rhs(sys_, parts, pk, source)
     dp, it_k, res = solve(sys_, b, start(sys_, b, pressure.unknowns_of(sys_, warm[-1], pk)),
                           pressure.reference_norm(sys_, pk, source), pk)
     cap = cap | (it_k >= cfg.pressure.max_cg_iter)
-    return PressureSolution(pressure.pressure_of(sys_, dp, pk), jnp.stack(seen) if seen else None, iters + it_k,
-                            res, cap, dp)
+    return PressureSolution(pressure.pressure_of(sys_, dp, pk), seen, iters + it_k, res, cap, dp)
 
 
 def pressure_failed(sol: PressureSolution, prm):
