@@ -24,8 +24,6 @@ from jslug import neighbors, operators, pressure, stability
 from jslug import step as S
 from jslug.oned import tanh_velocity
 
-pytestmark = pytest.mark.xdist_group("compatible")
-
 DATA = Path(__file__).parent / "data" / "ragged_tail_dd8.npz"
 sys.path.insert(0, str(Path(__file__).parent.parent / "benchmarks"))
 
@@ -58,36 +56,45 @@ def _operators(cfg, prm, x, act):
 
 def test_divergence_weights_reproduce_the_corrected_divergence_and_its_transpose(ragged):
     cfg, prm, x, act = ragged
-    nl, pd, _ = _operators(cfg, prm, x, act)
-    B, BM, Bsum = pd.weights
-    key = jax.random.PRNGKey(0)
-    v = jnp.where(jnp.asarray(act)[:, None], jax.random.normal(key, x.shape), 0.0)
+
+    @jax.jit
+    def compare(x, act, v, q):
+        nl, pd, _ = _operators(cfg, prm, x, act)
+        B, BM, Bsum = pd.weights
+        _, vg = neighbors.ghost_positions(cfg.neighbors, nl, x, v)
+        ref = operators.divergence(pd.pairs, v, jnp.concatenate([v, vg]), pd.Ginv, cfg.V)
+        div = operators.weighted_divergence(BM, Bsum, pd.nb_src, v)
+        lhs = jnp.sum(q * div)
+        rhs = jnp.sum(operators.weighted_divergence_transpose(BM, Bsum, pd.nb_src, q) * v)
+        g = operators.weighted_gradient(B, pd.nb_src, q)
+        g_ref = operators.corrected_gradient(pd.pairs, q, S.with_ghosts(q, nl, x.shape[0]), pd.Ginv, cfg.V)
+        return div, ref, lhs, rhs, g, g_ref
+
+    v = jnp.where(jnp.asarray(act)[:, None], jax.random.normal(jax.random.PRNGKey(0), x.shape), 0.0)
     q = jnp.where(jnp.asarray(act), jax.random.normal(jax.random.PRNGKey(1), (x.shape[0],)), 0.0)
-    _, vg = neighbors.ghost_positions(cfg.neighbors, nl, jnp.asarray(x), v)
-    ref = operators.divergence(pd.pairs, v, jnp.concatenate([v, vg]), pd.Ginv, cfg.V)
-    div = operators.weighted_divergence(BM, Bsum, pd.nb_src, v)
-    np.testing.assert_allclose(np.asarray(div), np.asarray(ref), rtol=1e-12, atol=1e-9 * float(jnp.max(jnp.abs(ref))))
+    div, ref, lhs, rhs, g, g_ref = (np.asarray(a) for a in compare(jnp.asarray(x), jnp.asarray(act), v, q))
+    np.testing.assert_allclose(div, ref, rtol=1e-12, atol=1e-9 * np.max(np.abs(ref)))
     # <q, D v> = <D^T q, v>: the gradient -D^T is the negative adjoint of the divergence
-    lhs = float(jnp.sum(q * div))
-    rhs = float(jnp.sum(operators.weighted_divergence_transpose(BM, Bsum, pd.nb_src, q) * v))
     assert abs(lhs - rhs) <= 1e-12 * abs(lhs)
     # the corrected gradient from the same weights
-    g = operators.weighted_gradient(B, pd.nb_src, q)
-    g_ref = operators.corrected_gradient(pd.pairs, q, S.with_ghosts(q, nl, x.shape[0]), pd.Ginv, cfg.V)
-    np.testing.assert_allclose(np.asarray(g), np.asarray(g_ref), rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(g_ref))))
+    np.testing.assert_allclose(g, g_ref, rtol=1e-12, atol=1e-12 * np.max(np.abs(g_ref)))
 
 
 def test_compatible_operator_is_symmetric_positive_definite(ragged):
     cfg, prm, x, act = ragged
-    nl, pd, surface = _operators(cfg, prm, x, act)
-    coef = operators.laplacian_coefficients(pd.pairs, cfg.V, cfg.h)
-    B, BM, Bsum = pd.weights
-    unknown = jnp.asarray(act) & ~surface
-    sys0, _ = pressure.compatible_operator(B, BM, Bsum, coef, pd.nb_src, jnp.zeros_like(coef), unknown,
-                                           jnp.zeros(x.shape[0]), cfg.pressure.stabilization)
     n = x.shape[0]
-    A = np.asarray(jax.vmap(lambda e: pressure.matvec(sys0, e))(jnp.eye(n))).T
-    rows = np.asarray(sys0.unknown)
+
+    @jax.jit
+    def dense(x, act):
+        _, pd, surface = _operators(cfg, prm, x, act)
+        coef = operators.laplacian_coefficients(pd.pairs, cfg.V, cfg.h)
+        B, BM, Bsum = pd.weights
+        sys0, _ = pressure.compatible_operator(B, BM, Bsum, coef, pd.nb_src, jnp.zeros_like(coef), act & ~surface,
+                                               jnp.zeros(n), cfg.pressure.stabilization)
+        return jax.vmap(lambda e: pressure.matvec(sys0, e))(jnp.eye(n)).T, sys0.unknown
+
+    A, rows = dense(jnp.asarray(x), jnp.asarray(act))
+    A, rows = np.asarray(A), np.asarray(rows)
     Au = A[np.ix_(rows, rows)]
     np.testing.assert_allclose(Au, Au.T, atol=1e-12 * np.abs(Au).max())
     ev = np.linalg.eigvalsh(Au)
@@ -97,20 +104,18 @@ def test_compatible_operator_is_symmetric_positive_definite(ragged):
 
 
 def test_projection_cannot_amplify_on_the_ragged_tail(ragged):
-    """Largest eigenvalue <= 1 + 1e-10 where the paper's scheme has 1.16 (projection_spectrum.md;
-    tests/test_stability.py checks that on this state); with eps = 0 an orthogonal projection:
-    eigenvalues 0 and 1, Pi^2 = Pi, Pi = Pi^T."""
+    """Largest eigenvalue <= 1 + 1e-10 where the paper's scheme has 1.16 (tests/test_stability.py
+    checks that on this state); the map is symmetric. (With eps = 0 it is an orthogonal
+    projection, eigenvalues 0 and 1: benchmarks/results/projection_spectrum_compatible.md.)"""
     cfg, prm, x, act = ragged
-    for eps in (cfg.pressure.stabilization, 0.0):
-        Pi, _ = stability.projection_matrix(cfg.replace(stabilization=eps), prm, x, act)
-        ev = np.linalg.eigvalsh(0.5 * (Pi + Pi.T))
-        np.testing.assert_allclose(Pi, Pi.T, atol=1e-10)
-        assert ev.max() <= 1 + 1e-10 and ev.min() >= -1e-10, (eps, ev.min(), ev.max())
-        if eps == 0.0:
-            np.testing.assert_allclose(Pi @ Pi, Pi, atol=1e-8)
-        else:
-            # the stabilisation leaves no eigenvalue at 0: measured smallest 5.8e-3
-            assert ev.min() > 1e-3
+    Pi, _ = stability.projection_matrix(cfg, prm, x, act)
+    np.testing.assert_allclose(Pi, Pi.T, atol=1e-10)
+    ev = np.linalg.eigvalsh(0.5 * (Pi + Pi.T))
+    assert ev.max() <= 1 + 1e-10, ev.max()
+    # the stabilisation leaves no eigenvalue at 0 (measured smallest 5.8e-3) and the
+    # divergence-free fields at 1
+    assert 1e-3 < ev.min() < 1e-2, ev.min()
+    assert ev.max() > 1 - 1e-10
 
 
 def test_hydrostatic_tank_is_held_to_round_off():
@@ -150,12 +155,13 @@ def _slug(cfl):
         solver=jslug.Solver(scheme="compatible", projection_guard=False, cfl_max=1.5))
 
 
-@pytest.fixture(scope="module")
-def slug_pair():
-    return {cfl: jslug.simulate(_slug(cfl), throw=False) for cfl in (0.4, 0.2)}
+def test_inviscid_slug_at_two_cfl_numbers():
+    slug_pair = {cfl: jslug.simulate(_slug(cfl), throw=False) for cfl in (0.4, 0.2)}
+    _follows_b1(slug_pair)
+    _conserves_particles_volume_and_energy(slug_pair)
 
 
-def test_inviscid_slug_follows_b1_at_two_cfl_numbers(slug_pair):
+def _follows_b1(slug_pair):
     """No viscosity, no projection guard: both runs complete (the CFL numbers are nominal, at
     sqrt(2 P / rho); the slug outruns that speed, hence cfl_max = 1.5) and its mean velocity stays
     within 2 % of (B1) through 1.8 slug lengths of travel."""
@@ -182,7 +188,7 @@ def test_inviscid_slug_follows_b1_at_two_cfl_numbers(slug_pair):
     assert np.sqrt(np.mean((u[0.4] - u02) ** 2)) < 1.5e-3 * np.max(np.abs(u02))
 
 
-def test_inviscid_slug_conserves_particles_volume_and_energy(slug_pair):
+def _conserves_particles_volume_and_energy(slug_pair):
     for cfl, r in slug_pair.items():
         act = r.snapshots["active"]
         assert all(int(a.sum()) == int(act[0].sum()) for a in act)
@@ -216,7 +222,7 @@ def test_dam_break_to_T2_keeps_particles_volume_and_energy():
     assert sc.solver.scheme == "compatible" and "viscosity" not in sc.effects
     r = jslug.simulate(sc, throw=False)
     assert r.status == "completed", r.fault
-    g, d = 9.81, a / aod
+    g = 9.81
     m = sc.rho * sc.particle_volume
     T = np.asarray(r.times) * math.sqrt(2 * g / a)
     np.testing.assert_allclose(T[-1], 2.0, rtol=1e-9)
