@@ -181,14 +181,18 @@ def compatible_matvec(sys: CompatibleSystem, q):
     return jnp.where(sys.unknown, out, q)
 
 
-def compatible_rhs(sys: CompatibleSystem, p_known, source):
+def compatible_rhs(sys: CompatibleSystem, p_known, source, with_norm=False):
     """Right-hand side of the increment: source + D grad(lift), 0 on the other rows.
 
-    ``source`` is -(rho/dt) D v* (plus any relaxation term), Pa/m^2.
+    ``source`` is -(rho/dt) D v* (plus any relaxation term), Pa/m^2. With ``with_norm`` also
+    :func:`reference_norm` from the same two parts: (rhs, norm).
     """
     g = weighted_gradient(sys.B, sys.nb_src, _lift(sys, p_known), sys.nb_off)
-    r = source + weighted_divergence(sys.BM, sys.Bsum, sys.nb_src, g)
-    return jnp.where(sys.unknown, r, 0.0)
+    dg = jnp.where(sys.unknown, weighted_divergence(sys.BM, sys.Bsum, sys.nb_src, g), 0.0)
+    s = jnp.where(sys.unknown, source, 0.0)
+    if with_norm:
+        return s + dg, jnp.sqrt(jnp.sum(dg * dg) + jnp.sum(s * s))
+    return s + dg
 
 
 def reference_norm(sys, p_known, source):
@@ -197,10 +201,7 @@ def reference_norm(sys, p_known, source):
     (in a steady state they cancel, and no residual is small against their difference, zero)."""
     if not isinstance(sys, CompatibleSystem):
         return None
-    g = weighted_gradient(sys.B, sys.nb_src, _lift(sys, p_known), sys.nb_off)
-    r = jnp.where(sys.unknown, weighted_divergence(sys.BM, sys.Bsum, sys.nb_src, g), 0.0)
-    s = jnp.where(sys.unknown, source, 0.0)
-    return jnp.sqrt(jnp.sum(r * r) + jnp.sum(s * s))
+    return compatible_rhs(sys, p_known, source, with_norm=True)[1]
 
 
 def with_lift(sys, lift):

@@ -260,9 +260,8 @@ def compatible_passes(cfg, scheme: Scheme, fr: Frame, source, nb_off, corr, warm
 
     lift, seen, iters, cap, _, pk = _pass_loop(cfg, scheme, fr, nb_off, corr, zero, src0, warm, lift_pass)
     sys_ = pressure.with_lift(sys0, lift)
-    b = pressure.rhs(sys_, parts, pk, source)
-    dp, it_k, res = solve(sys_, b, start(sys_, b, pressure.unknowns_of(sys_, warm[-1], pk)),
-                          pressure.reference_norm(sys_, pk, source), pk)
+    b, ref = pressure.compatible_rhs(sys_, pk, source, with_norm=True)
+    dp, it_k, res = solve(sys_, b, start(sys_, b, pressure.unknowns_of(sys_, warm[-1], pk)), ref, pk)
     cap = cap | (it_k >= cfg.pressure.max_cg_iter)
     return PressureSolution(pressure.pressure_of(sys_, dp, pk), seen, iters + it_k, res, cap, dp)
 
