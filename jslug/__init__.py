@@ -9,6 +9,8 @@ runs in float64 by default; a scene may ask for float32 (``solver.dtype``).
 """
 import jax
 
+from ._version import __version__  # noqa: F401
+
 jax.config.update("jax_enable_x64", True)
 
 
@@ -23,4 +25,3 @@ from .sweep import SweepResult, load_sweep, sweep  # noqa: E402
 
 __all__ = ["SOLVER_PRESETS", "Block", "Scene", "SceneError", "Solver", "load_scene", "scenes", "simulate", "Result",
            "SimulationError", "load", "resume", "oned", "holdup", "gradients", "stability", "sweep", "SweepResult", "load_sweep"]
-__version__ = "0.1.0"

@@ -1,17 +1,16 @@
-"""The notebooks execute end to end (coarse settings, as shipped).
+"""The notebooks execute end to end (coarse settings, as shipped), through jslug.tools.notebooks.
 
-02_holdup.ipynb analyses the session's coarse P = 1e6 Pa run (conftest.p1e6_run),
-handed over through JSLUG_HOLDUP_RESULT, instead of running it a second time;
-03_hybrid.ipynb likewise gets the full and hybrid Sec. 3.2 runs (conftest.sec32_pair)
-through JSLUG_HYBRID_RESULTS, and 04_inclined_pipe.ipynb the coarse Sec. 5 run
-(conftest.bozkus_coarse) through JSLUG_BOZKUS_RESULT.
+Each notebook's parameters cell (tagged 'parameters') takes the suite's own runs instead of
+running them a second time: 02_holdup.ipynb the coarse P = 1e6 Pa run (conftest.p1e6_run)
+as RESULT_FILE, 03_hybrid.ipynb the full and hybrid Sec. 3.2 runs (conftest.sec32_pair) as
+RESULT_FILES, 04_inclined_pipe.ipynb the coarse Sec. 5 run (conftest.bozkus_coarse).
 """
-import os
 from pathlib import Path
 
 import nbformat
 import pytest
-from nbclient import NotebookClient
+
+from jslug.tools import notebooks as nbtool
 
 NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
 # with pytest-xdist, a notebook runs in the worker that holds its session fixture
@@ -25,18 +24,40 @@ def _param(path):
     return pytest.param(path, id=path.name, marks=[pytest.mark.xdist_group(group)] if group else [])
 
 
-@pytest.mark.parametrize("path", [_param(p) for p in NOTEBOOKS])
-def test_notebook_runs(path, tmp_path, request, monkeypatch):
-    if path.name.startswith("02_holdup"):
-        _, h5 = request.getfixturevalue("p1e6_run")
-        monkeypatch.setenv("JSLUG_HOLDUP_RESULT", str(h5))
-    if path.name.startswith("04_inclined"):
-        _, h5 = request.getfixturevalue("bozkus_coarse")
-        monkeypatch.setenv("JSLUG_BOZKUS_RESULT", str(h5))
-    if path.name.startswith("03_hybrid"):
+def _suite_runs(name, request) -> dict:
+    if name.startswith("02_holdup"):
+        return {"RESULT_FILE": str(request.getfixturevalue("p1e6_run")[1])}
+    if name.startswith("03_hybrid"):
         *_, pf, ph = request.getfixturevalue("sec32_pair")
-        monkeypatch.setenv("JSLUG_HYBRID_RESULTS", f"{pf}:{ph}")
-    nb = nbformat.read(path, as_version=4)
-    NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
-    errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
-    assert not errors
+        return {"RESULT_FILES": (str(pf), str(ph))}
+    if name.startswith("04_inclined"):
+        return {"RESULT_FILE": str(request.getfixturevalue("bozkus_coarse")[1])}
+    return {}
+
+
+@pytest.mark.parametrize("path", [_param(p) for p in NOTEBOOKS])
+def test_notebook_runs(path, tmp_path, request):
+    nb = nbtool.execute(path, _suite_runs(path.name, request), write=False, timeout=600, cwd=tmp_path)
+    assert not nbtool.errors(nb)
+
+
+def test_notebooks_are_committed_executed_with_a_parameters_cell():
+    for path in NOTEBOOKS:
+        nb = nbformat.read(path, as_version=4)
+        assert nbtool.parameters_index(nb) <= 2, f"{path.name}: the parameters cell should come first"
+        code = [c for c in nb.cells if c.cell_type == "code"]
+        assert all(c.get("execution_count") for c in code), f"{path.name} is not committed executed"
+        assert not nbtool.errors(nb), f"{path.name} is committed with an error output"
+        assert any(o.get("data", {}).get("image/png") for c in code for o in c.get("outputs", [])), \
+            f"{path.name} is committed without its pictures"
+        assert "JSLUG_" not in "".join(c.source for c in code), f"{path.name} still reads the test's environment"
+
+
+def test_inject_refuses_a_parameter_the_notebook_does_not_declare():
+    nb = nbformat.read(NOTEBOOKS[0], as_version=4)
+    with pytest.raises(ValueError, match="unknown notebook parameter.*RESULT_FIEL"):
+        nbtool.inject(nb, {"RESULT_FIEL": "x.h5"})
+    injected = nbtool.inject(nb, {"PAPER_RESOLUTION": False})
+    i = nbtool.parameters_index(injected)
+    assert nbtool.INJECTED_TAG in injected.cells[i + 1].metadata["tags"]
+    assert len(injected.cells) == len(nb.cells) + 1

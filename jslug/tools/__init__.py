@@ -1,0 +1,1 @@
+"""Maintenance tools shipped with jslug (``python -m jslug.tools.notebooks``)."""
