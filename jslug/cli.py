@@ -1,4 +1,4 @@
-"""Command line: ``jslug run``, ``jslug scenes``, ``jslug scene``, ``jslug fit-beta``.
+"""Command line: ``jslug run``, ``jslug scenes``, ``jslug scene``, ``jslug fit-beta``, ``jslug export``.
 
 Examples::
 
@@ -8,6 +8,10 @@ Examples::
     jslug scenes                           # list presets and variants
     jslug scene horizontal_slug --variant sec4-p1e5 -o sec4.toml   # a preset as TOML, to edit
     jslug fit-beta out/result.h5 --window 0.5 3 --free beta,P       # holdup coefficient of a run
+    jslug export out/result.h5 --vtk out/vtk   # out/vtk/result_00000.vtu ... and result.pvd (ParaView)
+
+Every result file has its XDMF file beside it (``out/result.xdmf``), which opens in
+ParaView as it is; ``jslug export --xdmf`` rewrites it (e.g. for a file of an older jslug).
 
 Exit codes: 0 run completed; 1 the run stopped (fault printed on stderr) or its
 picture could not be made; 2 bad command line or scene file.
@@ -156,6 +160,7 @@ def cmd_run(args) -> int:
 
 def _report(result, n0, wall, h5, png):
     """The summary lines of ``jslug run``."""
+    from jslug.io import xdmf_path
     from jslug.plot import last_output
     dg = result.diagnostics
     k = last_output(result)
@@ -173,6 +178,8 @@ def _report(result, n0, wall, h5, png):
         if "front_velocity" in dg:
             print(f"front velocity:  {_fmt(dg['front_velocity'][k], 'm/s')}")
     print(f"result:          {h5}")
+    if xdmf_path(h5).is_file():
+        print(f"for ParaView:    {xdmf_path(h5)}")
     if png is not None:
         print(f"picture:         {png}")
     if result.status != "completed":
@@ -258,19 +265,51 @@ def cmd_scene(args) -> int:
 
 
 # ----------------------------------------------------------------------------- fit-beta
-def cmd_fit_beta(args) -> int:
+_WRITTEN_BY = "jslug result files are written by `jslug run` / simulate(out=...)"
+
+
+def _load_result_file(path: Path):
+    """(Result, None), or (None, a message saying what the file is not)."""
+    import h5py
+
     import jslug
+    if not path.exists():
+        return None, f"result file {str(path)!r} does not exist"
+    if path.is_dir():
+        return None, f"{path} is a folder, not a result file (`jslug run --out {path}` writes {path / 'result.h5'})"
+    try:
+        is_h5 = h5py.is_hdf5(str(path))
+    except OSError as e:  # unreadable
+        return None, f"cannot read {str(path)!r}: {e}"
+    if not is_h5:
+        return None, f"{path} is not an HDF5 file ({_WRITTEN_BY})"
+    try:
+        with h5py.File(str(path), "r") as f:
+            if "scene_toml" not in f.attrs:
+                return None, f"{path} is an HDF5 file but not a jslug result: it holds no scene ({_WRITTEN_BY})"
+            if "axes" in f and "summary" in f:
+                return None, (f"{path} is a sweep file (jslug.sweep(..., out=)), not a single run: fit beta to "
+                              f"its members with jslug.sweep(..., fit_beta=True) or jslug.holdup.fit_beta_batch")
+        return jslug.load(path), None
+    except Exception as e:  # a damaged or partial file
+        return None, f"cannot read {str(path)!r} as a jslug result: {type(e).__name__}: {e}"
+
+
+def cmd_fit_beta(args) -> int:
     from jslug import holdup
     from jslug.plot import holdup_figure
 
     path = Path(args.result)
-    if not path.is_file():
-        _err(f"result file {str(path)!r} not found")
+    result, msg = _load_result_file(path)
+    if result is None:
+        _err(msg)
         return EXIT_BAD_INPUT
-    try:
-        result = jslug.load(path)
-    except Exception as e:  # h5py raises OSError, a foreign file KeyError
-        _err(f"cannot read {str(path)!r} as a jslug result: {type(e).__name__}: {e}")
+    n_out = len(result.diagnostics.get("time", ()))
+    if n_out < 3:
+        t_last = f", t = {float(result.diagnostics['time'][-1]):.6g} s last" if n_out else ""
+        _err(f"{path} holds {n_out} output{'s' if n_out != 1 else ''}{t_last} (status {result.status!r}): "
+             f"fit-beta needs a front history of at least 3 outputs; run the scene longer (--t-end) or with "
+             f"a shorter output_interval")
         return EXIT_BAD_INPUT
     free = tuple(n.strip() for n in args.free.split(",") if n.strip())
     window = tuple(args.window) if args.window else None
@@ -313,6 +352,32 @@ def cmd_fit_beta(args) -> int:
         return EXIT_FAILED
     print(f"wrote {out}")
     return EXIT_OK if fit.converged else EXIT_FAILED
+
+
+# ----------------------------------------------------------------------------- export
+def cmd_export(args) -> int:
+    import xml.etree.ElementTree as ET
+
+    from jslug import io
+
+    path = Path(args.result)
+    if args.vtk is None and not args.xdmf:
+        _err("nothing to export: give --vtk DIR (VTU files and a .pvd) and/or --xdmf")
+        return EXIT_BAD_INPUT
+    try:
+        if args.xdmf:
+            print(f"wrote {io.write_xdmf(path)}")
+        if args.vtk is not None:
+            pvd = io.export_vtk(path, args.vtk)
+            n = len(ET.parse(pvd).getroot().findall("./Collection/DataSet"))
+            print(f"wrote {n} VTU file{'s' if n != 1 else ''} and {pvd}")
+    except (FileNotFoundError, IsADirectoryError, ValueError) as e:
+        _err(str(e))
+        return EXIT_BAD_INPUT
+    except (OSError, KeyError) as e:  # an unwritable folder, a foreign HDF5 file
+        _err(f"cannot export {str(path)!r}: {type(e).__name__}: {e}")
+        return EXIT_BAD_INPUT
+    return EXIT_OK
 
 
 # ----------------------------------------------------------------------------- main
@@ -360,6 +425,17 @@ def build_parser() -> argparse.ArgumentParser:
     fb.add_argument("--beta0", type=float, default=0.05, help="starting guess (default 0.05)")
     fb.add_argument("--plot", default=None, metavar="FILE.png", help="picture path (default: RESULT_holdup.png)")
     fb.set_defaults(func=cmd_fit_beta)
+
+    ex = sub.add_parser("export", help="write a result's particle snapshots as VTU files and a .pvd (ParaView)",
+                        description="Write the particle snapshots of a result as one VTU file per output "
+                                    "(points with velocity, pressure and the flags surface, upstream, active, "
+                                    "parked) and a .pvd collection with the output times, for ParaView. "
+                                    "RESULT.xdmf, beside every result file, opens in ParaView without this.")
+    ex.add_argument("result", metavar="RESULT.h5", help="a result written by `jslug run` or Result.save")
+    ex.add_argument("--vtk", default=None, metavar="DIR",
+                    help="folder for RESULT_00000.vtu, ... and RESULT.pvd (made if missing)")
+    ex.add_argument("--xdmf", action="store_true", help="(re)write RESULT.xdmf beside the result file")
+    ex.set_defaults(func=cmd_export)
     return ap
 
 

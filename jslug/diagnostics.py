@@ -37,6 +37,9 @@ UNITS = {
     "cfl_max": "1", "rebuilds": "1", "steps": "1", "n_active": "1", "n_parked": "1", "hybrid_engaged": "1",
     "delta_s": "m", "inner_volume_error": "m^2",
 }
+# the diagnostics that are counts (or 0/1): integers in results and result files
+COUNTS = frozenset({"n_interior", "n_surface", "n_detached", "cg_iters_max", "rebuilds", "steps", "n_active",
+                    "n_parked", "hybrid_engaged"})
 
 
 def make_diagnostics(cfg: StepConfig, sigma_ref: float):

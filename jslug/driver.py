@@ -331,28 +331,123 @@ class BatchDriver(Driver):
 # ---------------------------------------------------------------- progress
 
 class Progress:
-    """One-line progress bar on stderr: a fraction done and a status text."""
+    """Progress of a run on stderr: how far it is, its rates, the wall time and an ETA.
 
-    def __init__(self, t_end, enabled):
-        self.t_end, self.enabled, self.t0 = t_end, enabled, time.perf_counter()
+    A terminal, and Jupyter (``tqdm.auto``: a widget where ipywidgets is installed), get a
+    bar redrawn in place; any other stream (a log file, a pipe) gets plain lines -- no
+    ``\\r`` -- at each ``every`` of the run or after ``every_s`` s, whichever comes first,
+    so a log stays readable. The rates (steps/s and the rate of work behind the ETA) leave
+    out the chunks that compiled (the caller says which: the driver leaves them out of
+    ``timing["run_s"]``), so they are those of the run that remains. Nothing is read
+    from the device here.
 
-    def show(self, frac, text):
+    Args:
+        total: the work of the whole run (simulated time, s; a sweep's member-outputs).
+        enabled: False prints nothing.
+        head: the status text's start, formatted with ``done`` and ``total``.
+        rate_unit: the unit of the step rate.
+        file: the stream (default ``sys.stderr``).
+        clock: the wall clock, s.
+        every: fraction of the run between two plain lines.
+        every_s: wall time, s, after which a plain line is written anyway.
+    """
+
+    def __init__(self, total, enabled, *, head="t = {done:.4g}/{total:.4g} s", rate_unit="steps/s",
+                 file=None, clock=time.perf_counter, every=0.1, every_s=30.0):
+        self.total, self.enabled, self.head, self.rate_unit = float(total), enabled, head, rate_unit
+        self.clock, self.every, self.every_s = clock, every, every_s
+        self.file = sys.stderr if file is None else file
+        self.t0 = self._last = clock()
+        self.done, self.steps = 0.0, 0
+        self._run_s, self._run_done, self._run_steps = 0.0, 0.0, 0  # over chunks that did not compile
+        self._bar, self._line = None, None  # the tqdm bar; the last status not yet written as a line
+        self._next_frac, self._printed = every, self.t0
+        if enabled and _draws_in_place(self.file):
+            from tqdm.auto import tqdm
+            self._bar = tqdm(total=self.total, file=self.file, bar_format="{percentage:3.0f}%|{bar}| {desc}",
+                             dynamic_ncols=True, leave=True)
+
+    def update(self, done, steps, *, cg=None, compiled=False):
+        """Record a finished chunk and show the status.
+
+        Args:
+            done: work done so far, in the unit of ``total``.
+            steps: steps taken so far.
+            cg: mean CG iterations per step of the chunk, shown when given.
+            compiled: the chunk included compilation: left out of the rates.
+        """
         if not self.enabled:
             return
-        frac = min(max(frac, 0.0), 1.0)
-        bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
-        sys.stderr.write(f"\r[{bar}] {text} | {time.perf_counter() - self.t0:6.1f} s ")
-        sys.stderr.flush()
+        now = self.clock()
+        if not compiled:
+            self._run_s += now - self._last
+            self._run_done += done - self.done
+            self._run_steps += steps - self.steps
+        self._last, self.done, self.steps = now, done, steps
+        text = self.text(now, cg)
+        if self._bar is not None:
+            # a run's last t falls a rounding short of t_end: a full bar all the same
+            self._bar.n = self.total if done >= self.total * (1 - 1e-9) else max(done, 0.0)
+            self._bar.set_description_str(text, refresh=False)
+            self._bar.refresh()
+            return
+        frac = self.fraction()
+        self._line = f"{100 * frac:3.0f}% | {text}"
+        if frac >= self._next_frac - 1e-12 or now - self._printed >= self.every_s:
+            self._write_line(now)
+            self._next_frac = (math.floor(frac / self.every + 1e-9) + 1) * self.every
 
-    def update(self, t, steps, cg):
-        """Simulated time t (s), steps taken and CG iterations per step of a run."""
-        el = max(time.perf_counter() - self.t0, 1e-9)
-        self.show(t / self.t_end if self.t_end > 0 else 1.0,
-                  f"t = {t:.4g}/{self.t_end:.4g} s | {steps / el:6.1f} steps/s | CG {cg:5.1f} it/step")
+    def fraction(self) -> float:
+        """The part of the run done, 0 to 1."""
+        return min(max(self.done / self.total, 0.0), 1.0) if self.total > 0 else 1.0
+
+    def eta(self):
+        """Wall time left, s, at the rate of the chunks that did not compile (None before one)."""
+        if self.done >= self.total:
+            return 0.0
+        return (self.total - self.done) * self._run_s / self._run_done if self._run_done > 0 else None
+
+    def text(self, now=None, cg=None) -> str:
+        """The status: head | step rate | CG iterations | wall time | ETA."""
+        now = self.clock() if now is None else now
+        rate = f"{self._run_steps / self._run_s:6.1f}" if self._run_s > 0 else "    --"
+        parts = [self.head.format(done=self.done, total=self.total), f"{rate} {self.rate_unit}"]
+        if cg is not None:
+            parts.append(f"CG {cg:5.1f} it/step")
+        eta = self.eta()
+        parts += [f"{now - self.t0:6.1f} s", f"ETA {'--:--' if eta is None else _interval(eta)}"]
+        return " | ".join(parts)
+
+    def _write_line(self, now):
+        self.file.write(self._line + "\n")
+        self.file.flush()
+        self._line, self._printed = None, now
 
     def close(self):
-        if self.enabled:
-            sys.stderr.write("\n")
+        """End the bar (or write the last status line not yet written)."""
+        if not self.enabled:
+            return
+        if self._bar is not None:
+            self._bar.close()
+        elif self._line is not None:
+            self._write_line(self.clock())
+
+
+def _draws_in_place(file) -> bool:
+    """Whether a bar can be redrawn in place on ``file``: a terminal, or a Jupyter kernel."""
+    if "ipykernel.zmqshell" in sys.modules:  # tqdm.auto's test for a notebook
+        return True
+    try:
+        return file.isatty()
+    except (AttributeError, ValueError):  # no isatty, or a closed stream
+        return False
+
+
+def _interval(s) -> str:
+    """A wall time, s, as m:ss or h:mm:ss."""
+    m, sec = divmod(int(round(s)), 60)
+    h, m = divmod(m, 60)
+    return f"{h}:{m:02d}:{sec:02d}" if h else f"{m}:{sec:02d}"
 
 
 def clear_runners():

@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
+from .errors import SceneError, check_keys
+
 
 def unit_vector(vec, name: str) -> tuple:
     """``vec`` scaled to length 1, as a tuple of floats; ``name`` is named if it cannot be."""
@@ -85,8 +87,13 @@ def wall_from_dict(d: dict):
     """Rebuild a wall from :meth:`LineWall.to_dict` output (TOML / HDF5)."""
     kind = d.get("type")
     if kind == "line":
+        check_keys("wall", d, ("type", "point", "normal"))
+        for key in ("point", "normal"):
+            if key not in d:
+                raise SceneError(f"a line wall needs {key} = [x, y] (point: on the wall, m; normal: into the fluid)")
         return LineWall(point=tuple(d["point"]), normal=tuple(d["normal"]))
-    raise ValueError(f"unknown wall type {kind!r}; known: 'line'")
+    raise SceneError(f"unknown wall type {kind!r}; known: 'line' (a wall is {{ type = \"line\", point = [x, y], "
+                     f"normal = [nx, ny] }})")
 
 
 @dataclass(frozen=True)
@@ -482,7 +489,22 @@ class PipeConduit:
 
 def conduit_from_dict(d: dict):
     """Rebuild a :class:`Conduit` or :class:`PipeConduit` from its ``to_dict`` output."""
-    if d.get("type") == "pipe":
+    kind = d.get("type")
+    if kind not in (None, "pipe"):
+        raise SceneError(f"unknown conduit type {kind!r}: use type = \"pipe\" (a bent pipe: D, start, heading, "
+                         f"pieces) or leave type out (straight walls: axis, origin, walls)")
+    if kind == "pipe":
+        check_keys("pipe conduit", d, ("type", "D", "start", "heading", "pieces", "hybrid_piece", "centreline"))
         cl = d["centreline"] if "centreline" in d else d
+        if "centreline" in d:
+            check_keys("centreline", cl, ("start", "heading", "pieces"))
+        for key, where in (("D", d), ("pieces", cl)):
+            if key not in where:
+                raise SceneError(f"a pipe conduit needs {key} ("
+                                 + ("diameter, m)" if key == "D" else "[[\"line\", length], [\"arc\", radius, turn], "
+                                                                     "...])"))
+    else:
+        check_keys("conduit", d, ("type", "axis", "origin", "walls"))
+    if kind == "pipe":
         return PipeConduit(Centreline.from_dict(cl), float(d["D"]), d.get("hybrid_piece"))
     return Conduit.from_dict(d)

@@ -19,6 +19,8 @@ What is differentiated, and what is held fixed:
   within a perturbation. The tests check it against central differences.
 - Where the outcome is "at a given travel", the crossing time moves with the
   parameters, and :func:`at_level` differentiates through the interpolation.
+- The viscosity nu is held at the scene's value: a scene's ``nu = "auto"`` is resolved
+  at its own P, so d/dP does not include the rule's dnu/dP.
 
 The outcomes recorded per chunk end (and at t = 0): time, front position and
 velocity, mean axial velocity, kinetic energy, inner length (Sec. 4) and, with the
@@ -31,6 +33,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from ._optim import minimize
 from .diagnostics import make_diagnostics, reference_kernel_sum
 from .status import describe_fault, is_overflow
 from .driver import FixedDt
@@ -170,7 +173,6 @@ def fit(scene, target: History, names=("f",), *, t_end=None, chunk: int = 25, x0
         dict: ``values`` (fitted), ``loss_start`` and ``loss`` (final), ``iterations``,
         ``grad_norm`` and ``history`` (the final run's :class:`History`).
     """
-    import jaxopt
     for nm in names:
         if nm not in PARAMETERS:
             raise ValueError(f"unknown parameter {nm!r}: differentiable ones are {PARAMETERS}")
@@ -190,14 +192,14 @@ def fit(scene, target: History, names=("f",), *, t_end=None, chunk: int = 25, x0
     def loss(z):
         return misfit(fn({nm: z[i] * sc[nm] for i, nm in enumerate(names)}))
 
-    # the whole minimisation is one compiled program (outside jit every jaxopt step would
-    # trace the SPH gradient again)
-    solver = jaxopt.LBFGS(fun=loss, maxiter=maxiter, tol=tol)
+    # the whole minimisation is one compiled program (outside jit every optimiser step
+    # would trace the SPH gradient again)
     z0 = jnp.asarray([start[nm] / sc[nm] for nm in names])
-    z, state = jax.jit(solver.run)(z0)
+    sol = minimize(loss, z0, maxiter=maxiter, tol=tol)
+    z = sol.x
     fitted = {nm: float(z[i] * sc[nm]) for i, nm in enumerate(names)}
     forward = jax.jit(fn)  # one compiled forward run for the start and the fitted values
     loss0 = float(misfit(forward(start)))
     final = forward(fitted)
-    return {"values": fitted, "loss_start": loss0, "loss": float(state.value), "iterations": int(state.iter_num),
-            "history": final, "grad_norm": float(state.error)}
+    return {"values": fitted, "loss_start": loss0, "loss": float(sol.value), "iterations": int(sol.iterations),
+            "history": final, "grad_norm": float(sol.error)}

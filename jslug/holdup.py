@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import oned
+from ._optim import least_squares
 
 FREE_NAMES = ("beta", "P", "f")
 
@@ -331,8 +332,6 @@ def _model(nat, x, t, consts, use_ode, n_steps):
 
 def _fit_core(x, u, t, w, nominal, consts, beta0, mask, *, use_ode, n_steps, maxiter, tol, xtol):
     """One fit (pure, vmappable): returns a dict of arrays. mask: (3,) bool, which of FREE_NAMES are fitted."""
-    import jaxopt
-
     P0, f0 = nominal
     wsum = jnp.maximum(jnp.sum(w), 1.0)
     u_scale = jnp.maximum(jnp.max(jnp.abs(u) * w), 1e-12)
@@ -362,8 +361,8 @@ def _fit_core(x, u, t, w, nominal, consts, beta0, mask, *, use_ode, n_steps, max
 
     b0 = jnp.minimum(beta0, 0.5 * beta_max) / beta_max
     phi0 = jnp.stack([jnp.log(b0) - jnp.log1p(-b0), jnp.zeros_like(beta0), jnp.zeros_like(beta0)])
-    solver = jaxopt.LevenbergMarquardt(residual_fun=scaled_residual, maxiter=maxiter, tol=tol, gtol=tol, xtol=xtol)
-    phi, state = solver.run(phi0)
+    sol = least_squares(scaled_residual, phi0, maxiter=maxiter, tol=tol, gtol=tol, xtol=xtol)
+    phi = sol.x
     nat = natural(phi)
     r = residual_nat(nat)
     # curvature of the least-squares loss (Gauss-Newton) in the natural parameters
@@ -377,8 +376,8 @@ def _fit_core(x, u, t, w, nominal, consts, beta0, mask, *, use_ode, n_steps, max
     final_loss = loss(phi)
     return {"beta": nat[0], "P": nat[1], "f": nat[2], "beta_stderr": se[0], "P_stderr": se[1], "f_stderr": se[2],
             "residual_rms": jnp.sqrt(jnp.sum(w * r * r) / wsum), "noise_rms": velocity_noise(u, w > 0),
-            "loss": final_loss, "iterations": state.iter_num,
-            "converged": (state.iter_num < maxiter) & jnp.isfinite(final_loss) & jnp.all(jnp.isfinite(phi)),
+            "loss": final_loss, "iterations": sol.iterations,
+            "converged": (sol.iterations < maxiter) & jnp.isfinite(final_loss) & jnp.all(jnp.isfinite(phi)),
             "n_points": jnp.sum(w > 0)}
 
 
@@ -439,7 +438,8 @@ def _check_positive(name, v, allow_zero=False):
     v = np.asarray(v, float)
     ok = np.all(np.isfinite(v)) and (np.all(v >= 0) if allow_zero else np.all(v > 0))
     if not ok:
-        raise HoldupError(f"{name} = {v!r} must be {'non-negative' if allow_zero else 'positive'} and finite")
+        shown = float(v) if v.size == 1 else v.tolist()  # a number, not numpy's array(...) repr
+        raise HoldupError(f"{name} = {shown!r} must be {'non-negative' if allow_zero else 'positive'} and finite")
     return v
 
 
@@ -518,7 +518,7 @@ def fit_beta(data, u=None, *, t=None, P=None, L0=None, f=None, D=None, rho=None,
     if not (0.0 < b0 < 1.0):
         raise HoldupError(f"beta0 = {beta0!r} must lie in (0, 1)")
     x, u, tt, w = _prepare(x, u, t, window)
-    _enough(w, free, window)
+    _enough(w, free, window, x)
     out = _run_fit(x, u, tt, w, [prm["P"], prm["f"]], [prm["L0"], prm["D"], prm["rho"], prm["theta"]], b0,
                    free, use_ode=use_ode, n_steps=n_steps, maxiter=maxiter, tol=tol, xtol=xtol)
     vals = {k: (bool(v) if k == "converged" else int(v) if k in ("iterations", "n_points") else float(v))
@@ -539,11 +539,16 @@ def _route(against, prm, t):
     return against, against == "t"
 
 
-def _enough(w, free, window):
+def _enough(w, free, window, x=None):
     n = int(np.sum(w > 0))
     if n < len(free) + 2:
-        raise HoldupError(f"window {window!r} holds {n} samples: need at least {len(free) + 2} "
-                          f"to fit {len(free)} parameter(s) and estimate their errors")
+        need = f"need at least {len(free) + 2} to fit {len(free)} parameter(s) and estimate their errors"
+        travel = f" (front travel {np.min(x):.3g} to {np.max(x):.3g} m)" if x is not None and np.size(x) else ""
+        if window is None:
+            raise HoldupError(f"the front history holds {n} samples{travel}: {need}; run longer (t_end) or "
+                              f"output more often (a shorter output_interval)")
+        raise HoldupError(f"window {tuple(float(c) for c in window)} m holds {n} samples of the history's "
+                          f"{np.size(w)}{travel}: {need}; widen the window or run longer")
 
 
 def fit_beta_batch(x, u, *, t=None, P, L0, f, D, rho=1000.0, theta=0.0, window=None, free=("beta",),

@@ -12,6 +12,9 @@ paper's Sec. 4 runs reach about 0.37). Before a run, U is estimated as the
 largest of the initial speed, the dynamic-pressure speed ``sqrt(2 |P| / rho)``
 and the free-fall speed ``sqrt(2 |g| extent)`` over the fluid's extent; during
 a fixed-dt run the measured max speed is used and the run stops past the limit.
+
+Artificial viscosity rule (``nu = "auto"``): nu = NU_ALPHA h sqrt(2 |P| / rho), with
+NU_ALPHA = 0.02 and h = 1.5 d (:func:`auto_viscosity`; why, in :mod:`jslug.scenes`).
 """
 from __future__ import annotations
 
@@ -24,7 +27,7 @@ import numpy as np
 
 from . import neighbors
 from .effects import registry as effect_registry
-from .errors import SceneError
+from .errors import SceneError, check_keys
 from .geometry import Conduit, conduit_from_dict, gravity_vector, straight_pipe
 from .kernels import SUPPORT_PER_H, smoothing_length
 from .step import Params, StepConfig
@@ -88,7 +91,8 @@ class Solver:
         added to D D^T; without it D D^T is singular on the wide stencil's checkerboard modes).
     density_relaxation: share of a particle's kernel-sum error the PPE removes per step (0: off).
         Only for lattices that fit the walls (rows dy/2 from each wall): a mismatched
-        wall row reads as a density error and is pushed violently into place.
+        wall row reads as a density error and is pushed violently into place. Validation
+        refuses a misfit and names the nearest fitting d = D / (n sqrt(3)/2).
     adaptive_dt: pick dt each step from cfl_target (scene dt is the maximum).
     dt_floor: an adaptive run stops (status 'failed', with the fault) when the CFL step
         falls below dt_floor x dt: a particle has run away.
@@ -141,10 +145,7 @@ class Solver:
         """A copy with the preset's fields set (the others kept), then ``overrides``."""
         if name not in SOLVER_PRESETS:
             raise SceneError(f"unknown solver preset {name!r}; known presets: {', '.join(SOLVER_PRESETS)}")
-        known = {f.name for f in fields(Solver)}
-        for key in overrides:
-            if key not in known:
-                raise SceneError(f"unknown solver key {key!r}; known keys: {', '.join(sorted(known))}")
+        check_keys("solver", overrides, {f.name for f in fields(Solver)})
         return replace(self, **{**SOLVER_PRESETS[name]["fields"], **overrides})
 
 
@@ -164,6 +165,20 @@ SOLVER_PRESETS = {
 
 DEFAULT_EFFECTS = ("gravity", "friction", "free_surface", "shifting", "drive")
 
+#: the artificial viscosity's coefficient: nu = NU_ALPHA h sqrt(2 |P| / rho) (``nu = "auto"``)
+NU_ALPHA = 0.02
+
+#: a wall row fits when its distance from the wall differs from half the row spacing dy by
+#: at most this fraction of dy (per wall: the presets' test |D - n dy| < 0.05 dy)
+WALL_ROW_TOLERANCE = 0.025
+
+
+def auto_viscosity(d: float, P: float, rho: float) -> float:
+    """The presets' artificial viscosity nu = NU_ALPHA h sqrt(2 |P| / rho), m^2/s (h = 1.5 d, m;
+    P in Pa, rho in kg/m^3): what ``nu = "auto"`` resolves to."""
+    h = smoothing_length(d)
+    return NU_ALPHA * h * math.sqrt(2.0 * abs(P) / rho)
+
 
 @dataclass
 class Scene:
@@ -171,7 +186,7 @@ class Scene:
 
     Args:
         name: label stored with results.
-        d: initial particle spacing, m.
+        d: initial particle spacing, m (required in a scene file).
         D: conduit height (hydraulic diameter in Eq. 3), m; ``None`` for no conduit.
         conduit: walls and axial direction; default: straight pipe of height D.
         blocks: fluid blocks filled on the hexagonal lattice.
@@ -179,13 +194,19 @@ class Scene:
         rho: density, kg/m^3.  P: driving pressure at the tail, Pa.  f: friction factor.
         g: gravitational acceleration, m/s^2.  theta: conduit inclination, rad
             (gravity is (-g sin theta, -g cos theta) in the pipe frame).
+        nu: kinematic viscosity of the 'viscosity' effect, m^2/s, or ``"auto"``: the presets'
+            rule nu = NU_ALPHA h sqrt(2 |P| / rho) with NU_ALPHA = 0.02 and h = 1.5 d
+            (:func:`auto_viscosity`), resolved when the scene is built (:attr:`resolved_nu`),
+            so that it follows d, P and rho when they are changed. A sweep over P or rho
+            resolves it per member; :func:`jslug.gradients.run_function` holds it at the
+            scene's value.
         dt: time step, s.  t_end: end time, s.  output_interval: time between outputs, s.
-        effects: declared effects, from :data:`jslug.effects.registry.KNOWN_EFFECTS`: 'gravity',
-            'friction' (Eq. 3), 'free_surface' (required), 'shifting', 'drive' (P at the tail),
-            'viscosity' (nu), 'hybrid' (Appendix A), 'bends' (curved walls), 'monitors'
-            (Eqs. 14-15). Undeclared effects are not computed (their code is not traced).
-        solver: :class:`Solver` settings, or the name of a preset (:data:`SOLVER_PRESETS`:
-            'fast', 'balanced', 'accurate').
+        effects: declared effects (one name may be given as a string), from
+            :data:`jslug.effects.registry.KNOWN_EFFECTS`: 'gravity', 'friction' (Eq. 3),
+            'free_surface' (required), 'shifting', 'drive' (P at the tail), 'viscosity' (nu),
+            'hybrid' (Appendix A), 'bends' (curved walls), 'monitors' (Eqs. 14-15). Undeclared effects are not computed (their code is not traced).
+        solver: :class:`Solver` settings, a dict of its fields (the others at their defaults),
+            or the name of a preset (:data:`SOLVER_PRESETS`: 'fast', 'balanced', 'accurate').
         particle_volume: volume (area) per particle, m^2; default the hexagonal
             lattice's d^2 sqrt(3)/2. Set it for explicit positions on another
             lattice (d^2 for a square one).
@@ -205,7 +226,7 @@ class Scene:
     f: float = 0.0
     g: float = 9.81
     theta: float = 0.0
-    nu: float = 0.0
+    nu: float | str = 0.0
     dt: float = 1e-5
     t_end: float = 0.1
     output_interval: float = 0.01
@@ -218,6 +239,22 @@ class Scene:
     def __post_init__(self):
         if isinstance(self.solver, str):
             self.solver = Solver.from_preset(self.solver)
+        elif isinstance(self.solver, dict):  # the defaults with these fields set
+            check_keys("solver", self.solver, {f.name for f in fields(Solver)})
+            self.solver = Solver(**self.solver)
+        if isinstance(self.effects, str):  # effects = "gravity": one effect, not its letters
+            self.effects = (self.effects,)
+
+    @property
+    def resolved_nu(self) -> float:
+        """Kinematic viscosity nu, m^2/s: ``nu``, or the value of ``nu = "auto"``
+        (:func:`auto_viscosity` of d, P, rho; NaN while one of them is invalid)."""
+        if isinstance(self.nu, str) and self.nu == "auto":
+            try:
+                return auto_viscosity(self.d, self.P, self.rho)
+            except (TypeError, ValueError, ZeroDivisionError):
+                return math.nan
+        return self.nu
 
     @property
     def h(self) -> float:
@@ -307,11 +344,16 @@ class Scene:
         finite_pos("output_interval (s)", self.output_interval)
         finite_pos("f (friction factor)", self.f, allow_zero=True)
         finite_pos("g (gravitational acceleration, m/s^2)", self.g, allow_zero=True)
-        finite_pos("nu (kinematic viscosity, m^2/s)", self.nu, allow_zero=True)
         if self.particle_volume is not None:
             finite_pos("particle_volume (m^2)", self.particle_volume)
         if not (isinstance(self.P, (int, float)) and math.isfinite(self.P)):
             raise SceneError(f"P (driving pressure, Pa) must be finite, got {self.P!r}")
+        if isinstance(self.nu, str):
+            if self.nu != "auto":
+                raise SceneError(f"nu (kinematic viscosity, m^2/s) must be a non-negative number or \"auto\" "
+                                 f"(the presets' rule NU_ALPHA h sqrt(2 |P| / rho)), got {self.nu!r}")
+        else:
+            finite_pos("nu (kinematic viscosity, m^2/s)", self.nu, allow_zero=True)
         if not (isinstance(self.theta, (int, float)) and math.isfinite(self.theta) and abs(self.theta) <= math.pi / 2):
             raise SceneError(f"theta (inclination, rad) must be within [-pi/2, pi/2], got {self.theta!r}")
         if self.D is not None:
@@ -320,6 +362,7 @@ class Scene:
                 raise SceneError(
                     f"d = {self.d} m is too coarse for the conduit D = {self.D} m: {self.D / self.d:.1f} "
                     f"particles across, at least 6 needed; choose d <= {self.D / 6:.3g} m")
+        self._validate_blocks()
         self._validate_solver(finite_pos)
         s = self.solver
         effect_registry.validate(self)
@@ -335,12 +378,16 @@ class Scene:
         if not np.all(np.isfinite(x)) or not np.all(np.isfinite(v)):
             raise SceneError("particle positions and velocities must be finite")
         conduit = self.get_conduit()
+        gaps = []
         for k, wall in enumerate(conduit.walls):
             sd = np.asarray(wall.signed_distance(jnp.asarray(x)))
             if np.any(sd <= 0):
                 i = int(np.argmin(sd))
                 raise SceneError(f"particle {i} at {x[i].tolist()} lies outside wall {k} ({wall}) by "
                                  f"{-sd[i]:.3g} m: move the fluid inside the conduit")
+            gaps.append(float(np.min(sd)))
+        if s.density_relaxation > 0:
+            self._check_wall_rows(gaps)
         dmin, i, j = _closest_pair(x, self.d)
         if dmin < 0.5 * self.d:
             raise SceneError(f"particles {i} and {j} overlap (distance {dmin:.3g} m < d/2 = {self.d / 2:.3g} m): "
@@ -352,6 +399,61 @@ class Scene:
                 f"{self.dt * self.velocity_scale() / self.h:.3g} > solver.cfl_max = {s.cfl_max}; "
                 f"use dt <= {self.max_stable_dt():.3g} s or solver.adaptive_dt = true")
         return self
+
+    def _validate_blocks(self):
+        """Every block: a finite corner, a positive finite length and height, a finite velocity."""
+        def num(v):
+            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+        for n, b in enumerate(self.blocks):
+            if not isinstance(b, Block):
+                raise SceneError(f"blocks must hold jslug.scene.Block objects, got {type(b).__name__}")
+            for key in ("x0", "y0"):
+                if not num(getattr(b, key)):
+                    raise SceneError(f"blocks[{n}].{key} (corner, m) must be a finite number, got {getattr(b, key)!r}")
+            for key, what in (("length", "along the pipe"), ("height", "across it")):
+                val = getattr(b, key)
+                if not (num(val) and val > 0):
+                    eg = self.D if key == "height" and self.D else 10 * self.d
+                    raise SceneError(f"blocks[{n}].{key} (m, {what}) must be a positive finite number, got {val!r}: "
+                                     f"give the fluid rectangle its size (e.g. {key} = {eg:.3g}) or remove the block")
+            vel = b.velocity
+            if not (isinstance(vel, (tuple, list)) and len(vel) == 2 and all(num(c) for c in vel)):
+                raise SceneError(f"blocks[{n}].velocity (m/s) must be two finite numbers [vx, vy], got {vel!r}")
+
+    def _lattice_rows(self):
+        """(square lattice?, row spacing dy, m) of this scene's lattice."""
+        square = self.particle_volume is not None and abs(self.particle_volume - self.d**2) < 1e-12 * self.d**2
+        return square, (self.d if square else self.d * math.sqrt(3.0) / 2.0)
+
+    def _check_wall_rows(self, gaps):
+        """Density relaxation needs wall rows dy/2 from every wall the particles reach (``gaps``:
+        the particles' smallest distance from each wall, m); raise naming both fixes."""
+        square, dy = self._lattice_rows()
+        for k, gap in enumerate(gaps):
+            if gap >= self.H or abs(gap - 0.5 * dy) <= WALL_ROW_TOLERANCE * dy:
+                continue  # out of the kernel's reach, or a fitting row
+            s = self.solver
+            msg = (f"solver.density_relaxation = {s.density_relaxation} needs a lattice that fits the walls "
+                   f"(the outer rows half a row spacing, {0.5 * dy:.4g} m, from each wall), but at d = {self.d} m "
+                   f"the particles nearest wall {k} are {gap:.4g} m from it: the density relaxation reads the "
+                   f"misfit as a density error and pushes the wall rows violently into place (the run stops "
+                   f"within a few steps on the CFL check). Set solver.density_relaxation = 0")
+            if self.D:
+                rule = "D / n" if square else "D / (n sqrt(3)/2)"
+                n0 = self.D / dy
+                per = (lambda n: self.D / n) if square else (lambda n: self.D / (n * math.sqrt(3.0) / 2.0))
+                ns = [n for n in sorted({max(1, math.floor(n0)), max(1, math.ceil(n0))})
+                      if abs(per(n) - self.d) > 1e-9 * self.d]
+                if ns:
+                    near = " or ".join(f"{per(n):.10g} m ({n} rows)" for n in ns)
+                    msg += f", or choose d = {rule} for a whole number n of rows across D = {self.D} m: d = {near}"
+                else:  # d fits D: the fluid does not fill the pipe's height
+                    msg += (f", or let the fluid fill the pipe's height (a block with y0 = 0 and height = D = "
+                            f"{self.D} m)")
+            else:
+                msg += ", or place the outer rows half a row spacing from the walls"
+            raise SceneError(msg)
 
     def _validate_solver(self, finite_pos):
         """The solver settings (Solver's fields)."""
@@ -495,7 +597,7 @@ class Scene:
         a = lambda val: jnp.asarray(val, dtype)
         return Params(P=a(self.P), rho=a(self.rho), f=a(self.f), D=a(self.D if self.D else 1.0),
                       g=jnp.asarray(self.gravity(), dtype), dt=a(self.dt), shift_A=a(self.solver.shift_A),
-                      cg_tol=a(self.solver.cg_tol), nu=a(self.nu),
+                      cg_tol=a(self.solver.cg_tol), nu=a(self.resolved_nu),
                       hybrid_margin=a(self.solver.hybrid_margin * self.h))
 
     # -------------------------------------------------------------------- TOML
@@ -530,29 +632,31 @@ class Scene:
     @staticmethod
     def from_dict(d: dict) -> "Scene":
         d = dict(d)
-        known = {f.name for f in fields(Scene)}
-        for key in d:
-            if key not in known:
-                raise SceneError(f"unknown scene key {key!r}; known keys: {', '.join(sorted(known))}")
+        check_keys("scene", d, {f.name for f in fields(Scene)})
+        if "d" not in d:
+            # the spacing sets the particle count, the resolution and the CFL limit: no silent default
+            D = d.get("D")
+            typical = (f"d = {D / 10:g} (D / 10: 10 particles across D; at least 6 are needed)"
+                       if isinstance(D, (int, float)) and D > 0 else "d = 0.001 (1 mm)")
+            raise SceneError(f"the scene has no d (initial particle spacing, m), which is required: add a line "
+                             f"such as {typical}")
         if "solver" in d:
             sv = d["solver"]
             if isinstance(sv, str):  # solver = "fast"
                 sv = {"preset": sv}
             sv = dict(sv)
             preset = sv.pop("preset", None)
-            sk = {f.name for f in fields(Solver)}
-            for key in sv:
-                if key not in sk:
-                    raise SceneError(f"unknown solver key {key!r}; known keys: preset, {', '.join(sorted(sk))}")
+            check_keys("solver", sv, {f.name for f in fields(Solver)}, extra=("preset",))
             # [solver] preset = "fast" plus keys: the preset first, the keys over it
             d["solver"] = Solver.from_preset(preset, **sv) if preset is not None else Solver(**sv)
         if "blocks" in d:
             bk = {f.name for f in fields(Block)}
             blocks = []
-            for b in d["blocks"]:
-                for key in b:
-                    if key not in bk:
-                        raise SceneError(f"unknown block key {key!r}; known keys: {', '.join(sorted(bk))}")
+            for n, b in enumerate(d["blocks"]):
+                check_keys("block", b, bk)
+                for key in ("x0", "y0", "length", "height"):
+                    if key not in b:
+                        raise SceneError(f"blocks[{n}] has no {key} (m): a block needs x0, y0, length and height")
                 b = dict(b)
                 if "velocity" in b:
                     b["velocity"] = tuple(b["velocity"])
@@ -563,7 +667,8 @@ class Scene:
         if "monitors" in d:
             d["monitors"] = [list(m) for m in d["monitors"]]
         if "effects" in d:
-            d["effects"] = tuple(d["effects"])
+            e = d["effects"]
+            d["effects"] = (e,) if isinstance(e, str) else tuple(e)
         for key in ("positions", "velocities"):
             if key in d:
                 d[key] = np.asarray(d[key], float)
@@ -575,9 +680,11 @@ class Scene:
         ``solver`` may be a :class:`Solver`, a dict of solver fields (the others kept), or a
         preset name (its fields set over the current solver, the others kept).
         """
+        check_keys("scene", kw, {f.name for f in fields(Scene)})
         if isinstance(kw.get("solver"), str):
             kw["solver"] = self.solver.with_preset(kw["solver"])
         elif isinstance(kw.get("solver"), dict):
+            check_keys("solver", kw["solver"], {f.name for f in fields(Solver)})
             kw["solver"] = replace(self.solver, **kw["solver"])
         return replace(self, **kw)
 

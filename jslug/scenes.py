@@ -13,18 +13,32 @@ scale); the paper damps the particle scale with particle collisions. The presets
 declare the 'viscosity' effect with nu = NU_ALPHA h sqrt(2 P / rho): it vanishes
 linearly as h -> 0, and it does not act on a plug flow (a uniform velocity has
 no Laplacian) or at the free-slip walls. Pass ``nu=0`` and effects without
-'viscosity' for the paper's inviscid scheme.
+'viscosity' for the paper's inviscid scheme. :func:`horizontal_slug` (and so
+:func:`inclined_straight_pipe`) stores the rule, ``nu = "auto"`` (resolved when the
+scene is built: it follows d, P and rho, also in a written scene file);
+:func:`bozkus_pipe` and :func:`u_bend` store the number.
+
+Time step. A preset whose d, P or rho is overridden without a dt gets the dt of
+its own CFL number: C0 = dt0 sqrt(2 |P0| / rho0) / h0 at its defaults (coarse 0.29,
+sec3.2 0.084, sec4-p1e5 0.19, sec4-p1e6 0.30), dt = min(C0, solver.cfl_max) h / U
+(U the pre-run speed scale of :mod:`jslug.scene`, within the explicit viscous limit
+0.125 h^2 / nu), rounded down to a whole fraction of output_interval. A written scene
+file holds dt as a number: after editing d or P there, the pre-run check refuses a dt
+past the limit and names the largest admissible one (or use solver.adaptive_dt).
 """
 from __future__ import annotations
 
+import inspect
 import math
+import numbers
+from dataclasses import fields
 
 import numpy as np
 
-from .scene import Block, Scene, Solver
+from .errors import check_keys
+from .scene import NU_ALPHA, WALL_ROW_TOLERANCE, Block, Scene, Solver, auto_viscosity
 from .geometry import Centreline, Conduit, LineWall, PipeConduit
-
-NU_ALPHA = 0.02
+from .kernels import smoothing_length
 
 HORIZONTAL_VARIANTS = {
     "sec3.2": dict(L0=2.0, D=0.1, P=5e5, f=0.0, d=0.005, dt=2e-5, t_end=0.25, output_interval=0.01),
@@ -35,6 +49,53 @@ HORIZONTAL_VARIANTS = {
                    output_interval=0.002),
 }
 
+_SCENE_KEYS = tuple(f.name for f in fields(Scene))
+
+
+def _finite(*vals) -> bool:
+    return all(isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v) for v in vals)
+
+
+def _speed_scale(sc: Scene) -> float:
+    """An upper bound of :meth:`Scene.velocity_scale` (m/s) without filling the lattice: the
+    fluid's extent from the blocks' bounding box (and the explicit positions)."""
+    lo, hi, u = np.full(2, np.inf), np.full(2, -np.inf), 0.0
+    for b in sc.blocks:
+        lo = np.minimum(lo, [b.x0, b.y0])
+        hi = np.maximum(hi, [b.x0 + b.length + sc.d, b.y0 + b.height])
+        u = max(u, math.hypot(*b.velocity))
+    if sc.positions is not None and len(sc.positions):
+        x = np.asarray(sc.positions, float).reshape(-1, 2)
+        lo, hi = np.minimum(lo, x.min(axis=0)), np.maximum(hi, x.max(axis=0))
+    if sc.velocities is not None and len(sc.velocities):
+        u = max(u, float(np.max(np.hypot(*np.asarray(sc.velocities, float).reshape(-1, 2).T))))
+    extent = float(np.max(hi - lo)) if np.all(hi >= lo) else 0.0
+    g = abs(sc.g) if "gravity" in sc.effects else 0.0
+    p = abs(sc.P) if "drive" in sc.effects else 0.0
+    return max(u, math.sqrt(2.0 * p / sc.rho), math.sqrt(2.0 * g * extent))
+
+
+def _cfl_dt(sc: Scene, dt0: float, d0: float, P0: float, rho0: float = 1000.0) -> float:
+    """dt, s, of ``sc`` at the CFL number its preset has at its defaults (module docstring):
+    C0 = dt0 sqrt(2 |P0| / rho0) / h(d0), dt = min(C0, cfl_max) h / U, within the explicit
+    viscous limit, rounded down to a whole fraction of the output interval. ``dt0`` where an
+    input is invalid (validation then names it)."""
+    try:
+        if not (_finite(sc.d, sc.P, sc.rho, sc.g, sc.output_interval, sc.solver.cfl_max)
+                and sc.d > 0 and sc.rho > 0 and sc.output_interval > 0 and sc.solver.cfl_max > 0):
+            return dt0
+        U = _speed_scale(sc)
+        if not (math.isfinite(U) and U > 0):
+            return dt0
+        C0 = dt0 * math.sqrt(2.0 * abs(P0) / rho0) / smoothing_length(d0)
+        dt = min(C0, sc.solver.cfl_max) * sc.h / U
+        nu = sc.resolved_nu if "viscosity" in sc.effects else 0.0
+        if _finite(nu) and nu > 0:
+            dt = min(dt, 0.125 * sc.h**2 / nu)  # jslug.effects.viscosity's explicit limit
+        return sc.output_interval / math.ceil(sc.output_interval / dt)
+    except (TypeError, ValueError, AttributeError):
+        return dt0
+
 
 def horizontal_slug(variant: str = "coarse", **overrides) -> Scene:
     """A block-shaped slug at rest in a horizontal pipe, pushed by P from the left (Fig. 1).
@@ -44,6 +105,9 @@ def horizontal_slug(variant: str = "coarse", **overrides) -> Scene:
         overrides: L0, D, P, f, d, dt, t_end, output_interval, theta, effects, solver (a
             :class:`Solver` or a preset name, see :data:`jslug.SOLVER_PRESETS`), name, ...;
             ``hybrid=True`` adds the 'hybrid' effect (Appendix A) to the effects.
+            Without ``nu`` the scene holds ``nu = "auto"`` (where P != 0 and 'viscosity' is
+            declared or effects are left to the preset); with d, P or rho changed and no
+            ``dt``, dt keeps the variant's CFL number (module docstring).
     """
     if variant not in HORIZONTAL_VARIANTS:
         raise ValueError(f"unknown variant {variant!r} of horizontal_slug; known: {', '.join(HORIZONTAL_VARIANTS)}")
@@ -53,16 +117,20 @@ def horizontal_slug(variant: str = "coarse", **overrides) -> Scene:
     if not (isinstance(L0, (int, float)) and math.isfinite(L0) and L0 > 0):
         raise ValueError(f"L0 (initial slug length, m) must be positive, got {L0!r}")
     effects = p.pop("effects", None)
+    if isinstance(effects, str):
+        effects = (effects,)
     use_hybrid = bool(p.pop("hybrid", False))
+    rho = p.get("rho", 1000.0)
+    ok = _finite(rho, p["P"], p["d"]) and rho > 0
     if "nu" not in p and (effects is None or "viscosity" in effects):
-        h = 1.5 * p["d"]
-        rho = p.get("rho", 1000.0)
-        ok = isinstance(rho, (int, float)) and rho > 0 and math.isfinite(p["P"]) and math.isfinite(h)
-        # left at 0 for bad inputs, so that validation names the bad parameter instead
-        p["nu"] = NU_ALPHA * h * math.sqrt(2.0 * abs(p["P"]) / rho) if ok else 0.0
+        # the rule, not its value (it follows d, P and rho); 0 for bad inputs, so that validation
+        # names the bad parameter instead, and for P = 0 (nothing to damp: the inviscid scheme)
+        p["nu"] = "auto" if ok and auto_viscosity(p["d"], p["P"], rho) > 0 else 0.0
     if effects is None:
+        nu = p.get("nu", 0.0)
+        viscous = (ok and auto_viscosity(p["d"], p["P"], rho) > 0) if nu == "auto" else _finite(nu) and nu > 0
         effects = (("gravity", "free_surface", "shifting", "drive") + (("friction",) if p["f"] > 0 else ())
-                   + (("viscosity",) if p.get("nu", 0.0) > 0 else ()))
+                   + (("viscosity",) if viscous else ()))
     if use_hybrid and "hybrid" not in effects:
         effects = tuple(effects) + ("hybrid",)
     solver = p.pop("solver", None)
@@ -70,11 +138,16 @@ def horizontal_slug(variant: str = "coarse", **overrides) -> Scene:
         # density relaxation only where the hexagonal rows fit the pipe (wall rows dy/2 from the walls)
         dy = p["d"] * math.sqrt(3.0) / 2.0
         rows = math.floor(D / dy + 1e-9)
-        fits = abs(D - rows * dy) < 0.05 * dy
+        fits = abs(D - rows * dy) < 2 * WALL_ROW_TOLERANCE * dy  # Scene.validate's test, at both walls
         base = Solver(density_relaxation=0.05 if fits else 0.0)
         solver = base if solver is None else base.with_preset(solver)  # a preset name: over these defaults
     name = p.pop("name", f"horizontal_slug[{variant}]")
-    return Scene(name=name, blocks=[Block(0.0, 0.0, L0, D)], effects=tuple(effects), solver=solver, **p)
+    check_keys("horizontal_slug", p, _SCENE_KEYS, extra=("variant", "L0", "hybrid"))
+    sc = Scene(name=name, blocks=[Block(0.0, 0.0, L0, D)], effects=tuple(effects), solver=solver, **p)
+    ref = HORIZONTAL_VARIANTS[variant]
+    if "dt" not in overrides and (sc.d, sc.P, sc.rho) != (ref["d"], ref["P"], 1000.0):
+        sc.dt = _cfl_dt(sc, ref["dt"], ref["d"], ref["P"])
+    return sc
 
 
 def inclined_straight_pipe(theta: float = 0.08, L0: float = 1.0, D: float = 0.1, P: float = 5e5,
@@ -82,14 +155,20 @@ def inclined_straight_pipe(theta: float = 0.08, L0: float = 1.0, D: float = 0.1,
     """A slug in a straight pipe rising at angle theta (rad); gravity tilts in the pipe frame.
 
     Defaults follow Sec. 5 (D = 0.1 m, P = 5 bar, theta = 0.08 rad) with a shorter slug
-    and d = D / 10 so it runs in minutes.
+    and d = D / 10 so it runs in minutes, dt = 1e-4 s (with d, P or rho changed and no
+    dt: the same CFL number, module docstring).
     """
     d = D / 10.0 if d is None else d
+    derive = "dt" not in overrides
     kw = dict(theta=theta, L0=L0, D=D, P=P, f=f, d=d, dt=overrides.pop("dt", 1e-4),
               t_end=overrides.pop("t_end", 0.1), output_interval=overrides.pop("output_interval", 0.005))
     kw.update(overrides)
     kw.setdefault("name", "inclined_straight_pipe")
-    return horizontal_slug("coarse", **kw)
+    sc = horizontal_slug("coarse", **kw)
+    d0 = 0.1 / 10.0  # the default D / 10
+    if derive and (sc.d, sc.P, sc.rho) != (d0, 5e5, 1000.0):
+        sc.dt = _cfl_dt(sc, 1e-4, d0, 5e5)
+    return sc
 
 
 def hydrostatic_tank(width: float = 0.1, depth: float = 0.1, d: float = 0.005, **overrides) -> Scene:
@@ -107,6 +186,7 @@ def hydrostatic_tank(width: float = 0.1, depth: float = 0.1, d: float = 0.005, *
                              LineWall((W, 0.0), (-1.0, 0.0))), axis=(1.0, 0.0))
     kw = dict(name="hydrostatic_tank", d=d, D=None, conduit=conduit, positions=pos, particle_volume=d * d, dt=2e-4,
               t_end=0.1, output_interval=0.01, effects=("gravity", "free_surface"))
+    check_keys("hydrostatic_tank", overrides, _SCENE_KEYS)
     kw.update(overrides)
     return Scene(**kw)
 
@@ -154,6 +234,7 @@ def dam_break(a: float = 0.1, a_over_d: int = 40, T_end: float = 8.0, T_out: flo
               t_end=T_end * t_unit, output_interval=T_out * t_unit,
               effects=("gravity", "free_surface", "shifting"),
               solver=Solver(scheme=scheme, projection_guard=(scheme == "paper"), adaptive_dt=True))
+    check_keys("dam_break", overrides, _SCENE_KEYS)
     kw.update(overrides)
     return Scene(**kw)
 
@@ -245,13 +326,14 @@ def bozkus_marks(conduit: PipeConduit) -> dict:
     return {"s_bend0": b[0][2], "s_main0": b[main][1], "s_elbow0": b[main][2], "s_elbow1": b[main + 1][2]}
 
 
-def bozkus_pipe(L0: float = 3.0, *, d: float = 0.006, dt: float = 1e-5, P: float = 5e5, f: float = 0.02,
+def bozkus_pipe(L0: float = 3.0, *, d: float = 0.006, dt: float | None = None, P: float = 5e5, f: float = 0.02,
                 D: float = 0.1, theta: float = 0.08, hybrid: bool = True, monitor=(11.965, -0.09),
                 t_end: float | None = None, output_interval: float = 0.005, layout: dict | None = None,
                 **overrides) -> Scene:
     """Sec. 5: a slug of length L0 at rest in the dip, pushed by P up the 12 m pipe into the elbow.
 
-    Paper values: D = 0.1 m, theta = 0.08 rad, P = 5e5 Pa, d = 0.006 m, dt = 1e-5 s,
+    Paper values: D = 0.1 m, theta = 0.08 rad, P = 5e5 Pa, d = 0.006 m, dt = 1e-5 s (dt left
+    out with d, P or rho changed: the paper's CFL number, module docstring),
     monitor (11.965, -0.09) m. Not in the paper (choices, see :func:`bozkus_layout`):
     the bend radii, the dip, and f = 0.02 (the Sec. 4 value; with it the 1D model
     of Appendix B gives the paper's 30 m/s and 4.5 m at the elbow for L0 = 5 m).
@@ -274,6 +356,10 @@ def bozkus_pipe(L0: float = 3.0, *, d: float = 0.006, dt: float = 1e-5, P: float
     if not (isinstance(L0, (int, float)) and math.isfinite(L0) and L0 > 0):
         raise ValueError(f"L0 (initial slug length, m) must be positive, got {L0!r}")
     lay = dict(layout or {})
+    check_keys("layout", lay, [k for k in inspect.signature(bozkus_layout).parameters if k not in ("D", "theta")])
+    check_keys("bozkus_pipe", overrides, _SCENE_KEYS)
+    if isinstance(overrides.get("solver"), dict):
+        check_keys("solver", overrides["solver"], [f.name for f in fields(Solver)])
     lay.setdefault("L_up", L0 + 1.0)
     conduit, marks = bozkus_layout(D=D, theta=theta, **lay)
     s1 = marks["s_bend0"] - 0.5 * d
@@ -288,19 +374,24 @@ def bozkus_pipe(L0: float = 3.0, *, d: float = 0.006, dt: float = 1e-5, P: float
         nu = NU_ALPHA * 1.5 * d * math.sqrt(2.0 * abs(P) / rho) if rho > 0 and math.isfinite(P) else 0.0
     if effects is None:
         effects = (("gravity", "free_surface", "shifting", "drive", "bends") + (("friction",) if f > 0 else ())
-                   + (("viscosity",) if nu > 0 else ()) + (("monitors",) if monitor is not None else ())
+                   + (("viscosity",) if nu == "auto" or (_finite(nu) and nu > 0) else ())
+                   + (("monitors",) if monitor is not None else ())
                    + (("hybrid",) if hybrid else ()))
     if t_end is None:
         t_end = _elbow_time(L0, P, f, D, theta, marks["s_elbow0"] - s1, rho, output_interval)
     kw = dict(name=f"bozkus_pipe[L0={L0:g}]", d=d, D=D, conduit=conduit, positions=pos, P=P, f=f, theta=theta,
-              nu=nu, dt=dt, t_end=t_end, output_interval=output_interval, effects=tuple(effects),
+              nu=nu, dt=1e-5 if dt is None else dt, t_end=t_end, output_interval=output_interval,
+              effects=(effects,) if isinstance(effects, str) else tuple(effects),
               monitors=[list(monitor)] if monitor is not None else [], solver=Solver(wall_gap=0.5))
     if isinstance(overrides.get("solver"), dict):
         overrides["solver"] = Solver(**{"wall_gap": 0.5, **overrides["solver"]})
     elif isinstance(overrides.get("solver"), str):  # a preset name: over this scene's defaults
         overrides["solver"] = Solver(wall_gap=0.5).with_preset(overrides["solver"])
     kw.update(overrides)
-    return Scene(**kw)
+    sc = Scene(**kw)
+    if dt is None and (sc.d, sc.P, sc.rho) != (0.006, 5e5, 1000.0):
+        sc.dt = _cfl_dt(sc, 1e-5, 0.006, 5e5)  # the paper's dt at its d and P: the same CFL number
+    return sc
 
 
 def _elbow_time(L0, P, f, D, theta, travel, rho, step):
@@ -333,6 +424,7 @@ def u_bend(D: float = 0.1, R: float = 0.15, depth: float = 0.1, d: float = 0.01,
     nu = NU_ALPHA * 1.5 * d * math.sqrt(2.0 * 9.81 * (depth + R + 0.5 * D))
     kw = dict(name="u_bend", d=d, D=D, conduit=conduit, positions=pts, dt=2e-4, t_end=0.1, nu=nu,
               output_interval=0.01, effects=("gravity", "free_surface", "bends", "viscosity"))
+    check_keys("u_bend", overrides, _SCENE_KEYS)
     kw.update(overrides)
     return Scene(**kw)
 

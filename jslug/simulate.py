@@ -103,7 +103,7 @@ class Result:
         return self.diagnostics[name]
 
     def save(self, path):
-        """Write the result to an HDF5 file (see :mod:`jslug.io`)."""
+        """Write the result to an HDF5 file and ``<stem>.xdmf`` beside it (see :mod:`jslug.io`)."""
         io.write_result(path, self)
         return path
 
@@ -196,6 +196,7 @@ def _truncate(path, n_out, t_last):
                 for k in f[g]:
                     if f[g][k].shape[0] > m:
                         f[g][k].resize(m, axis=0)
+    io.write_xdmf(path)  # the XDMF file lists the outputs kept
 
 
 class Recorder:
@@ -247,7 +248,8 @@ class Recorder:
     def result(self, scene, status, fault, timing, reallocations, state) -> Result:
         return Result(scene=scene,
                       snapshots={k: np.stack(v) for k, v in self.snaps.items()} if self.keep_snapshots else {},
-                      diagnostics={k: np.asarray(v) for k, v in self.diags.items()},
+                      diagnostics={k: np.asarray(v, np.int64 if k in diag_mod.COUNTS else None)
+                                   for k, v in self.diags.items()},
                       steps={k: np.concatenate(v) if v else np.zeros(0) for k, v in self.steps.items()},
                       chunks={k: np.asarray(v) for k, v in self.chunks.items()},
                       status=status, fault=fault, timing=timing, reallocations=reallocations,
@@ -313,7 +315,8 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
     Args:
         scene: a :class:`Scene` or the path of a TOML scene file.
         t_end: end time, s (default: the scene's).
-        out: optional HDF5 path; outputs are streamed there as they are made.
+        out: optional HDF5 path; outputs are streamed there as they are made, and
+            ``<stem>.xdmf`` beside it (rewritten after each output) opens them in ParaView.
         progress: print a progress bar (simulated time, steps/s, CG iterations).
         throw: raise :class:`SimulationError` when the run stops; otherwise return
             the result with ``status = 'failed'``.
@@ -324,6 +327,13 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
     t_end = scene.t_end if t_end is None else float(t_end)
     if not (math.isfinite(t_end) and t_end > 0):
         raise ValueError(f"t_end must be a positive time in s, got {t_end}")
+    if out is not None and not _resume:
+        # the result's folder is made before anything is compiled, so a bad path fails at once
+        from pathlib import Path
+        try:
+            Path(out).parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise ValueError(f"out = {str(out)!r}: cannot create its folder ({e}); give a writable path") from None
     t_start = time.perf_counter()
     r = _resume or {}
     drv = Driver(scene, start=r.get("make_state"), grow=r.get("grow"), reallocations=r.get("reallocations", ()))
@@ -362,6 +372,7 @@ def _run_outputs(scene, drv: Driver, rec: Recorder, sigma_ref, t_end, k, progres
     n_out = int(math.ceil(t_end / scene.output_interval - 1e-9))
     try:
         while k <= n_out:
+            run_s = drv.timing["run_s"]
             before, new, raw, wall = drv.advance(min(k * scene.output_interval, t_end), _steps_of(drv.cfg))
             cr = chunk_record(drv.cfg, before, new, raw)
             rec.chunk(cr, wall)
@@ -370,9 +381,10 @@ def _run_outputs(scene, drv: Driver, rec: Recorder, sigma_ref, t_end, k, progres
                        {"cg_iters": tot["cg_iters_mean"], "cg_iters_max": float(tot["cg_iters_max"]),
                         "cg_residual": tot["cg_residual_max"], "cfl_max": tot["cfl_max"],
                         "rebuilds": float(new.rebuilds), "steps": float(new.step)})
-            bar.update(float(new.t), int(new.step), tot["cg_iters_mean"])
+            # a chunk that compiled is one the driver left out of run_s: the bar's rates too
+            bar.update(float(new.t), int(new.step), cg=tot["cg_iters_mean"], compiled=drv.timing["run_s"] == run_s)
             if int(new.status):
-                return "failed", describe_fault(new.fault)
+                return "failed", describe_fault(new.fault, scene, cfl=getattr(raw, "cfl", None))  # with the fix
             k += 1
             shrink = shrink_capacities(drv.cfg, drv.state) if k <= n_out else None
             if shrink is not None:

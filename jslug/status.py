@@ -57,8 +57,16 @@ def is_overflow(code) -> bool:
     return bool(int(code) & OVERFLOW)
 
 
-def describe_fault(fault) -> str:
-    """Human-readable diagnosis of ``State.fault`` (step, particle, bit | quantity << 16)."""
+def describe_fault(fault, scene=None, cfl=None) -> str:
+    """Human-readable diagnosis of ``State.fault`` (step, particle, bit | quantity << 16).
+
+    Args:
+        fault: (3,) int, the fault record.
+        scene: the run's :class:`jslug.Scene`; with it the diagnosis names the likely fix
+            (:func:`fault_fix`).
+        cfl: the CFL numbers dt max|v| / h of the chunk's steps (scalar or array), to size
+            the dt a CFL fault needs.
+    """
     step, particle, code = (int(c) for c in fault)
     if step < 0:
         return "no fault"
@@ -67,7 +75,73 @@ def describe_fault(fault) -> str:
     q = QUANTITIES.get(quantity, "")
     part = f", particle {particle}" if particle >= 0 else ""
     qs = f" in {q}" if q else ""
-    return f"step {step}: {what}{qs}{part}"
+    fix = fault_fix(bit, scene, cfl) if scene is not None else ""
+    return f"step {step}: {what}{qs}{part}" + (f"; {fix}" if fix else "")
+
+
+def _run_away_fixes(scene) -> str:
+    """What helps against a particle that runs away (docs/limitations.md, jslug/stability.py),
+    leaving out what the scene already does."""
+    s = scene.solver
+    tries = []
+    if s.scheme != "compatible":
+        tries.append("solver.scheme = 'compatible' (its projection cannot amplify velocities)")
+    if s.scheme == "paper" and not s.projection_guard:
+        tries.append("solver.projection_guard = true")
+    nu = scene.resolved_nu if "viscosity" in scene.effects else 0.0
+    if not nu > 0:
+        tries.append("a viscosity (nu = \"auto\" with 'viscosity' in effects: it damps the tail's "
+                     "particle-scale instability)")
+    else:
+        tries.append(f"a larger viscosity nu (now {nu:.3g} m^2/s)")
+    if "shifting" not in scene.effects:
+        tries.append("'shifting' in effects")
+    return "try " + ", ".join(tries)
+
+
+def fault_fix(bit: int, scene, cfl=None) -> str:
+    """The likely fix of a fault with status ``bit`` in a run of ``scene`` ('' if none is known).
+
+    A run-away particle (the projection amplifying a velocity field on a ragged surface) is
+    not cured by a smaller dt (smaller steps fail sooner, jslug/stability.py); a CFL fault
+    whose speed is far above the scene's speed scale is read as one.
+    """
+    import math
+
+    import numpy as np
+    s = scene.solver
+    if bit == Status.CFL_EXCEEDED:
+        c = float(np.nanmax(np.asarray(cfl, float))) if cfl is not None and np.size(cfl) else math.nan
+        if not (math.isfinite(c) and c > 0):
+            return f"lower dt (now {scene.dt:.3g} s) or set solver.adaptive_dt = true"
+        speed = c * scene.h / scene.dt
+        try:
+            U = scene.velocity_scale()
+        except Exception:  # a scene that no longer builds: give the plain fix
+            U = math.inf
+        if speed > 3.0 * U:
+            return (f"the fastest particle moved at {speed:.3g} m/s, {speed / U:.0f} times the scene's speed "
+                    f"scale {U:.3g} m/s: a particle runs away, which a smaller dt does not cure; "
+                    + _run_away_fixes(scene))
+        # 20 % below the limit at this speed: an accelerating flow gets faster still
+        return (f"the step reached CFL {c:.4g} > solver.cfl_max = {s.cfl_max} at {speed:.3g} m/s: lower dt to "
+                f"{0.8 * scene.dt * s.cfl_max / c:.2g} s (20 % below the limit at this speed), or set "
+                f"solver.adaptive_dt = true (dt then follows the speed)")
+    if bit == Status.DT_COLLAPSED:
+        return _run_away_fixes(scene)
+    smaller = (f"lower solver.cfl_target (now {s.cfl_target})" if s.adaptive_dt
+               else f"lower dt (now {scene.dt:.3g} s) or set solver.adaptive_dt = true")
+    if bit in (Status.NAN, Status.GRID):
+        fix = f"{smaller}; if a particle ran away first, " + _run_away_fixes(scene)
+        return fix + ("; in float32 try solver.dtype = 'float64'" if s.dtype == "float32" else "")
+    if bit == Status.CG_NOT_CONVERGED:
+        fix = (f"raise solver.max_cg_iter (now {s.max_cg_iter}) or loosen solver.cg_tol (now {s.cg_tol:g})"
+               + ("; set solver.coarse_nodes = 64 (the coarse-space preconditioner)" if s.coarse_nodes == 0 else ""))
+        return fix + "; a CG that fails after a particle ran away points at the run-away instead"
+    if bit == Status.WALL_CROSSED:
+        return (f"a particle moved through a wall in one step: {smaller}; raise solver.wall_gap (now "
+                f"{s.wall_gap}: particles closer than wall_gap d moving towards a wall collide)")
+    return ""
 
 
 def names(code) -> list:

@@ -134,7 +134,8 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
         scene: the base scene (fixed or adaptive dt, with or without the hybrid model).
         axes: arrays of equal length B for any of ``SWEEP_AXES`` (P in Pa, f, theta in rad,
             rho in kg/m^3, nu in m^2/s, L0 in m: the length of the scene's one block);
-            axes not given keep the scene's value.
+            axes not given keep the scene's value (a scene's ``nu = "auto"`` follows each
+            member's P and rho, as in the member's own scene).
         t_end: end time, s (default the scene's).
         batch_size: members per batch (default all B); each batch reuses the compiled chunk.
         travel: front travel (m) at which the summary reports the front velocity
@@ -163,8 +164,10 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
         raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
     run = _SweepRun(scene, ax, t_end, progress)
     bs_dev = int(math.ceil(bs / run.n_dev)) * run.n_dev
-    parts = [run.batch(list(range(m0, min(m0 + bs, B))), bs_dev) for m0 in range(0, B, bs)]
-    run.bar.close()
+    try:
+        parts = [run.batch(list(range(m0, min(m0 + bs, B))), bs_dev) for m0 in range(0, B, bs)]
+    finally:
+        run.bar.close()  # the last status line, also when a batch raises
     diags = {name: np.concatenate([d[name] for d, _ in parts], axis=1) for name in parts[0][0]}
     mons = [m for _, m in parts if m is not None]
     monitors = {"t": np.concatenate([m[0] for m in mons]), "p": np.concatenate([m[1] for m in mons])} if mons else {}
@@ -215,7 +218,9 @@ class _SweepRun:
         self.base = _member(scene, ax, int(np.argmax(ax["L0"]))) if "L0" in ax else scene
         _, _, self.x0, self.v0, self.act = self.base.build(validate=False)
         self.n_out = int(math.ceil(t_end / scene.output_interval - 1e-9))
-        self.bar, self.done, self.total = Progress(B * self.n_out, progress), 0, B * self.n_out
+        self.done, self.total, self.steps = 0, B * self.n_out, 0  # steps: of the members of finished batches
+        self.bar = Progress(self.total, progress, head="{done:.0f}/{total:.0f} member-outputs",
+                            rate_unit="member-steps/s")
         self.status, self.faults = ["completed"] * B, [""] * B
         self.reallocs, self.grown, self.sigma_ref = [], None, None
         self.timing = {"compile_and_first_chunk_s": 0.0, "run_s": 0.0, "batches": 0, "devices": self.n_dev}
@@ -254,6 +259,7 @@ class _SweepRun:
         rows, mt, mp = [sample(drv.state)], [], []
         failed = np.zeros(len(pad), bool)
         for k in range(1, self.n_out + 1):
+            run_s = drv.timing["run_s"]
             before, new, raw, _ = drv.advance(min(k * self.scene.output_interval, self.t_end))
             mon = _monitor_samples(drv.cfg, before, new, raw)
             codes = np.asarray(new.status)
@@ -263,12 +269,16 @@ class _SweepRun:
                 mp.append(mon[1])
             for i, b in enumerate(members):
                 if codes[i] != 0 and not failed[i]:
-                    self.status[b], self.faults[b] = "failed", describe_fault(np.asarray(new.fault)[i])
+                    self.status[b], self.faults[b] = "failed", describe_fault(np.asarray(new.fault)[i],
+                                                                              _member(self.scene, self.ax, b))
             failed = codes != 0
             self.done += len(members)
-            self.bar.show(self.done / self.total, f"{self.done}/{self.total} member-outputs")
+            # a chunk that compiled (the driver left it out of run_s) is left out of the bar's rates
+            self.bar.update(self.done, self.steps + int(np.sum(rows[-1]["steps"][:len(members)])),
+                            compiled=drv.timing["run_s"] == run_s)
             if np.all(failed[:len(members)]):
                 break
+        self.steps += int(np.sum(rows[-1]["steps"][:len(members)]))
         self.reallocs, self.grown = drv.reallocations, _last_capacities(drv.reallocations)
         self.timing["compile_and_first_chunk_s"] += (drv.timing["first_chunk_s"] or 0.0) + drv.timing["reallocation_s"]
         self.timing["run_s"] += drv.timing["run_s"]
@@ -285,7 +295,11 @@ def _batched_params(scene, prm, ax, members):
     n = len(members)
     pb = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (n,) + jnp.shape(a)), prm)
     dt = prm.P.dtype
-    return with_values(pb, scene.g, dt, **{k: a[members] for k, a in ax.items() if k in SCALAR_AXES})
+    values = {k: a[members] for k, a in ax.items() if k in SCALAR_AXES}
+    if scene.nu == "auto" and "nu" not in ax and ({"P", "rho"} & set(ax)):
+        # the rule follows each member's P and rho, as in the member's own scene
+        values["nu"] = np.asarray([_member(scene, ax, b).resolved_nu for b in members])
+    return with_values(pb, scene.g, dt, **values)
 
 
 def _monitor_samples(cfg, before, new, raw):

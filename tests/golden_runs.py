@@ -30,9 +30,13 @@ GOLDEN_PATH = os.path.join(HERE, "data", "golden.npz")
 
 
 def plain_scene():
-    """tests/test_sweep.py's slug: L0 = 0.1 m, P = 2 kPa, friction, max_neighbors 24 (it grows)."""
-    return jslug.scenes.horizontal_slug("coarse", L0=0.1, P=2e3, f=0.02, dt=2.5e-4, t_end=0.01,
-                                        output_interval=0.0025, solver=jslug.Solver(max_neighbors=24))
+    """tests/test_sweep.py's slug: L0 = 0.1 m, P = 2 kPa, friction, max_neighbors 24 (it grows).
+
+    nu is pinned at the value of the preset's ``nu = "auto"`` at P = 2 kPa: the stored sweep
+    ran both its members with that one nu (a sweep now resolves "auto" per member)."""
+    sc = jslug.scenes.horizontal_slug("coarse", L0=0.1, P=2e3, f=0.02, dt=2.5e-4, t_end=0.01,
+                                      output_interval=0.0025, solver=jslug.Solver(max_neighbors=24))
+    return sc.replace(nu=sc.resolved_nu)
 
 
 def hybrid_scene():

@@ -375,6 +375,7 @@ def test_adaptive_run_that_runs_away_stops_with_a_diagnosis():
     r = jslug.simulate(sc, throw=False)
     assert r.status == "failed"
     assert "time step collapsed" in r.fault and "step 1" in r.fault
+    assert "solver.scheme = 'compatible'" in r.fault  # the diagnosis names the likely fix
     last = r.last_state
     assert float(last.t) == 0.0  # frozen at the last good state: the initial one
     np.testing.assert_array_equal(np.asarray(last.x)[: len(x)], x)

@@ -86,6 +86,22 @@ def test_unknown_key_exit_2(tmp_path, capsys):
     assert not (tmp_path / "o" / "result.h5").exists()
 
 
+def test_written_preset_with_a_new_d_is_refused_before_the_run(tmp_path, capsys):
+    """`jslug scene` then an edit of d: the run is refused (exit 2, nothing compiled) with the
+    lattice misfit named, where it used to fail at step 1 on the CFL check."""
+    path = tmp_path / "f.toml"
+    assert jslug.cli.main(["scene", "horizontal_slug", "-o", str(path)]) == 0
+    text = path.read_text()
+    assert 'nu = "auto"' in text
+    lines = [("d = 0.0012" if ln.startswith("d = ") else ln) for ln in text.splitlines()]
+    path.write_text("\n".join(lines) + "\n")
+    capsys.readouterr()
+    assert jslug.cli.main(["run", str(path), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "solver.density_relaxation = 0" in err and "(9 rows)" in err
+    assert not (tmp_path / "o" / "result.h5").exists()
+
+
 def test_missing_file_exit_2(tmp_path, capsys):
     path = tmp_path / "missing.toml"
     assert jslug.cli.main(["run", str(path), "--out", str(tmp_path / "o")]) == 2
@@ -164,9 +180,28 @@ def test_fit_beta_prints_beta_and_draws_figs_4_and_6(p1e6_run, tmp_path, capsys)
 
 
 def test_fit_beta_bad_input(tmp_path, capsys):
+    """fit-beta says what a file is not (missing, a folder, not HDF5, HDF5 but no jslug result)
+    and that a history is too short, without h5py's or numpy's wording."""
+    import h5py
     assert jslug.cli.main(["fit-beta", str(tmp_path / "missing.h5")]) == 2
-    assert "not found" in capsys.readouterr().err
-    junk = tmp_path / "junk.h5"
+    assert "missing.h5' does not exist" in capsys.readouterr().err
+    assert jslug.cli.main(["fit-beta", str(tmp_path)]) == 2
+    assert "is a folder, not a result file" in capsys.readouterr().err
+    junk = tmp_path / "f.txt"
     junk.write_text("not hdf5")
     assert jslug.cli.main(["fit-beta", str(junk)]) == 2
-    assert "cannot read" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "f.txt is not an HDF5 file (jslug result files are written by `jslug run`" in err
+    assert "signature" not in err  # h5py's "file signature not found"
+    with h5py.File(tmp_path / "other.h5", "w") as f:
+        f["a"] = 1
+    assert jslug.cli.main(["fit-beta", str(tmp_path / "other.h5")]) == 2
+    assert "other.h5 is an HDF5 file but not a jslug result" in capsys.readouterr().err
+    # two outputs: too short a history to fit beta and its error
+    r = _fake_result("completed")
+    r.snapshots = {k: v[:2] for k, v in r.snapshots.items()}
+    r.diagnostics = {k: v[:2] for k, v in r.diagnostics.items()}
+    short = r.save(tmp_path / "short.h5")
+    assert jslug.cli.main(["fit-beta", str(short)]) == 2
+    err = capsys.readouterr().err
+    assert "holds 2 outputs" in err and "at least 3 outputs" in err and "--t-end" in err

@@ -18,11 +18,13 @@ def force(cfg, fr, prm, model):
 
 
 def validate(scene, declared):
-    if scene.nu != 0 and not declared:
-        raise SceneError(f"nu = {scene.nu} m^2/s but 'viscosity' is not in effects: add 'viscosity' or set nu = 0")
-    if declared and scene.nu > 0 and scene.dt > 0.125 * scene.h**2 / scene.nu * (1 + 1e-9):
+    nu = scene.resolved_nu  # nu = "auto": the rule's value at the scene's d, P and rho
+    shown = f"nu = \"auto\" = {nu:.4g} m^2/s" if scene.nu == "auto" else f"nu = {nu} m^2/s"
+    if nu != 0 and not declared:
+        raise SceneError(f"{shown} but 'viscosity' is not in effects: add 'viscosity' or set nu = 0")
+    if declared and nu > 0 and scene.dt > 0.125 * scene.h**2 / nu * (1 + 1e-9):
         raise SceneError(f"dt = {scene.dt} s is past the explicit viscous limit 0.125 h^2 / nu = "
-                         f"{0.125 * scene.h**2 / scene.nu:.3g} s (nu = {scene.nu} m^2/s): reduce dt or nu")
+                         f"{0.125 * scene.h**2 / nu:.3g} s ({shown}): reduce dt or nu")
 
 
 EFFECT = Effect("viscosity", "laminar viscosity nu (Morris et al. 1997)", validate=validate, body_force=force)

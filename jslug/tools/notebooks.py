@@ -10,8 +10,10 @@ Each notebook has a first code cell tagged ``parameters`` (``PAPER_RESOLUTION``,
 ``RESULT_FILE``, ...). ``--set NAME=VALUE`` (VALUE a Python literal) adds a cell tagged
 ``injected-parameters`` after it for that execution, the convention papermill uses; the
 injected cell is not written back, so a committed notebook keeps its own defaults. The
-test suite hands the notebooks its own runs this way. Needs nbformat and nbclient
-(``pip install "jslug[dev]"``).
+test suite hands the notebooks its own runs this way. Progress-bar widgets are dropped from
+the written outputs (a static page shows only their first frame), and the kernel runs in a
+temporary folder (``--cwd`` to choose one), so the files a notebook writes do not land in
+the repository. Needs nbformat and nbclient (``pip install "jslug[dev]"``).
 """
 from __future__ import annotations
 
@@ -80,23 +82,37 @@ def execute(path, parameters: dict | None = None, *, write: bool = True, timeout
         parameters: values set after the parameters cell for this execution only.
         write: write the executed notebook back to ``path`` (without the injected cell).
         timeout: seconds allowed per cell.
-        cwd: working directory of the kernel (default: the notebook's folder).
+        cwd: working directory of the kernel (default: a temporary folder, removed afterwards).
     Raises:
         nbclient.exceptions.CellExecutionError: a cell raised; the message holds its traceback.
     """
     _need()
     import nbformat
     from nbclient import NotebookClient
+    import tempfile
     path = Path(path)
     nb = nbformat.read(path, as_version=4)
     run = inject(nb, parameters) if parameters else nb
-    NotebookClient(run, timeout=timeout, kernel_name=kernel_name,
-                   resources={"metadata": {"path": str(cwd or path.parent)}}).execute()
+    with tempfile.TemporaryDirectory(prefix="jslug-notebook-") as tmp:
+        NotebookClient(run, timeout=timeout, kernel_name=kernel_name,
+                       resources={"metadata": {"path": str(cwd or tmp)}}).execute()
     if write:
         keep = nbformat.v4.new_notebook(metadata=run.metadata)
         keep.cells = [c for c in run.cells if INJECTED_TAG not in c.get("metadata", {}).get("tags", [])]
-        nbformat.write(keep, path)
+        nbformat.write(strip_widgets(keep), path)
     return run
+
+
+WIDGET_MIME = "application/vnd.jupyter.widget-view+json"
+
+
+def strip_widgets(nb):
+    """Drop the widget outputs (progress bars) of an executed notebook, in place; returns it."""
+    for c in nb.cells:
+        if c.cell_type == "code":
+            c.outputs = [o for o in c.get("outputs", []) if WIDGET_MIME not in o.get("data", {})]
+    nb.metadata.pop("widgets", None)
+    return nb
 
 
 def errors(nb) -> list:
@@ -124,6 +140,7 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", metavar="NAME=VALUE", help="set a parameter for this execution")
     ap.add_argument("--no-write", action="store_true", help="execute without writing the outputs back")
     ap.add_argument("--timeout", type=int, default=1800, help="seconds per cell (default 1800)")
+    ap.add_argument("--cwd", default=None, help="working folder of the kernels (default: a temporary one)")
     args = ap.parse_args(argv)
     params = _parse_set(args.set)
     paths = [Path(p) for p in args.notebooks] or default_notebooks()
@@ -138,7 +155,7 @@ def main(argv=None) -> int:
     for p in paths:
         print(f"executing {p} ...", flush=True)
         try:
-            execute(p, params, write=not args.no_write, timeout=args.timeout)
+            execute(p, params, write=not args.no_write, timeout=args.timeout, cwd=args.cwd)
         except Exception as e:  # report every notebook, then fail
             failed += 1
             print(f"  failed: {type(e).__name__}: {str(e)[-2000:]}", file=sys.stderr)
