@@ -243,10 +243,6 @@ def cmd_scene(args) -> int:
     except (ValueError, TypeError) as e:
         _err(str(e))
         return EXIT_BAD_INPUT
-    if scene.D is None:
-        print("jslug: warning: this scene has D = None, which the TOML cannot hold; when the file is "
-              "read back D takes its default (0.01 m): add a D line that fits the scene before running it",
-              file=sys.stderr)
     header = f"# jslug scene: {args.name}" + (f" --variant {args.variant}" if args.variant else "") \
         + "\n# Edit the values below and run with: jslug run THIS_FILE.toml\n"
     if args.output in (None, "-"):
