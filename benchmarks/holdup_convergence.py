@@ -100,7 +100,7 @@ def estimates(result_path, P):
     late = (L0 / 2, float(np.nanmax(travel)))
     try:
         fit = jslug.holdup.fit_beta(travel, u, t=t, P=P, L0=L0, f=F, D=D, rho=RHO, window=late)
-        out["velocity fit"] = (float(fit.beta), float(fit.stderr))
+        out["velocity fit"] = (float(fit.beta), float(fit.beta_stderr))
     except (jslug.holdup.HoldupError, ValueError) as e:
         out["velocity fit"] = (float("nan"), float("nan"))
         out["velocity fit error"] = str(e)
@@ -113,7 +113,7 @@ def estimates(result_path, P):
     try:
         tl = jslug.holdup.beta_from_tail(res)
         b = np.asarray(tl.beta, float)
-        tr = np.asarray(tl.travel, float)
+        tr = np.asarray(tl.x, float)
         m = np.isfinite(b) & (tr > L0 / 2)
         out["tail depth"] = (float(np.mean(b[m])), float(np.std(b[m]) / math.sqrt(max(m.sum(), 1))) if m.any()
                              else float("nan"))
@@ -130,7 +130,11 @@ def summarise():
         path = SCENES / "out" / n / "result.h5"
         if not path.exists():
             continue
-        summary[n] = {"P": P, "D_over_d": q, "viscous": viscous, **estimates(path, P)}
+        try:
+            summary[n] = {"P": P, "D_over_d": q, "viscous": viscous, **estimates(path, P)}
+        except OSError as e:  # a run still writing its file (HDF5 locks it)
+            print(f"{n}: skipped, {path} cannot be read now ({e})")
+            continue
         print(n, summary[n])
     OUT.mkdir(exist_ok=True)
     (OUT / "holdup_convergence.json").write_text(json.dumps(summary, indent=1))
