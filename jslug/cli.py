@@ -261,33 +261,18 @@ def cmd_scene(args) -> int:
 
 
 # ----------------------------------------------------------------------------- fit-beta
-_WRITTEN_BY = "jslug result files are written by `jslug run` / simulate(out=...)"
 
 
 def _load_result_file(path: Path):
-    """(Result, None), or (None, a message saying what the file is not)."""
-    import h5py
-
+    """(Result, None), or (None, a message saying what the file is not: jslug.io.check_result_file)."""
     import jslug
-    if not path.exists():
-        return None, f"result file {str(path)!r} does not exist"
-    if path.is_dir():
-        return None, f"{path} is a folder, not a result file (`jslug run --out {path}` writes {path / 'result.h5'})"
+    from jslug import io
     try:
-        is_h5 = h5py.is_hdf5(str(path))
-    except OSError as e:  # unreadable
-        return None, f"cannot read {str(path)!r}: {e}"
-    if not is_h5:
-        return None, f"{path} is not an HDF5 file ({_WRITTEN_BY})"
-    try:
-        with h5py.File(str(path), "r") as f:
-            if "scene_toml" not in f.attrs:
-                return None, f"{path} is an HDF5 file but not a jslug result: it holds no scene ({_WRITTEN_BY})"
-            if "axes" in f and "summary" in f:
-                return None, (f"{path} is a sweep file (jslug.sweep(..., out=)), not a single run: fit beta to "
-                              f"its members with jslug.sweep(..., fit_beta=True) or jslug.holdup.fit_beta_batch")
+        io.check_result_file(path)
         return jslug.load(path), None
-    except Exception as e:  # a damaged or partial file
+    except (FileNotFoundError, IsADirectoryError, ValueError) as e:
+        return None, str(e)
+    except Exception as e:  # unreadable, damaged or partial
         return None, f"cannot read {str(path)!r} as a jslug result: {type(e).__name__}: {e}"
 
 

@@ -283,24 +283,45 @@ def _complete_outputs(f) -> int:
     return n_out
 
 
+WRITTEN_BY = "jslug result files are written by `jslug run` / simulate(out=...) / Result.save"
+
+
 def _check_result_file(path) -> Path:
-    """``path`` as a Path; FileNotFoundError, IsADirectoryError or ValueError naming what it is not."""
+    """``path`` as a Path; FileNotFoundError, IsADirectoryError or ValueError saying what it is not."""
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"result file {str(path)!r} not found")
+        raise FileNotFoundError(f"result file {str(path)!r} does not exist (not found)")
     if path.is_dir():
-        raise IsADirectoryError(f"result file {str(path)!r} is a directory, not an HDF5 file")
+        raise IsADirectoryError(f"{path} is a folder, not a result file: it is a directory "
+                                f"(`jslug run --out {path}` writes {path / 'result.h5'})")
     if not h5py.is_hdf5(path):
-        raise ValueError(f"{str(path)!r} is not an HDF5 file (a jslug result is written by `jslug run`, "
-                         "simulate(out=...) or Result.save)")
+        raise ValueError(f"{path} is not an HDF5 file ({WRITTEN_BY})")
     return path
 
 
 def _check_jslug_result(f, path):
-    """ValueError unless the open HDF5 file ``f`` has the groups of a jslug result."""
+    """ValueError unless the open HDF5 file ``f`` is a jslug result of one run (not a sweep)."""
     missing = [g for g in ("snapshots", "diagnostics") if g not in f]
-    if missing:
-        raise ValueError(f"{str(path)!r} is an HDF5 file but not a jslug result (no group {missing[0]!r})")
+    if "scene_toml" not in f.attrs or missing:
+        what = f"no group {missing[0]!r}" if missing else "no scene"
+        raise ValueError(f"{path} is an HDF5 file but not a jslug result: it holds {what} ({WRITTEN_BY})")
+    if "axes" in f and "summary" in f:
+        raise ValueError(f"{path} is a sweep file (jslug.sweep(..., out=)), not a single run: use "
+                         "jslug.load_sweep, and fit beta to its members with jslug.sweep(..., fit_beta=True) "
+                         "or jslug.holdup.fit_beta_batch")
+
+
+def check_result_file(path) -> Path:
+    """``path`` as a Path when it is a jslug result file of one run.
+
+    Raises:
+        FileNotFoundError, IsADirectoryError, ValueError: the message says what the file is
+            not (missing, a folder, not HDF5, HDF5 but not a jslug result, a sweep file).
+    """
+    path = _check_result_file(path)
+    with h5py.File(str(path), "r") as f:
+        _check_jslug_result(f, path)
+    return path
 
 
 # ---------------------------------------------------------------- XDMF (ParaView, VisIt, meshio)
