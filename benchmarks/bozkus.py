@@ -48,11 +48,18 @@ def auto_t_end(L0, P=5e5, f=0.02, D=0.1, theta=0.08, beta=0.04, travel=12.0):
     return float(sol.t[j] + 1.5 * L0 / u[j])
 
 
-def run_one(L0, d, dt, out_dt, t_end, nu_alpha=None, tag=""):
+def run_one(L0, d, dt, out_dt, t_end, nu_alpha=None, tag="", scheme=None, inviscid=False):
     t_end = auto_t_end(L0) if t_end is None else t_end
     extra = {} if nu_alpha is None else {"nu": nu_alpha * 1.5 * d * math.sqrt(2 * 5e5 / 1000.0)}
+    solver = {"adaptive_dt": True}
+    if scheme is not None:
+        solver["scheme"] = scheme
+        if scheme == "compatible":
+            solver["projection_guard"] = False
     sc = jslug.scenes.bozkus_pipe(L0=L0, d=d, dt=dt, t_end=t_end, output_interval=out_dt,
-                                  solver={"adaptive_dt": True}, **extra)
+                                  solver=solver, **extra)
+    if inviscid:
+        sc = sc.replace(effects=tuple(e for e in sc.effects if e != "viscosity"), nu=0.0)
     print(f"L0 = {L0} m: {len(sc.particles()[0])} particles, d = {d} m", flush=True)
     t0 = time.perf_counter()
     r = jslug.simulate(sc, throw=False, progress=True, out=OUT / f"bozkus_L0={L0:g}{tag}.h5")
@@ -195,6 +202,9 @@ def main():
     ap.add_argument("--lengths", default="3,5")
     ap.add_argument("--nu-alpha", type=float, default=None,
                     help="viscosity nu = ALPHA 1.5 d sqrt(2P/rho) (default: the preset's NU_ALPHA = 0.02)")
+    ap.add_argument("--scheme", choices=("paper", "compatible"), default=None,
+                    help="solver.scheme (default: the preset's); 'compatible' also turns the projection guard off")
+    ap.add_argument("--inviscid", action="store_true", help="drop the 'viscosity' effect (nu = 0)")
     ap.add_argument("--tag", default="", help="suffix of the output files")
     ap.add_argument("--report", action="store_true",
                     help="rebuild the tables and figures from the stored bozkus_L0=*.h5 files, no runs")
@@ -207,7 +217,8 @@ def main():
             wf = OUT / f"bozkus_L0={L0:g}{args.tag}.wall"
             res = summarize(r, L0, float(wf.read_text()) if wf.exists() else float("nan"), args.tag)
         else:
-            res, r = run_one(L0, args.d, args.dt, args.out_dt, args.t_end, args.nu_alpha, args.tag)
+            res, r = run_one(L0, args.d, args.dt, args.out_dt, args.t_end, args.nu_alpha, args.tag,
+                             args.scheme, args.inviscid)
         results.append(res)
         runs[L0] = r
         write(results, runs, args)

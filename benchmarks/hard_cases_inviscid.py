@@ -6,13 +6,16 @@ as the test declares it, density relaxation as the test sets it. The tests' own 
 were measured on the paper's scheme with the presets' viscosity; they are recorded (pass or
 the first failed assertion), but the criteria here are the issue's "complete":
 - the run completes (no fault);
-- no particle faster than 3 times the 1D slug speed sqrt(2 P / rho) (or, without a drive,
-  sqrt(2 g extent), the scene's own velocity scale);
+- no particle faster than 3 times the 1D slug speed: the larger of the scene's own velocity
+  scale (sqrt(2 P / rho), or sqrt(2 g extent) without a drive) and the largest bulk speed
+  (the magnitude of the mean particle velocity) the run reaches, since a slug driven over
+  many lengths runs faster than sqrt(2 P / rho) as a block;
 - the particle count is exact;
 - the kernel-sum volume within 1 % (on runs without density relaxation, where the solver does
   not drive the kernel sum).
 
     python benchmarks/hard_cases_inviscid.py    # about 10 minutes on 2 cores
+    python benchmarks/hard_cases_inviscid.py --only twenty   # rerun matching tests, merge the rest
 
 Writes benchmarks/results/hard_cases_inviscid.{json,md}.
 """
@@ -57,6 +60,10 @@ def simulate(sc, *a, **kw):
     if r.snapshots and len(r.snapshots.get("v", [])):
         v = r.snapshots["v"]
         act = r.snapshots["active"]
+        bulk = max(float(np.linalg.norm(np.mean(v[k][act[k]], axis=0))) for k in range(len(v)))
+        rec["bulk_speed_max"] = bulk
+        rec["velocity_scale"] = U
+        U = max(U, bulk)
         rec["vmax_over_U"] = float(max(np.max(np.linalg.norm(v[k][act[k]], axis=1)) for k in range(len(v)))) / U
         rec["count_exact"] = bool(all(int(a_.sum()) == int(act[0].sum()) for a_ in act))
     vol = np.asarray(r.diagnostics.get("fluid_volume", [np.nan]))
@@ -69,7 +76,13 @@ def simulate(sc, *a, **kw):
 def main():
     jslug.simulate = simulate
     hc.jslug.simulate = simulate
+    only = sys.argv[sys.argv.index("--only") + 1] if "--only" in sys.argv else None
     tests = [(n, f) for n, f in inspect.getmembers(hc, inspect.isfunction) if n.startswith("test_")]
+    kept = {}
+    if only is not None:
+        tests = [(n, f) for n, f in tests if only in n]
+        old = OUT / "hard_cases_inviscid.json"
+        kept = {r["test"]: r for r in json.loads(old.read_text())["rows"]} if old.exists() else {}
     rows = []
     for name, fn in tests:
         if inspect.signature(fn).parameters:
@@ -88,17 +101,19 @@ def main():
                  and (r["density_relaxation"] > 0 or r["volume_change"] < 0.01) for r in runs)
         rows.append({"test": name, "outcome": outcome, "complete": ok, "runs": runs, "wall_s": time.perf_counter() - t0})
         print(name, outcome, ok, runs, flush=True)
+    fresh = {r["test"] for r in rows}
+    rows = sorted(rows + [r for n, r in kept.items() if n not in fresh], key=lambda r: r["test"])
     meta = {"machine": platform.platform(), "jax": jax.__version__}
     OUT.mkdir(exist_ok=True)
     (OUT / "hard_cases_inviscid.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1, default=str))
     L = ["# The hard cases inviscid with the compatible scheme (benchmarks/hard_cases_inviscid.py)", "",
          "Every scene of tests/test_hard_cases.py without the 'viscosity' effect (nu = 0), "
          "`solver.scheme = 'compatible'`, projection guard off. 'complete': every run of the test completed, no "
-         "particle above 3 times the scene's velocity scale (sqrt(2 P / rho), or sqrt(2 g extent) without a "
-         "drive), the particle count exact, the kernel-sum volume within 1 % where density relaxation is off. "
+         "particle above 3 times the 1D slug speed (the larger of the scene's velocity scale, sqrt(2 P / rho) or "
+         "sqrt(2 g extent) without a drive, and the run's largest bulk speed |mean v|), the particle count exact, the kernel-sum volume within 1 % where density relaxation is off. "
          "'test's assertions': the test's own checks, measured on the paper's scheme with the presets' "
          "viscosity (a failure there is a different answer, not necessarily a worse one).", "",
-         "| test | complete | runs: status, max speed / scale, volume change | test's assertions | wall (s) |",
+         "| test | complete | runs: status, max speed / 1D speed, volume change | test's assertions | wall (s) |",
          "|---|---|---|---|---|"]
     for r in rows:
         runs = "; ".join(f"{x['status']}, {x.get('vmax_over_U', float('nan')):.2f}, {x['volume_change']:.2%}"

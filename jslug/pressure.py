@@ -136,6 +136,14 @@ class CompatibleSystem(NamedTuple):
     whatever the particle configuration. The stabilisation keeps the wide stencil's
     checkerboard pressure modes out, at a divergence residual of (dt/rho) eps L_c delta (on
     the increment only). The compact system also gives the preconditioner.
+
+    The hybrid model's cut faces (``cut``, its boundary layers: unknown columns whose rows are
+    Eq. (A6), not Poisson rows) take the corrected gradient of the whole pressure, as in the
+    paper's scheme: G = -D^T of an increment is a sum-form gradient, which on a cut face's
+    one-sided support is not consistent and, with the face's increment far from zero, drove a
+    growing velocity there (D/d = 14 Sec. 4 slug, t = 25 ms). The increment's gradient is then
+    -D^T off the cut and the corrected one on it; the system is coupled (non-symmetric) there
+    anyway, and unchanged without a cut.
     """
 
     compact: PoissonSystem   # the compact Laplacian's rows (stabilisation, preconditioner)
@@ -146,6 +154,7 @@ class CompatibleSystem(NamedTuple):
     lift: jax.Array          # (N,) the lift on the unknown columns, Pa
     nb_off: jax.Array        # (N, K) wall-image pressure offsets, Pa
     eps: jax.Array           # () stabilisation weight
+    cut: object = None       # (N,) bool the hybrid model's cut faces, or None (no cut)
 
     @property
     def unknown(self):
@@ -166,7 +175,18 @@ def compatible_operator(B, BM, Bsum, coef, nb_src, nb_offset, unknown, lift, eps
     (N,) the lift, Pa (:func:`solve_pressure` sets it); ``eps`` the stabilisation weight)."""
     compact, parts = operator(coef, nb_src, nb_offset, unknown, unknown_cols)
     cols = compact.unknown if unknown_cols is None else (compact.unknown | unknown_cols)
-    return CompatibleSystem(compact, B, BM, Bsum, cols, lift, nb_offset, jnp.asarray(eps, lift.dtype)), parts
+    cut = None if unknown_cols is None else (unknown_cols & ~compact.unknown)
+    return CompatibleSystem(compact, B, BM, Bsum, cols, lift, nb_offset, jnp.asarray(eps, lift.dtype), cut), parts
+
+
+def increment_gradient(sys: CompatibleSystem, q):
+    """The gradient G q (N, 2) of an increment q on the unknown columns: -D^T q, and on the
+    hybrid model's cut faces the corrected gradient (class docstring)."""
+    qc = jnp.where(sys.cols, q, 0.0)
+    g = -weighted_divergence_transpose(sys.BM, sys.Bsum, sys.nb_src, qc)
+    if sys.cut is None:
+        return g
+    return jnp.where(sys.cut[:, None], weighted_gradient(sys.B, sys.nb_src, qc), g)
 
 
 def _lift(sys: CompatibleSystem, p_known):
@@ -174,9 +194,9 @@ def _lift(sys: CompatibleSystem, p_known):
 
 
 def compatible_matvec(sys: CompatibleSystem, q):
-    """(D D^T + eps L_c) q on the rows, the identity elsewhere."""
+    """(-D G + eps L_c) q on the rows (D D^T + eps L_c without a cut), the identity elsewhere."""
     qc = jnp.where(sys.cols, q, 0.0)
-    y = weighted_divergence_transpose(sys.BM, sys.Bsum, sys.nb_src, qc)
+    y = -increment_gradient(sys, qc)
     out = weighted_divergence(sys.BM, sys.Bsum, sys.nb_src, y) + sys.eps * matvec(sys.compact, qc)
     return jnp.where(sys.unknown, out, q)
 

@@ -103,6 +103,45 @@ def test_compatible_operator_is_symmetric_positive_definite(ragged):
     np.testing.assert_array_equal(A[~rows][:, ~rows], np.eye(int((~rows).sum())))
 
 
+def test_cut_faces_take_the_consistent_gradient(ragged):
+    """The hybrid model's cut faces (unknown columns with Eq. (A6) rows) take the corrected
+    gradient of the increment: on a one-sided support the sum-form -D^T is not consistent, and
+    with a cut face's increment far from zero it drove a growing velocity (the D/d = 14 Sec. 4
+    slug stopped at t = 25 ms). Here the free-surface particles of the ragged tail stand in for a
+    cut face: an axial linear field's gradient is exact on them with the cut, and not without."""
+    cfg, prm, x, act = ragged
+    n = x.shape[0]
+
+    @jax.jit
+    def grads(x, act, q):
+        _, pd, surface = _operators(cfg, prm, x, act)
+        coef = operators.laplacian_coefficients(pd.pairs, cfg.V, cfg.h)
+        B, BM, Bsum = pd.weights
+        rows = act & ~surface
+        with_cut, _ = pressure.compatible_operator(B, BM, Bsum, coef, pd.nb_src, jnp.zeros_like(coef), rows,
+                                                   jnp.zeros(n), cfg.pressure.stabilization, unknown_cols=surface)
+        no_cut, _ = pressure.compatible_operator(B, BM, Bsum, coef, pd.nb_src, jnp.zeros_like(coef), act,
+                                                 jnp.zeros(n), cfg.pressure.stabilization)
+        smin = operators.regularized_inverse(pd.G)[1]
+        return (pressure.increment_gradient(with_cut, q), pressure.increment_gradient(no_cut, q), with_cut.cut,
+                pressure.matvec(with_cut, q), with_cut.unknown, smin)
+
+    slope = 1.0e4  # Pa/m along the axis (the wall images keep an axial field linear)
+    q = jnp.where(jnp.asarray(act), slope * jnp.asarray(x[:, 0]), 0.0)
+    g_cut, g_plain, cut, Aq, rows, smin = (np.asarray(a) for a in grads(jnp.asarray(x), jnp.asarray(act), q))
+    # exact where Gamma is inverted exactly (sigma_min >= 0.25; thinner supports are
+    # regularised, operators.regularized_inverse): 10 of the 26 surface particles
+    exact = cut & (smin >= 0.25)
+    assert exact.sum() >= 8, exact.sum()
+    np.testing.assert_allclose(g_cut[exact], np.tile([slope, 0.0], (int(exact.sum()), 1)), atol=1e-8 * slope)
+    # the sum form on the same one-sided supports is off by more than a percent
+    assert np.max(np.abs(g_plain[exact, 0] - slope)) > 1e-2 * slope
+    # off the cut both are the same operator
+    np.testing.assert_allclose(g_cut[~cut & act], g_plain[~cut & act], atol=1e-12 * slope)
+    # the system's rows use the same gradient: (-D G + eps L_c) q with G the cut-aware gradient
+    assert np.all(np.isfinite(Aq[rows]))
+
+
 def test_projection_cannot_amplify_on_the_ragged_tail(ragged):
     """Largest eigenvalue <= 1 + 1e-10 where the paper's scheme has 1.16 (tests/test_stability.py
     checks that on this state); the map is symmetric. (With eps = 0 it is an orthogonal

@@ -178,8 +178,11 @@ class HybridModel:
             return sys0, parts, solve
 
         def plain_solver():
-            return self.linear.solver(cfg, prm, self.linear.system(cfg, self.scheme.poisson(cfg, fr, nb_off, unknown, None),
-                                                                   s_ax))
+            # no cut faces, given as an empty mask: both branches of the cond below return
+            # the same structure (the compatible scheme's solution carries the cut)
+            no_cut = jnp.zeros_like(unknown)
+            return self.linear.solver(cfg, prm, self.linear.system(cfg, self.scheme.poisson(cfg, fr, nb_off, unknown,
+                                                                                            no_cut), s_ax))
 
         over_b = ((layer_n > spec.b_capacity) | (strip_n > spec.strip_capacity) | (band_n > spec.band_capacity))
         # a probe support wider than a neighbour list: grow the lists (as for a particle's)

@@ -94,6 +94,7 @@ class PressureSolution(NamedTuple):
     residual: jax.Array   # relative residual of the last pass
     failed: jax.Array     # bool: a pass did not converge
     x: object = None      # (N,) the last solve's unknowns: p, or the compatible scheme's increment
+    cut: object = None    # (N,) bool the hybrid model's cut faces (compatible scheme), or None
 
 
 # ---------------------------------------------------------------- 0. neighbours, dt
@@ -263,7 +264,7 @@ def compatible_passes(cfg, scheme: Scheme, fr: Frame, source, nb_off, corr, warm
     b, ref = pressure.compatible_rhs(sys_, pk, source, with_norm=True)
     dp, it_k, res = solve(sys_, b, start(sys_, b, pressure.unknowns_of(sys_, warm[-1], pk)), ref, pk)
     cap = cap | (it_k >= cfg.pressure.max_cg_iter)
-    return PressureSolution(pressure.pressure_of(sys_, dp, pk), seen, iters + it_k, res, cap, dp)
+    return PressureSolution(pressure.pressure_of(sys_, dp, pk), seen, iters + it_k, res, cap, dp, sys_.cut)
 
 
 def pressure_failed(sol: PressureSolution, prm):
@@ -379,12 +380,18 @@ def _compatible_poisson(cfg, fr, nb_off, rows, cols):
 
 
 def _compatible_gradient(cfg, fr, sol, nb_off):
-    """grad(lift) with the corrected gradient plus -D^T of the increment (the compatible part)."""
+    """grad(lift) with the corrected gradient plus -D^T of the increment (the compatible part);
+    on the hybrid model's cut faces the corrected gradient of the whole pressure."""
     B, BM, Bsum = fr.pd.weights
     dp = sol.x
     g = operators.weighted_gradient(B, fr.pd.nb_src, sol.p, nb_off)
-    return (g - operators.weighted_gradient(B, fr.pd.nb_src, dp)
-            - operators.weighted_divergence_transpose(BM, Bsum, fr.pd.nb_src, dp))
+    g_inc = g - operators.weighted_gradient(B, fr.pd.nb_src, dp) \
+        - operators.weighted_divergence_transpose(BM, Bsum, fr.pd.nb_src, dp)
+    if sol.cut is None:
+        return g_inc
+    # the hybrid model's cut faces: the corrected gradient of the whole pressure
+    # (jslug.pressure.CompatibleSystem)
+    return jnp.where(sol.cut[:, None], g, g_inc)
 
 
 #: the compatible scheme: the corrected divergence D (with free-slip wall images) and its
