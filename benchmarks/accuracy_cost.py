@@ -33,6 +33,7 @@ against time, accuracy_cost.png.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -58,18 +59,27 @@ VARIANT_AT = 12.0
 NU = jslug.scenes.NU_ALPHA * 1.5 * (D / 8.0) * math.sqrt(2 * P / RHO)
 
 
-def scene(D_over_d=8.0, cfl=0.25, solver=None, dtype="float64", shifting=True, hybrid=False):
+def scene(D_over_d=8.0, cfl=0.25, solver=None, dtype="float64", shifting=True, hybrid=False, scheme=None,
+          inviscid=False):
+    """The study's slug; ``scheme`` sets solver.scheme ('compatible' also turns the projection
+    guard off), ``inviscid`` drops the viscosity (nu = 0)."""
     d = D / D_over_d
     h = 1.5 * d
     U = math.sqrt(2 * P / RHO)
     # dt from the CFL number, rounded down to a whole number of steps per output
     n = math.ceil(DT_OUT / (cfl * h / U))
     dt = DT_OUT / n
-    effects = ["gravity", "free_surface", "drive", "friction", "viscosity"] + (["shifting"] if shifting else [])
+    effects = (["gravity", "free_surface", "drive", "friction"] + ([] if inviscid else ["viscosity"])
+               + (["shifting"] if shifting else []))
     sv = jslug.Solver(dtype=dtype) if solver is None else jslug.Solver.from_preset(solver, dtype=dtype)
+    if scheme is not None:
+        sv = dataclasses.replace(sv, scheme=scheme, projection_guard=(scheme == "paper") and sv.projection_guard)
+    if inviscid:
+        # the nominal CFL numbers are at sqrt(2 P / rho), which the inviscid slug outruns
+        sv = dataclasses.replace(sv, cfl_max=1.5)
     return jslug.scenes.horizontal_slug("coarse", L0=L0, D=D, d=d, P=P, f=F, dt=dt, t_end=T_END,
                                         output_interval=DT_OUT, effects=tuple(effects), hybrid=hybrid,
-                                        solver=sv, nu=NU), dt
+                                        solver=sv, nu=0.0 if inviscid else NU), dt
 
 
 def run(label, **kw):

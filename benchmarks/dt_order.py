@@ -9,13 +9,17 @@ log-dt. Before the projection guard (jslug/free_surface.py) the CFL 0.1 runs ran
 so this could not be measured.
 
     python benchmarks/dt_order.py     # about 8 minutes on 2 cores
+    python benchmarks/dt_order.py --scheme compatible --inviscid --sizes 12
+        # the compatible scheme without viscosity: dt_order_compatible_inviscid.{json,md}
 
 Writes benchmarks/results/dt_order.{json,md}.
 """
 from __future__ import annotations
 
+import argparse
 import json
 import platform
+import sys
 from pathlib import Path
 
 import jax
@@ -28,12 +32,21 @@ CFLS = (0.4, 0.2, 0.1, 0.05)
 
 
 def main():
-    out = {"meta": {"machine": platform.platform(), "jax": jax.__version__}, "series": {}}
-    lines = ["# Order in dt (benchmarks/dt_order.py)", "",
-             "Accuracy-study slug (0.1 m, D = 0.01 m, P = 1e4 Pa, to 0.05 s); errors against the "
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scheme", choices=("paper", "compatible"), default=None,
+                    help="solver.scheme (default: the solver's); 'compatible' turns the projection guard off")
+    ap.add_argument("--inviscid", action="store_true", help="no viscosity (nu = 0)")
+    ap.add_argument("--sizes", default="8,12", help="D/d values, comma-separated")
+    args = ap.parse_args()
+    tag = (f"_{args.scheme}" if args.scheme else "") + ("_inviscid" if args.inviscid else "")
+    extra = {k: v for k, v in (("scheme", args.scheme), ("inviscid", args.inviscid)) if v}
+    out = {"meta": {"machine": platform.platform(), "jax": jax.__version__, **extra}, "series": {}}
+    how = (f"; solver.scheme = '{args.scheme}'" if args.scheme else "") + ("; no viscosity" if args.inviscid else "")
+    lines = [f"# Order in dt (benchmarks/dt_order.py{' ' + ' '.join(sys.argv[1:]) if sys.argv[1:] else ''})", "",
+             "Accuracy-study slug (0.1 m, D = 0.01 m, P = 1e4 Pa, to 0.05 s)" + how + "; errors against the "
              "smallest-step run of the same spacing that completed: RMS front velocity / its maximum, RMS inner length / L0.", ""]
-    for dd in (8.0, 12.0):
-        runs = [run(f"D/d = {dd:g}, CFL {c:g}", D_over_d=dd, cfl=c) for c in CFLS]
+    for dd in (float(v) for v in args.sizes.split(",")):
+        runs = [run(f"D/d = {dd:g}, CFL {c:g}", D_over_d=dd, cfl=c, **extra) for c in CFLS]
         # the reference is the smallest step that completed
         done = [r for r in runs if r["status"] == "completed"]
         ref = done[-1] if done else runs[-1]
@@ -63,9 +76,9 @@ def main():
         lines += ["", f"Observed order in dt: {order_u:.2f} (front velocity), {order_i:.2f} (inner length).", ""]
         print(f"D/d = {dd:g}: order in dt {order_u:.2f} (u), {order_i:.2f} (inner)", flush=True)
     OUT.mkdir(exist_ok=True)
-    (OUT / "dt_order.json").write_text(json.dumps(out, indent=1))
-    (OUT / "dt_order.md").write_text("\n".join(lines) + f"\nMachine: {out['meta']['machine']}, jax {out['meta']['jax']}.\n")
-    print(f"wrote {OUT / 'dt_order.md'}")
+    (OUT / f"dt_order{tag}.json").write_text(json.dumps(out, indent=1))
+    (OUT / f"dt_order{tag}.md").write_text("\n".join(lines) + f"\nMachine: {out['meta']['machine']}, jax {out['meta']['jax']}.\n")
+    print(f"wrote {OUT / f'dt_order{tag}.md'}")
 
 
 if __name__ == "__main__":
