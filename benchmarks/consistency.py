@@ -29,7 +29,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import jslug
 from jslug import neighbors, operators
 from jslug import step as S
 

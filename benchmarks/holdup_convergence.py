@@ -123,19 +123,26 @@ def estimates(result_path, P):
     return out
 
 
+#: results made before the hybrid model's cut faces took the corrected gradient with the
+#: compatible scheme (commit 02774e2): kept in ``out/<name>.pre-fix/``, listed, not extrapolated
+PRE_FIX = ".pre-fix"
+
+
 def summarise():
     summary = {}
     for P, q, viscous in runs():
         n = name(P, q, viscous)
-        path = SCENES / "out" / n / "result.h5"
-        if not path.exists():
-            continue
-        try:
-            summary[n] = {"P": P, "D_over_d": q, "viscous": viscous, **estimates(path, P)}
-        except OSError as e:  # a run still writing its file (HDF5 locks it)
-            print(f"{n}: skipped, {path} cannot be read now ({e})")
-            continue
-        print(n, summary[n])
+        for suffix in ("", PRE_FIX):
+            path = SCENES / "out" / (n + suffix) / "result.h5"
+            if not path.exists():
+                continue
+            try:
+                summary[n + suffix] = {"P": P, "D_over_d": q, "viscous": viscous, "pre_fix": bool(suffix),
+                                       **estimates(path, P)}
+            except OSError as e:  # a run still writing its file (HDF5 locks it)
+                print(f"{n + suffix}: skipped, {path} cannot be read now ({e})")
+                continue
+            print(n + suffix, summary[n + suffix])
     OUT.mkdir(exist_ok=True)
     (OUT / "holdup_convergence.json").write_text(json.dumps(summary, indent=1))
 
@@ -173,12 +180,17 @@ def report():
                  ("velocity fit", "length slope", "tail depth")]
         lines.append(f"| {n} | {r['P']:.0e} | {r['D_over_d']} | {'preset' if r['viscous'] else 'none'} | "
                      f"{r['status']} | {r['travel']:.2f} | " + " | ".join(cells) + f" | {r['wall_s']:.0f} |")
+    if any(r.get("pre_fix") for r in summary.values()):
+        lines += ["", "Runs named `.pre-fix` were made before the hybrid model's cut faces took the corrected "
+                  "gradient with the compatible scheme (commit 02774e2; before it the D/d = 14 run stopped at "
+                  "t = 25 ms): listed for comparison, not used below."]
     lines += ["", "Extrapolation in d (observed order from three resolutions, else order 1 assumed):", "",
               "| P (Pa) | viscosity | estimate | values coarse to fine | order | extrapolated | band | paper |",
               "|---|---|---|---|---|---|---|---|"]
     for P in (1e5, 1e6):
         for viscous in (False, True):
-            rows = [r for r in summary.values() if r["P"] == P and r["viscous"] == viscous]
+            rows = [r for r in summary.values() if r["P"] == P and r["viscous"] == viscous
+                    and not r.get("pre_fix", False)]
             rows.sort(key=lambda r: r["D_over_d"])
             if len(rows) < 2:
                 continue
@@ -200,8 +212,8 @@ def report():
         for i, P in enumerate((1e5, 1e6)):
             for viscous, mk in ((False, "o"), (True, "s")):
                 for key, c in (("velocity fit", "C0"), ("length slope", "C1"), ("tail depth", "C2")):
-                    rows = sorted((r for r in summary.values() if r["P"] == P and r["viscous"] == viscous),
-                                  key=lambda r: r["D_over_d"])
+                    rows = sorted((r for r in summary.values() if r["P"] == P and r["viscous"] == viscous
+                                   and not r.get("pre_fix", False)), key=lambda r: r["D_over_d"])
                     if not rows:
                         continue
                     ax[i].errorbar([D / r["D_over_d"] * 1e3 for r in rows], [r[key][0] for r in rows],
