@@ -141,6 +141,8 @@ def write(results, runs, args):
              f"`python benchmarks/bozkus.py --d {args.d:.6g} --lengths {args.lengths}"
              f"{'' if args.t_end is None else f' --t-end {args.t_end}'}"
              f"{'' if args.nu_alpha is None else f' --nu-alpha {args.nu_alpha}'}"
+             f"{'' if getattr(args, 'scheme', None) is None else f' --scheme {args.scheme}'}"
+             f"{' --inviscid' if getattr(args, 'inviscid', False) else ''}"
              f"{f' --tag {args.tag}' if args.tag else ''}`, "
              f"{meta['machine']}; float64, adaptive dt (CFL 0.25, at most {args.dt} s), outputs every "
              f"{args.out_dt} s.", "",
