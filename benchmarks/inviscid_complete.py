@@ -15,7 +15,7 @@ off, shifting on (and, as a second row, off). "Complete" means all of:
 - the volume within 1 %: the kernel-sum volume (the ``fluid_volume`` diagnostic, interior
   particles weighted by sigma_ref / sigma_i), on runs without density relaxation, so not the
   quantity a relaxation drives. It reads disorder as compression (lattices jittered by
-  0.1-0.3 d have kernel sums 0.9-5 % above the lattice's at the same number density). Beside
+  0.1-0.3 d have kernel sums 0.4-5 % above the lattice's at the same number density). Beside
   it, where the liquid's box is simple (the tank, a straight pipe), the Voronoi area
   (:func:`voronoi_area`: a raster of d/10 inside the box, each point given to its nearest
   particle within d, within 0.58 d for a free-surface particle). That reads a lattice as
@@ -197,7 +197,7 @@ def main():
          "front's travel) plus the potential energy released, wherever that budget is 5 % of its largest value or "
          "more; the particle count exact; the volume (`fluid_volume`, compression from the kernel sum, no density "
          "relaxation) within 1 %. Beside it the Voronoi area where the box is simple (tank, straight pipe): it reads "
-         "jittered lattices within 1.3 %, where the kernel sum reads them 0.9-5 % compressed, but counts a free "
+         "jittered lattices within 1.3 %, where the kernel sum reads them 0.4-5 % compressed, but counts a free "
          "surface stretched beyond a spacing d as lost area (docstring).", "",
          "| case | shifting | complete | status (reached / end, s) | max speed / 1D speed | max KE / budget | "
          "count exact | volume change: kernel sum (Voronoi) | steps | wall (s) |",
