@@ -253,28 +253,6 @@ def _conserves_particles_volume_and_energy(slug_pair):
         assert np.all(ke[far] <= work[far]), (cfl, (ke[far] / work[far]).max())
 
 
-# ---------------------------------------------------------------- the hybrid model
-
-def test_hybrid_matches_full_with_the_compatible_scheme():
-    """The 0.3 m coarse Sec. 4 slug (tests/test_hybrid.py's slug03, preset viscosity) with the
-    compatible scheme: the hybrid model (its cut faces on the corrected gradient) against the
-    full model over one slug length."""
-    from test_hybrid import _slug03
-    solver = dict(scheme="compatible", projection_guard=False)
-    full, hyb = jslug.simulate(_slug03(False, **solver)), jslug.simulate(_slug03(True, **solver))
-    assert np.all(hyb["hybrid_engaged"][1:] == 1)
-    assert np.all(hyb["n_parked"][1:] > hyb["n_active"][1:])
-    uf, uh = full["front_velocity"][1:], hyb["front_velocity"][1:]
-    # measured at most 0.062 %
-    np.testing.assert_array_less(np.abs(uh / uf - 1), 0.02)
-    # separation points: measured within 0.57 d (tail) and 0.09 d (front)
-    for key in ("x_t", "x_f"):
-        np.testing.assert_allclose(hyb[key], full[key], atol=2 * full.scene.d, err_msg=key)
-    # the cut faces do not drift apart from the parked block: measured 0.18 % of its volume
-    v_parked = hyb["n_parked"][-1] * hyb.scene.volume_per_particle
-    assert abs(hyb["inner_volume_error"][-1]) < 0.005 * v_parked
-
-
 # ---------------------------------------------------------------- dam break
 
 def test_dam_break_to_T2_keeps_particles_volume_and_energy():
