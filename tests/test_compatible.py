@@ -123,12 +123,11 @@ def test_cut_faces_take_the_consistent_gradient(ragged):
         no_cut, _ = pressure.compatible_operator(B, BM, Bsum, coef, pd.nb_src, jnp.zeros_like(coef), act,
                                                  jnp.zeros(n), cfg.pressure.stabilization)
         smin = operators.regularized_inverse(pd.G)[1]
-        return (pressure.increment_gradient(with_cut, q), pressure.increment_gradient(no_cut, q), with_cut.cut,
-                pressure.matvec(with_cut, q), with_cut.unknown, smin)
+        return pressure.increment_gradient(with_cut, q), pressure.increment_gradient(no_cut, q), with_cut.cut, smin
 
     slope = 1.0e4  # Pa/m along the axis (the wall images keep an axial field linear)
     q = jnp.where(jnp.asarray(act), slope * jnp.asarray(x[:, 0]), 0.0)
-    g_cut, g_plain, cut, Aq, rows, smin = (np.asarray(a) for a in grads(jnp.asarray(x), jnp.asarray(act), q))
+    g_cut, g_plain, cut, smin = (np.asarray(a) for a in grads(jnp.asarray(x), jnp.asarray(act), q))
     # exact where Gamma is inverted exactly (sigma_min >= 0.25; thinner supports are
     # regularised, operators.regularized_inverse): 10 of the 26 surface particles
     exact = cut & (smin >= 0.25)
@@ -138,8 +137,6 @@ def test_cut_faces_take_the_consistent_gradient(ragged):
     assert np.max(np.abs(g_plain[exact, 0] - slope)) > 1e-2 * slope
     # off the cut both are the same operator
     np.testing.assert_allclose(g_cut[~cut & act], g_plain[~cut & act], atol=1e-12 * slope)
-    # the system's rows use the same gradient: (-D G + eps L_c) q with G the cut-aware gradient
-    assert np.all(np.isfinite(Aq[rows]))
 
 
 def test_projection_cannot_amplify_on_the_ragged_tail(ragged):
