@@ -286,3 +286,43 @@ def test_wall_particles_are_not_surface():
     ii, jj = (np.rint(x / D - 0.5)).astype(int).T
     expected = (ii == 0) | (ii == m - 1) | (jj == m - 1)
     assert np.array_equal(surface, expected)
+
+
+def test_shifting_carries_a_smooth_velocity_exactly_and_an_outlier_no_further():
+    """limited_carry: a linear field is carried to the shifted position exactly (the limit is
+    inactive); a particle whose velocity is an outlier is not pushed beyond its own value (the
+    unlimited Taylor step would: the film particle that ran away in an inviscid Sec. 4 slug)."""
+    from jslug.shifting import limited_carry
+    x = hex_block(Block(0.0, 0.0, 0.03, 0.02), D)
+    spec, nl, x_all, pairs, G, Ginv, smin = _setup(x)
+    xa = np.asarray(x_all)
+    v_all = np.stack([linear(xa), -0.5 * linear(xa)], axis=1)
+    n = len(x)
+    lo, hi = x.min(0), x.max(0)
+    bulk = np.all((x - lo > H) & (hi - x > H), axis=1)
+    rng = np.random.default_rng(3)
+    dr = 0.1 * h * rng.uniform(-1.0, 1.0, size=(n, 2))
+    vj = jnp.asarray(v_all)
+    gv = operators.corrected_vector_gradient(pairs, vj[:n], vj, Ginv, V_HEX)
+    carried = np.asarray(limited_carry(pairs, vj[:n], vj, gv, jnp.asarray(dr)))
+    exact = np.stack([linear(x + dr), -0.5 * linear(x + dr)], axis=1)
+    np.testing.assert_allclose(carried[bulk], exact[bulk], rtol=0, atol=1e-10)
+    # an outlier in the bulk: 17 where its neighbours have 2 (axial), shifted up its own gradient
+    i = int(np.flatnonzero(bulk)[len(np.flatnonzero(bulk)) // 2])
+    u = np.full(len(xa), 2.0) + 0.5 * (xa[:, 0] - x[i, 0]) / D   # a gentle axial ramp
+    u[i] = 17.0
+    vo = jnp.asarray(np.stack([u, np.zeros_like(u)], axis=1))
+    gvo = operators.corrected_vector_gradient(pairs, vo[:n], vo, Ginv, V_HEX)
+    ramp = np.array([[1.0, 0.0]])  # the shift along +x: the ramp rises that way
+    dro = np.zeros((n, 2))
+    dro[i] = 0.1 * h * ramp[0]
+    naive = float(u[i] + np.asarray(gvo)[i, 0] @ dro[i])
+    lim = np.asarray(limited_carry(pairs, vo[:n], vo, gvo, jnp.asarray(dro)))
+    nb = np.asarray(pairs.idx)[i][np.asarray(pairs.mask)[i]]
+    top = max(u[i], u[nb].max())
+    assert top == 17.0
+    # the unlimited Taylor step makes a new extremum (17.075: the ramp's slope times the shift) ...
+    assert naive > top + 0.05, naive
+    # ... the limited one stays at the outlier's own value, and the other particles are untouched
+    assert lim[i, 0] == pytest.approx(top, abs=1e-12)
+    np.testing.assert_array_equal(lim[np.arange(n) != i], np.asarray(vo)[:n][np.arange(n) != i])
