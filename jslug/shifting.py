@@ -9,8 +9,7 @@ Near the free surface (lambda_i <= 0.75, the band where Marrone's test runs)
 only the tangential part is kept, so the surface neither swells nor shrinks.
 The shift is limited to ``max_fraction * h`` per step by scaling it (this is part
 of the law, as in Lind et al.; the count of limited particles is recorded).
-Fields are corrected to the new position, phi' = phi + grad(phi) . dr, limited to the
-range of the particle's own and its neighbours' values (:func:`limited_carry`).
+Fields are corrected to the new position, phi' = phi + grad(phi) . dr.
 """
 from __future__ import annotations
 
@@ -18,7 +17,7 @@ import jax.numpy as jnp
 
 from .free_surface import LAMBDA_INTERIOR
 from .kernels import SUPPORT_PER_H, wendland
-from .operators import Pairs, gather
+from .operators import Pairs
 
 
 def shift_displacement(pairs: Pairs, v, lam, normal, V, h, d, dt, A, R=0.2, n=4, max_fraction=0.1):
@@ -36,23 +35,3 @@ def shift_displacement(pairs: Pairs, v, lam, normal, V, h, d, dt, A, R=0.2, n=4,
     limited = mag > cap
     scale = jnp.where(limited, cap / jnp.where(limited, mag, 1.0), 1.0)
     return dr * scale[:, None], jnp.sum(limited).astype(jnp.int32)
-
-
-def limited_carry(pairs: Pairs, v, v_all, grad_v, dr):
-    """The velocity carried to the shifted position, v + grad(v) . dr, limited component by
-    component to [min, max] of the particle's own and its neighbours' velocities (N, 2).
-
-    The Taylor step extrapolates: where a particle's own velocity is an outlier (a particle
-    skating through a thin holdup film past slower ones), grad(v) points away from its
-    neighbours' values and the step pushes it further out, every step it shifts. Measured:
-    a film particle of an inviscid Sec. 4 slug went from 2.6 to 27 m/s (the slug moved at
-    9.6 m/s) in 12 ms, 2 m/s per pass of its neighbours. An interpolation to a point inside
-    the support cannot leave the range of the values it interpolates, so the limit changes
-    nothing in a smooth flow and takes away the run-away.
-    """
-    carried = v + jnp.einsum("nab,nb->na", grad_v, dr)
-    nb = gather(v_all, pairs.idx)                                    # (N, K, 2)
-    m = pairs.mask[..., None]
-    lo = jnp.minimum(v, jnp.min(jnp.where(m, nb, jnp.inf), axis=1))
-    hi = jnp.maximum(v, jnp.max(jnp.where(m, nb, -jnp.inf), axis=1))
-    return jnp.clip(carried, lo, hi)

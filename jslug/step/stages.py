@@ -16,7 +16,7 @@ import jax.numpy as jnp
 from .. import boundaries, neighbors, operators, pressure
 from ..effects import registry as effect_registry
 from ..effects import scope
-from ..shifting import limited_carry, shift_displacement
+from ..shifting import shift_displacement
 from ..status import Status
 from .pairs import PairData, compatible_pair_data, ghost_offsets, near_free_surface, pair_data, with_ghosts
 from .surface import surface_depth
@@ -293,18 +293,15 @@ def correct(cfg, scheme: Scheme, fr: Frame, v_star, sol: PressureSolution, nb_of
 
 def shift(cfg, scheme: Scheme, fr: Frame, x_new, v_new, prm, frozen=None):
     """Particle shifting (the remedy for particle chains), the velocity carried along to first
-    order and limited to the range of the particle's own and its neighbours' velocities
-    (:func:`jslug.shifting.limited_carry`). ``frozen`` (N,) marks particles that must not
-    shift. Returns (x, v, shift_limited)."""
+    order. ``frozen`` (N,) marks particles that must not shift. Returns (x, v, shift_limited)."""
     dr, limited = shift_displacement(fr.pd.pairs, v_new, fr.lam, fr.normal, cfg.V, cfg.h, cfg.d, fr.dt,
                                      prm.shift_A, max_fraction=cfg.particles.shift_max_fraction)
     dr = jnp.where(fr.active[:, None], dr, 0.0)
     if frozen is not None:
         dr = jnp.where(frozen[:, None], 0.0, dr)
     _, vgn = neighbors.ghost_positions(cfg.neighbors, fr.nl, fr.x, v_new)
-    v_all = jnp.concatenate([v_new, vgn])
-    gv = scheme.vector_gradient(cfg, fr.pd, v_new, v_all)
-    return x_new + dr, limited_carry(fr.pd.pairs, v_new, v_all, gv, dr), limited
+    gv = scheme.vector_gradient(cfg, fr.pd, v_new, jnp.concatenate([v_new, vgn]))
+    return x_new + dr, v_new + jnp.einsum("nab,nb->na", gv, dr), limited
 
 
 def walls(cfg, x_new, v_new, active):
