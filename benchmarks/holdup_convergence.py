@@ -95,7 +95,10 @@ def estimates(result_path, P):
     t = np.asarray(dg["time"])
     travel = np.asarray(dg["front_position"]) - float(dg["front_position"][0])
     u = np.asarray(dg["front_velocity"])
-    out = {"status": res.status, "t_last": float(t[-1]), "travel": float(np.nanmax(travel)),
+    status = res.status
+    if status == "running":  # a run stopped by hand (or still writing): resumable
+        status = "stopped (resumable)"
+    out = {"status": status, "t_last": float(t[-1]), "travel": float(np.nanmax(travel)),
            "wall_s": float(res.timing.get("run_s", float("nan")))}
     late = (L0 / 2, float(np.nanmax(travel)))
     try:
@@ -123,21 +126,23 @@ def estimates(result_path, P):
     return out
 
 
-#: results made before the hybrid model's cut faces took the corrected gradient with the
-#: compatible scheme (commit 02774e2): kept in ``out/<name>.pre-fix/``, listed, not extrapolated
-PRE_FIX = ".pre-fix"
+#: results made with earlier code, kept in ``out/<name><suffix>/``, listed, not extrapolated:
+#: before the hybrid model's cut faces took the corrected gradient with the compatible scheme
+#: (commit 02774e2)
+EARLIER = {".pre-fix": "before the cut faces took the corrected gradient (commit 02774e2; the D/d = 14 run "
+                       "then stopped at t = 25 ms)"}
 
 
 def summarise():
     summary = {}
     for P, q, viscous in runs():
         n = name(P, q, viscous)
-        for suffix in ("", PRE_FIX):
+        for suffix in ("",) + tuple(EARLIER):
             path = SCENES / "out" / (n + suffix) / "result.h5"
             if not path.exists():
                 continue
             try:
-                summary[n + suffix] = {"P": P, "D_over_d": q, "viscous": viscous, "pre_fix": bool(suffix),
+                summary[n + suffix] = {"P": P, "D_over_d": q, "viscous": viscous, "pre_fix": bool(suffix), "earlier": suffix,
                                        **estimates(path, P)}
             except OSError as e:  # a run still writing its file (HDF5 locks it)
                 print(f"{n + suffix}: skipped, {path} cannot be read now ({e})")
@@ -173,17 +178,16 @@ def report():
              "D = 0.01 m, L0 = 1 m, f = 0.02, gravity, hybrid model, compatible scheme. Travel: 3 m at "
              "P = 1e5 Pa, 6 m at 1e6 Pa (runs that stopped early say how far they got). beta +- its "
              "standard error; estimates over travel > L0 / 2.", "",
-             "| run | P (Pa) | D/d | viscosity | status | travel (m) | velocity fit | length slope | tail depth | run (s) |",
+             "| run | P (Pa) | D/d | viscosity | status (t reached, s) | travel (m) | velocity fit | length slope | tail depth | run (s) |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for n, r in sorted(summary.items(), key=lambda kv: (kv[1]["P"], kv[1]["viscous"], kv[1]["D_over_d"])):
         cells = [f"{r[k][0]:.4f} +- {r[k][1]:.4f}" if math.isfinite(r[k][0]) else "-" for k in
                  ("velocity fit", "length slope", "tail depth")]
         lines.append(f"| {n} | {r['P']:.0e} | {r['D_over_d']} | {'preset' if r['viscous'] else 'none'} | "
-                     f"{r['status']} | {r['travel']:.2f} | " + " | ".join(cells) + f" | {r['wall_s']:.0f} |")
-    if any(r.get("pre_fix") for r in summary.values()):
-        lines += ["", "Runs named `.pre-fix` were made before the hybrid model's cut faces took the corrected "
-                  "gradient with the compatible scheme (commit 02774e2; before it the D/d = 14 run stopped at "
-                  "t = 25 ms): listed for comparison, not used below."]
+                     f"{r['status']} ({r['t_last']:.3f}) | {r['travel']:.2f} | " + " | ".join(cells) + f" | {r['wall_s']:.0f} |")
+    used = sorted({r.get("earlier") or (".pre-fix" if r.get("pre_fix") else "") for r in summary.values()} - {""})
+    for suffix in used:
+        lines += ["", f"Runs named `{suffix}` were made {EARLIER[suffix]}: listed for comparison, not used below."]
     lines += ["", "Extrapolation in d (observed order from three resolutions, else order 1 assumed):", "",
               "| P (Pa) | viscosity | estimate | values coarse to fine | order | extrapolated | band | paper |",
               "|---|---|---|---|---|---|---|---|"]
