@@ -39,6 +39,7 @@ OUT = HERE / "results"
 D, L0, F, RHO = 0.01, 1.0, 0.02, 1000.0
 RESOLUTIONS = (10, 14, 20)
 TRAVEL = {1e5: 3.0, 1e6: 6.0}
+REACHED = 0.9    # share of the target travel a run must reach to enter the extrapolation
 PAPER = {"velocity fit": {1e5: 0.0415, 1e6: 0.0435}, "tail depth": {1e5: 0.040, 1e6: 0.040}}
 
 
@@ -188,13 +189,15 @@ def report():
     used = sorted({r.get("earlier") or (".pre-fix" if r.get("pre_fix") else "") for r in summary.values()} - {""})
     for suffix in used:
         lines += ["", f"Runs named `{suffix}` were made {EARLIER[suffix]}: listed for comparison, not used below."]
-    lines += ["", "Extrapolation in d (observed order from three resolutions, else order 1 assumed):", "",
+    lines += ["", "Extrapolation in d (observed order from three resolutions, else order 1 assumed), from the runs "
+              f"that reached at least {REACHED:.0%} of their travel (a shorter run's fit window is shorter, and its "
+              "beta is not comparable):", "",
               "| P (Pa) | viscosity | estimate | values coarse to fine | order | extrapolated | band | paper |",
               "|---|---|---|---|---|---|---|---|"]
     for P in (1e5, 1e6):
         for viscous in (False, True):
             rows = [r for r in summary.values() if r["P"] == P and r["viscous"] == viscous
-                    and not r.get("pre_fix", False)]
+                    and not r.get("pre_fix", False) and r["travel"] >= REACHED * TRAVEL[P]]
             rows.sort(key=lambda r: r["D_over_d"])
             if len(rows) < 2:
                 continue
@@ -207,6 +210,8 @@ def report():
                 lines.append(f"| {P:.0e} | {'preset' if viscous else 'none'} | {key} | "
                              + ", ".join(f"{v:.4f}" for v in b) + f" | {order:.2f} | {ext:.4f} | {band:.4f} | "
                              + (f"{paper:.4f}" if math.isfinite(paper) else "-") + " |")
+    if lines[-1].startswith("|---"):
+        lines += ["", "(None yet: no P and viscosity has two resolutions that reached their travel.)"]
     (OUT / "holdup_convergence.md").write_text("\n".join(lines) + "\n")
     try:
         import matplotlib
@@ -220,9 +225,13 @@ def report():
                                    and not r.get("pre_fix", False)), key=lambda r: r["D_over_d"])
                     if not rows:
                         continue
-                    ax[i].errorbar([D / r["D_over_d"] * 1e3 for r in rows], [r[key][0] for r in rows],
-                                   yerr=[r[key][1] for r in rows], marker=mk, color=c, ls="-" if not viscous else ":",
-                                   label=f"{key}{' (viscous)' if viscous else ''}")
+                    full = [r for r in rows if r["travel"] >= REACHED * TRAVEL[P]]
+                    part = [r for r in rows if r["travel"] < REACHED * TRAVEL[P]]
+                    for grp, style in ((full, {"ls": "-" if not viscous else ":"}), (part, {"ls": "none", "mfc": "none"})):
+                        if grp:
+                            ax[i].errorbar([D / r["D_over_d"] * 1e3 for r in grp], [r[key][0] for r in grp],
+                                           yerr=[r[key][1] for r in grp], marker=mk, color=c, **style,
+                                           label=f"{key}{' (viscous)' if viscous else ''}{' (partial run)' if grp is part else ''}")
             for key, ls in (("velocity fit", "--"), ("tail depth", "-.")):
                 ax[i].axhline(PAPER[key][P], color="k", ls=ls, lw=0.8, label=f"paper, {key}")
             ax[i].set_xlabel("d (mm)")
