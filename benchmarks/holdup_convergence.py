@@ -143,7 +143,7 @@ def summarise():
             if not path.exists():
                 continue
             try:
-                summary[n + suffix] = {"P": P, "D_over_d": q, "viscous": viscous, "pre_fix": bool(suffix), "earlier": suffix,
+                summary[n + suffix] = {"P": P, "D_over_d": q, "viscous": viscous, "earlier": suffix,
                                        **estimates(path, P)}
             except OSError as e:  # a run still writing its file (HDF5 locks it)
                 print(f"{n + suffix}: skipped, {path} cannot be read now ({e})")
@@ -151,6 +151,11 @@ def summarise():
             print(n + suffix, summary[n + suffix])
     OUT.mkdir(exist_ok=True)
     (OUT / "holdup_convergence.json").write_text(json.dumps(summary, indent=1))
+
+
+def reached(r):
+    """Whether a summarised run got to REACHED of its target travel (only those are compared)."""
+    return r["travel"] >= REACHED * TRAVEL[r["P"]]
 
 
 def extrapolate(hs, betas, errs):
@@ -186,7 +191,7 @@ def report():
                  ("velocity fit", "length slope", "tail depth")]
         lines.append(f"| {n} | {r['P']:.0e} | {r['D_over_d']} | {'preset' if r['viscous'] else 'none'} | "
                      f"{r['status']} ({r['t_last']:.3f}) | {r['travel']:.2f} | " + " | ".join(cells) + f" | {r['wall_s']:.0f} |")
-    used = sorted({r.get("earlier") or (".pre-fix" if r.get("pre_fix") else "") for r in summary.values()} - {""})
+    used = sorted({r["earlier"] for r in summary.values()} - {""})
     for suffix in used:
         lines += ["", f"Runs named `{suffix}` were made {EARLIER[suffix]}: listed for comparison, not used below."]
     lines += ["", "Extrapolation in d (observed order from three resolutions, else order 1 assumed), from the runs "
@@ -197,7 +202,7 @@ def report():
     for P in (1e5, 1e6):
         for viscous in (False, True):
             rows = [r for r in summary.values() if r["P"] == P and r["viscous"] == viscous
-                    and not r.get("pre_fix", False) and r["travel"] >= REACHED * TRAVEL[P]]
+                    and not r["earlier"] and reached(r)]
             rows.sort(key=lambda r: r["D_over_d"])
             if len(rows) < 2:
                 continue
@@ -222,11 +227,11 @@ def report():
             for viscous, mk in ((False, "o"), (True, "s")):
                 for key, c in (("velocity fit", "C0"), ("length slope", "C1"), ("tail depth", "C2")):
                     rows = sorted((r for r in summary.values() if r["P"] == P and r["viscous"] == viscous
-                                   and not r.get("pre_fix", False)), key=lambda r: r["D_over_d"])
+                                   and not r["earlier"]), key=lambda r: r["D_over_d"])
                     if not rows:
                         continue
-                    full = [r for r in rows if r["travel"] >= REACHED * TRAVEL[P]]
-                    part = [r for r in rows if r["travel"] < REACHED * TRAVEL[P]]
+                    full = [r for r in rows if reached(r)]
+                    part = [r for r in rows if not reached(r)]
                     for grp, style in ((full, {"ls": "-" if not viscous else ":"}), (part, {"ls": "none", "mfc": "none"})):
                         if grp:
                             ax[i].errorbar([D / r["D_over_d"] * 1e3 for r in grp], [r[key][0] for r in grp],
