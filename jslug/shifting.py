@@ -9,13 +9,16 @@ Near the free surface (lambda_i <= 0.75, the band where Marrone's test runs)
 only the tangential part is kept, so the surface neither swells nor shrinks.
 The shift is limited to ``max_fraction * h`` per step by scaling it (this is part
 of the law, as in Lind et al.; the count of limited particles is recorded).
-Fields are corrected to the new position, phi' = phi + grad(phi) . dr.
+Fields are corrected to the new position to first order, phi' = phi + w grad(phi) . dr,
+with a weight w that falls from 1 in the interior to 0 at the surface
+(:func:`carry_weight`): where the support is one-sided or nearly empty the Taylor step
+extrapolates.
 """
 from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .free_surface import LAMBDA_INTERIOR
+from .free_surface import LAMBDA_INTERIOR, LAMBDA_SURFACE
 from .kernels import SUPPORT_PER_H, wendland
 from .operators import Pairs
 
@@ -35,3 +38,23 @@ def shift_displacement(pairs: Pairs, v, lam, normal, V, h, d, dt, A, R=0.2, n=4,
     limited = mag > cap
     scale = jnp.where(limited, cap / jnp.where(limited, mag, 1.0), 1.0)
     return dr * scale[:, None], jnp.sum(limited).astype(jnp.int32)
+
+
+def carry_weight(lam):
+    """Weight (N,) of the first-order carry of a field to the shifted position: 1 where
+    lambda >= 0.75 (the interior), 0 where lambda <= 0.2 (the surface), and the smoothstep
+    3 s^2 - 2 s^3 of s = (lambda - 0.2) / 0.55 between (continuous with its derivative).
+
+    The carry phi + grad(phi) . dr is an extrapolation wherever the support is one-sided or
+    nearly empty, and there it can feed itself: a particle skating along the floor through a
+    thin holdup film, past groups of slower film particles with 0-5 of them in its support,
+    has a corrected velocity gradient that points away from its neighbours' values, and its
+    shift (|dr| grows with its own speed) pushes it faster each step. Measured: in an inviscid
+    Sec. 4 slug such a particle went from 2.6 to 27 m/s in 12 ms while the slug moved at
+    9.6 m/s. lambda, the smallest eigenvalue of the kernel-gradient renormalisation matrix, is
+    continuous in the particle positions, and this weight is continuous in lambda with its
+    first derivative: the carry adds no switch or kink to the step (a clip on the carried
+    value did, and broke the step's derivatives against central differences).
+    """
+    s = jnp.clip((lam - LAMBDA_SURFACE) / (LAMBDA_INTERIOR - LAMBDA_SURFACE), 0.0, 1.0)
+    return s * s * (3.0 - 2.0 * s)

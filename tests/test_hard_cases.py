@@ -228,9 +228,9 @@ def test_slug_travelling_twenty_lengths_sheds_holdup_and_breaks_up():
     gets faster as it gets shorter). The particle count is exact (no particle is dropped
     or made) and no particle leaves the pipe.
 
-    At that rate the slug is mostly used up after about 23 lengths (measured: slope 0.041,
-    78 % of the particles detached and 0.2-0.52 L0 of moving liquid left at 21.6 lengths,
-    the last varying between code versions). Before the projection guard (jslug/free_surface.py)
+    At that rate the slug is mostly used up after about 23 lengths (measured: slope 0.039-0.041,
+    78 % of the particles detached and 14-19 % still moving with the front at 21.2-21.6
+    lengths, varying between code versions). Before the projection guard (jslug/free_surface.py)
     this run stopped at about 16 lengths: the worn-down slug's ragged tail carried a mode the projection amplified
     every step, and a particle ran away.
     """
@@ -261,8 +261,13 @@ def test_slug_travelling_twenty_lengths_sheds_holdup_and_breaks_up():
     # fit's standard error (4 %, 23 outputs), as code changes that move round-off move the
     # ragged shedding (ending the fit at 15 or 18 L0 instead of 20 gives 0.0430 and 0.0445)
     assert slope == pytest.approx(0.0413, rel=0.15), slope
-    # at that rate the slug is mostly used up after about 1 / slope lengths
-    assert length[-1] < 0.75 * L0, length[-1] / L0
+    # at that rate the slug is mostly used up after about 1 / slope lengths: the particles that
+    # still move with the front, counted (measured 18 and 25 of 133 in two code versions),
+    # asserted below a quarter. Their axial extent is no measure at the end: one droplet shed
+    # at the slug's speed sets it (0.52 L0; 1.8 L0 with a cluster of 12 particles 1.5 L0 back)
+    fx, fv, fa = (r.snapshots[q][-1] for q in ("x", "v", "active"))
+    with_front = fa & (fv[:, 0] > 0.8 * dg["front_velocity"][-1])
+    assert with_front.sum() < 0.25 * n0, with_front.sum() / n0
     assert dg["n_detached"][-1] > 0.5 * n0, dg["n_detached"][-1] / n0
 
 

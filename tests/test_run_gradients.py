@@ -15,7 +15,15 @@ front velocity between P + 3 Pa and P + 4 Pa (at 4 Pa its difference is 9 times 
 derivative). Below 0.28 Pa the differences are smooth: the step in P is 0.125 Pa, and
 the test checks that it crosses no event (the step 0.0625 Pa gives the same
 difference). f and theta agree to 1e-8 at steps of 2e-5 to 8e-5.
+
+The pressure solves run to cg_tol = 1e-11. At the presets' 1e-8 the solver's own error
+varies smoothly with the parameters and the differences see it where the implicit
+derivative does not: the monitor pressure's derivative in f then differed from the central
+difference by 6.5e-8 to 7.4e-8 at every step from 8e-5 down to 2e-5 (it converges to that
+offset, so it is not the difference's truncation); at 1e-11, 1e-8 or less.
 """
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -35,8 +43,9 @@ EFFECTS = ("gravity", "free_surface", "shifting", "drive", "friction", "viscosit
 def _scene(**kw):
     kw.setdefault("f", 0.05)
     kw.setdefault("t_end", 0.04)
-    return jslug.scenes.horizontal_slug("coarse", L0=0.1, P=2e3, theta=0.05, dt=2.5e-4,
-                                        output_interval=0.005, monitors=[(0.05, 0.002)], effects=EFFECTS, **kw)
+    sc = jslug.scenes.horizontal_slug("coarse", L0=0.1, P=2e3, theta=0.05, dt=2.5e-4,
+                                      output_interval=0.005, monitors=[(0.05, 0.002)], effects=EFFECTS, **kw)
+    return sc.replace(solver=dataclasses.replace(sc.solver, cg_tol=1e-11))
 
 
 @pytest.fixture(scope="module")
@@ -76,8 +85,8 @@ def test_jacobian_matches_central_differences(run, jacobian):
     sc, fn, raw, q0 = run
     jac = jacobian
     # measured |AD / FD - 1| at these steps, max over the four outcomes: P 1.5e-8 (the monitor
-    # pressure; the old step of 1.5 Pa crossed the inner-length event: 7e-3), f 7.4e-9,
-    # theta 1.4e-8; asserted P 5e-8, f 2.5e-8, theta 5e-8
+    # pressure; the old step of 1.5 Pa crossed the inner-length event: 7e-3), f 2.8e-9,
+    # theta 2.1e-8; asserted P 5e-8, f 2.5e-8, theta 5e-8
     steps = {"P": 0.125, "f": 4e-5, "theta": 4e-5}
     rtol = {"P": 5e-8, "f": 2.5e-8, "theta": 5e-8}
 
@@ -94,7 +103,7 @@ def test_jacobian_matches_central_differences(run, jacobian):
         if nm == "P":
             # no event lies within the step: half the step gives the same difference (a jump J
             # crossed by one of them would shift it by J / (2 h); the 0.375 Pa step's was 3e-2);
-            # measured 1.1e-8, asserted 4e-8
+            # measured 1.3e-8, asserted 4e-8
             np.testing.assert_allclose(central(nm, steps[nm] / 2), fd, rtol=4e-8, err_msg="P: event in the step")
         np.testing.assert_allclose(ad, fd, rtol=rtol[nm], err_msg=nm)
     # signs that physics fixes: more drive is faster and raises the pressure in the slug;
