@@ -168,8 +168,9 @@ def write(results, runs, args):
             lines += ["", f"L0 = {r['L0']:g} m stopped at t = {r['stopped_at']:.4f} s: {r['fault']}. Monitor "
                       f"values are taken up to {r['monitor']['trusted_until']:.4f} s."]
         lines += ["", f"L0 = {r['L0']:g} m: volume kept within {100 * r['volume_change_max']:.2f} % (trusted part); "
-                  f"reallocations at t = {', '.join('%.3f' % a_['time'] for a_ in r['reallocations'])} s; "
-                  f"compile {r['timing'].get('setup_and_compile_s', 0):.0f} s + first chunk "
+                  + (f"reallocations at t = {', '.join('%.3f' % a_['time'] for a_ in r['reallocations'])} s; "
+                     if r["reallocations"] else "no reallocation; ")
+                  + f"compile {r['timing'].get('setup_and_compile_s', 0):.0f} s + first chunk "
                   f"{r['timing'].get('first_chunk_s', 0):.0f} s, run {r['timing'].get('run_s', 0):.0f} s, "
                   f"reallocated chunks {r['timing'].get('reallocation_s', 0):.0f} s."]
     (OUT / f"bozkus{tag}.md").write_text("\n".join(lines) + "\n")
@@ -201,7 +202,8 @@ def main():
     ap.add_argument("--out-dt", type=float, default=0.001)
     ap.add_argument("--t-end", type=float, default=None,
                     help="end time, s (default: the 1D arrival at the elbow plus 1.5 L0 / u)")
-    ap.add_argument("--lengths", default="3,5")
+    ap.add_argument("--lengths", default=None, help="L0 values in m, comma-separated (default 3,5; with "
+                    "--report, those of the stored run)")
     ap.add_argument("--nu-alpha", type=float, default=None,
                     help="viscosity nu = ALPHA 1.5 d sqrt(2P/rho) (default: the preset's NU_ALPHA = 0.02)")
     ap.add_argument("--scheme", choices=("paper", "compatible"), default=None,
@@ -212,6 +214,17 @@ def main():
                     help="rebuild the tables and figures from the stored bozkus_L0=*.h5 files, no runs")
     args = ap.parse_args()
     OUT.mkdir(exist_ok=True)
+    stored = OUT / f"bozkus{args.tag}.json"
+    if args.report and stored.exists():
+        # the tables name the command that made the runs, not the report's
+        made = json.loads(stored.read_text())["meta"]["args"]
+        for k in ("d", "dt", "out_dt", "t_end", "nu_alpha", "scheme", "inviscid"):
+            if k in made:
+                setattr(args, k, made[k])
+        if args.lengths is None:
+            args.lengths = made.get("lengths")
+    if args.lengths is None:
+        args.lengths = "3,5"
     results, runs = [], {}
     for L0 in (float(v) for v in args.lengths.split(",") if v):
         if args.report:

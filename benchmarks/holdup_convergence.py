@@ -101,7 +101,9 @@ def estimates(result_path, P):
         status = "stopped (resumable)"
     out = {"status": status, "t_last": float(t[-1]), "travel": float(np.nanmax(travel)),
            "wall_s": float(res.timing.get("run_s", float("nan")))}
-    late = (L0 / 2, float(np.nanmax(travel)))
+    # one window for every resolution: from L0 / 2 to the target travel (a run that went further
+    # is cut there; one that stopped short is fitted as far as it got and is not compared)
+    late = (L0 / 2, min(TRAVEL[P], float(np.nanmax(travel))))
     try:
         fit = jslug.holdup.fit_beta(travel, u, t=t, P=P, L0=L0, f=F, D=D, rho=RHO, window=late)
         out["velocity fit"] = (float(fit.beta), float(fit.beta_stderr))
@@ -118,7 +120,7 @@ def estimates(result_path, P):
         tl = jslug.holdup.beta_from_tail(res)
         b = np.asarray(tl.beta, float)
         tr = np.asarray(tl.x, float)
-        m = np.isfinite(b) & (tr > L0 / 2)
+        m = np.isfinite(b) & (tr > late[0]) & (tr <= late[1])
         out["tail depth"] = (float(np.mean(b[m])), float(np.std(b[m]) / math.sqrt(max(m.sum(), 1))) if m.any()
                              else float("nan"))
     except (jslug.holdup.HoldupError, ValueError, AttributeError) as e:
@@ -131,7 +133,9 @@ def estimates(result_path, P):
 #: before the hybrid model's cut faces took the corrected gradient with the compatible scheme
 #: (commit 02774e2)
 EARLIER = {".pre-fix": "before the cut faces took the corrected gradient (commit 02774e2; the D/d = 14 run "
-                       "then stopped at t = 25 ms)"}
+                       "then stopped at t = 25 ms)",
+           ".full-carry": "before shifting's velocity carry was weighted to zero at the surface (commit 75971b9; "
+                          "the inviscid D/d = 10 run then stopped at t = 0.247 s on a film particle)"}
 
 
 def summarise():
@@ -183,7 +187,8 @@ def report():
     lines = ["# Holdup coefficient of the Sec. 4 slug against d (benchmarks/holdup_convergence.py)", "",
              "D = 0.01 m, L0 = 1 m, f = 0.02, gravity, hybrid model, compatible scheme. Travel: 3 m at "
              "P = 1e5 Pa, 6 m at 1e6 Pa (runs that stopped early say how far they got). beta +- its "
-             "standard error; estimates over travel > L0 / 2.", "",
+             "standard error; estimates over the travel from L0 / 2 to the target (the same window at every d), "
+             "or as far as a shorter run got.", "",
              "| run | P (Pa) | D/d | viscosity | status (t reached, s) | travel (m) | velocity fit | length slope | tail depth | run (s) |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for n, r in sorted(summary.items(), key=lambda kv: (kv[1]["P"], kv[1]["viscous"], kv[1]["D_over_d"])):
