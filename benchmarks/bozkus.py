@@ -211,23 +211,27 @@ def main():
     ap.add_argument("--inviscid", action="store_true", help="drop the 'viscosity' effect (nu = 0)")
     ap.add_argument("--tag", default="", help="suffix of the output files")
     ap.add_argument("--report", action="store_true",
-                    help="rebuild the tables and figures from the stored bozkus_L0=*.h5 files, no runs")
+                    help="rebuild the tables and figures from the stored bozkus_L0=*.h5 files, no runs; "
+                         "the run options are those stored with them (bozkus<tag>.json)")
     args = ap.parse_args()
     OUT.mkdir(exist_ok=True)
     stored = OUT / f"bozkus{args.tag}.json"
-    if args.report and stored.exists():
-        # the tables name the command that made the runs, not the report's
+    report = args.report
+    if report and stored.exists():
+        # the tables (and the JSON's meta) name the command that made the runs, not the report's
         made = json.loads(stored.read_text())["meta"]["args"]
-        for k in ("d", "dt", "out_dt", "t_end", "nu_alpha", "scheme", "inviscid"):
-            if k in made:
-                setattr(args, k, made[k])
-        if args.lengths is None:
-            args.lengths = made.get("lengths")
+        asked = args.lengths
+        for k, val in made.items():
+            if k != "tag":
+                setattr(args, k, val)
+        if asked is not None:
+            args.lengths = asked
+        args.report = False
     if args.lengths is None:
         args.lengths = "3,5"
     results, runs = [], {}
     for L0 in (float(v) for v in args.lengths.split(",") if v):
-        if args.report:
+        if report:
             r = jslug.load(OUT / f"bozkus_L0={L0:g}{args.tag}.h5")
             wf = OUT / f"bozkus_L0={L0:g}{args.tag}.wall"
             res = summarize(r, L0, float(wf.read_text()) if wf.exists() else float("nan"), args.tag)

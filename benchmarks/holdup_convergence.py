@@ -10,7 +10,13 @@ benchmarks/holdup/ run by ``jslug run``, so a long one continues with
 For each run it estimates beta three ways, each with its standard error:
 - from the (B2) velocity fit (:func:`jslug.holdup.fit_beta`, travel > L0 / 2);
 - from the slope of the inner length against the travel (Eq. 13, :func:`beta_from_length`);
-- from the tail depth (Sec. 4.3, :func:`beta_from_tail`, the mean over travel > L0 / 2);
+- from the tail depth (Sec. 4.3, :func:`beta_from_tail`, the mean over the window);
+- from the film's growth: the liquid behind the tail's separation point, as a length of
+  full slug (its volume / D), fitted linearly against the front's travel over the window;
+  its slope r is the volume shed per unit travel, beta = r / (1 + r) (Eq. B3). The tail
+  depth divides the same volume by the film's length, so it carries the start-up's extra
+  shedding and converges only over long travel (the paper reads it from 4 m to 22 m); the
+  growth rate measures the shedding in the window alone;
 then, per estimate and P, the spread over the resolutions, the observed order and a
 Richardson-extrapolated value with a band (the difference between the extrapolation and
 the finest run, or the finest run's standard error, whichever is larger).
@@ -40,7 +46,9 @@ D, L0, F, RHO = 0.01, 1.0, 0.02, 1000.0
 RESOLUTIONS = (10, 14, 20)
 TRAVEL = {1e5: 3.0, 1e6: 6.0}
 REACHED = 0.9    # share of the target travel a run must reach to enter the extrapolation
-PAPER = {"velocity fit": {1e5: 0.0415, 1e6: 0.0435}, "tail depth": {1e5: 0.040, 1e6: 0.040}}
+#: the paper's values: the velocity fits of Fig. 4 at both pressures; the length slope (Fig. 6a)
+#: and the tail depth (Fig. 6b, 4-22 m of travel) only at 1e6 Pa
+PAPER = {"velocity fit": {1e5: 0.0415, 1e6: 0.0435}, "length slope": {1e6: 0.044}, "tail depth": {1e6: 0.040}}
 
 
 def name(P, D_over_d, viscous):
@@ -104,6 +112,13 @@ def estimates(result_path, P):
     # one window for every resolution: from L0 / 2 to the target travel (a run that went further
     # is cut there; one that stopped short is fitted as far as it got and is not compared)
     late = (L0 / 2, min(TRAVEL[P], float(np.nanmax(travel))))
+    if late[1] <= late[0]:
+        why = f"stopped at {late[1]:.2f} m of travel, before the window starts (L0 / 2 = {late[0]:.2f} m)"
+        for k in ("velocity fit", "length slope", "tail depth", "film growth"):
+            out[k] = (float("nan"), float("nan"))
+            out[k + " error"] = why
+        out["film speed"] = float("nan")
+        return out
     try:
         fit = jslug.holdup.fit_beta(travel, u, t=t, P=P, L0=L0, f=F, D=D, rho=RHO, window=late)
         out["velocity fit"] = (float(fit.beta), float(fit.beta_stderr))
@@ -121,12 +136,43 @@ def estimates(result_path, P):
         b = np.asarray(tl.beta, float)
         tr = np.asarray(tl.x, float)
         m = np.isfinite(b) & (tr > late[0]) & (tr <= late[1])
-        out["tail depth"] = (float(np.mean(b[m])), float(np.std(b[m]) / math.sqrt(max(m.sum(), 1))) if m.any()
-                             else float("nan"))
+        if m.any():
+            out["tail depth"] = (float(np.mean(b[m])), float(np.std(b[m]) / math.sqrt(m.sum())))
+        else:
+            out["tail depth"] = (float("nan"), float("nan"))
+            out["tail depth error"] = "no tail-depth estimate inside the window"
     except (jslug.holdup.HoldupError, ValueError, AttributeError) as e:
         out["tail depth"] = (float("nan"), float("nan"))
         out["tail depth error"] = str(e)
+    out["film growth"], out["film speed"] = film_growth(res, travel, late)
     return out
+
+
+def film_growth(res, travel, window):
+    """(beta, stderr) from the film's growth rate over ``window`` (m of front travel), and the
+    film's mean axial speed over the slug's front speed at the window's end."""
+    snaps, dg = res.snapshots, res.diagnostics
+    x_t = np.asarray(dg["x_t"], float)
+    n = min(len(snaps["x"]), len(x_t), len(travel))
+    V = res.scene.volume_per_particle
+    vol, speed = np.full(n, np.nan), np.full(n, np.nan)
+    for k in range(n):
+        x, v, act = (np.asarray(snaps[q][k]) for q in ("x", "v", "active"))
+        film = act & (x[:, 0] < x_t[k])
+        vol[k] = film.sum() * V / D
+        u_f = float(dg["front_velocity"][k])
+        if film.any() and u_f > 0:
+            speed[k] = float(np.mean(v[film, 0])) / u_f
+    m = np.isfinite(vol) & np.isfinite(x_t[:n]) & (travel[:n] >= window[0]) & (travel[:n] <= window[1])
+    if m.sum() < 3:
+        return (float("nan"), float("nan")), float("nan")
+    X = np.stack([travel[:n][m], np.ones(m.sum())], axis=1)
+    coef, *_ = np.linalg.lstsq(X, vol[m], rcond=None)
+    resid = vol[m] - X @ coef
+    cov = (resid @ resid) / max(m.sum() - 2, 1) * np.linalg.inv(X.T @ X)
+    r, r_err = float(coef[0]), float(math.sqrt(cov[0, 0]))
+    last = int(np.flatnonzero(m)[-1])
+    return (r / (1 + r), r_err / (1 + r) ** 2), float(speed[last])
 
 
 #: results made with earlier code, kept in ``out/<name><suffix>/``, listed, not extrapolated:
@@ -189,11 +235,12 @@ def report():
              "P = 1e5 Pa, 6 m at 1e6 Pa (runs that stopped early say how far they got). beta +- its "
              "standard error; estimates over the travel from L0 / 2 to the target (the same window at every d), "
              "or as far as a shorter run got.", "",
-             "| run | P (Pa) | D/d | viscosity | status (t reached, s) | travel (m) | velocity fit | length slope | tail depth | run (s) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "| run | P (Pa) | D/d | viscosity | status (t reached, s) | travel (m) | velocity fit | length slope | tail depth | film growth | film speed / front speed | run (s) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for n, r in sorted(summary.items(), key=lambda kv: (kv[1]["P"], kv[1]["viscous"], kv[1]["D_over_d"])):
-        cells = [f"{r[k][0]:.4f} +- {r[k][1]:.4f}" if math.isfinite(r[k][0]) else "-" for k in
-                 ("velocity fit", "length slope", "tail depth")]
+        cells = [f"{r[k][0]:.4f} +- {r[k][1]:.4f}" if math.isfinite(r.get(k, (math.nan,))[0]) else "-" for k in
+                 ("velocity fit", "length slope", "tail depth", "film growth")]
+        cells.append(f"{r['film speed']:.2f}" if math.isfinite(r.get("film speed", math.nan)) else "-")
         lines.append(f"| {n} | {r['P']:.0e} | {r['D_over_d']} | {'preset' if r['viscous'] else 'none'} | "
                      f"{r['status']} ({r['t_last']:.3f}) | {r['travel']:.2f} | " + " | ".join(cells) + f" | {r['wall_s']:.0f} |")
     used = sorted({r["earlier"] for r in summary.values()} - {""})
@@ -211,7 +258,7 @@ def report():
             rows.sort(key=lambda r: r["D_over_d"])
             if len(rows) < 2:
                 continue
-            for key in ("velocity fit", "length slope", "tail depth"):
+            for key in ("velocity fit", "length slope", "tail depth", "film growth"):
                 hs = [D / r["D_over_d"] for r in rows]
                 b = [r[key][0] for r in rows]
                 e = [r[key][1] for r in rows]
@@ -230,7 +277,8 @@ def report():
         fig, ax = plt.subplots(1, 2, figsize=(10, 4))
         for i, P in enumerate((1e5, 1e6)):
             for viscous, mk in ((False, "o"), (True, "s")):
-                for key, c in (("velocity fit", "C0"), ("length slope", "C1"), ("tail depth", "C2")):
+                for key, c in (("velocity fit", "C0"), ("length slope", "C1"), ("tail depth", "C2"),
+                               ("film growth", "C3")):
                     rows = sorted((r for r in summary.values() if r["P"] == P and r["viscous"] == viscous
                                    and not r["earlier"]), key=lambda r: r["D_over_d"])
                     if not rows:
@@ -239,11 +287,13 @@ def report():
                     part = [r for r in rows if not reached(r)]
                     for grp, style in ((full, {"ls": "-" if not viscous else ":"}), (part, {"ls": "none", "mfc": "none"})):
                         if grp:
-                            ax[i].errorbar([D / r["D_over_d"] * 1e3 for r in grp], [r[key][0] for r in grp],
-                                           yerr=[r[key][1] for r in grp], marker=mk, color=c, **style,
+                            ax[i].errorbar([D / r["D_over_d"] * 1e3 for r in grp],
+                                           [r.get(key, (math.nan,))[0] for r in grp],
+                                           yerr=[r.get(key, (math.nan, math.nan))[1] for r in grp], marker=mk, color=c, **style,
                                            label=f"{key}{' (viscous)' if viscous else ''}{' (partial run)' if grp is part else ''}")
-            for key, ls in (("velocity fit", "--"), ("tail depth", "-.")):
-                ax[i].axhline(PAPER[key][P], color="k", ls=ls, lw=0.8, label=f"paper, {key}")
+            for key, ls in (("velocity fit", "--"), ("length slope", ":"), ("tail depth", "-.")):
+                if P in PAPER[key]:
+                    ax[i].axhline(PAPER[key][P], color="k", ls=ls, lw=0.8, label=f"paper, {key}")
             ax[i].set_xlabel("d (mm)")
             ax[i].set_ylabel("beta")
             ax[i].set_title(f"P = {P:.0e} Pa")

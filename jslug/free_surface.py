@@ -47,11 +47,18 @@ LAMBDA_INTERIOR = 0.75
 
 
 def smallest_eigenvalue(G):
-    """Smallest eigenvalue of the symmetric part of (N, 2, 2) matrices."""
+    """Smallest eigenvalue of the symmetric part of (N, 2, 2) matrices.
+
+    Differentiable everywhere: where the two eigenvalues coincide (Gamma = 0 in an empty slot
+    or at an isolated particle, Gamma = c I on a symmetric support) the square root's
+    derivative is infinite, and the derivative taken there is that of the mean eigenvalue.
+    """
     a = G[:, 0, 0]
     d = G[:, 1, 1]
     b = 0.5 * (G[:, 0, 1] + G[:, 1, 0])
-    return 0.5 * (a + d) - jnp.sqrt(0.25 * (a - d) ** 2 + b * b)
+    q = 0.25 * (a - d) ** 2 + b * b
+    split = q > 0
+    return 0.5 * (a + d) - jnp.where(split, jnp.sqrt(jnp.where(split, q, 1.0)), 0.0)
 
 
 def surface_normal(pairs: Pairs, Ginv, V):

@@ -28,7 +28,9 @@ def shift_displacement(pairs: Pairs, v, lam, normal, V, h, d, dt, A, R=0.2, n=4,
     w_d = wendland(jnp.asarray(d, v.dtype), SUPPORT_PER_H * h)
     fac = 1.0 + R * (pairs.w / w_d) ** n
     gradC = V * jnp.einsum("nk,nka->na", jnp.where(pairs.mask, fac, 0.0), pairs.gw)
-    speed = jnp.sqrt(jnp.sum(v * v, axis=-1))
+    v2 = jnp.sum(v * v, axis=-1)
+    moving = v2 > 0  # |v| with a finite derivative at rest (empty slots, a run's first step)
+    speed = jnp.where(moving, jnp.sqrt(jnp.where(moving, v2, 1.0)), 0.0)
     dr = -(A * h * speed * dt)[:, None] * gradC
     near_surface = lam <= LAMBDA_INTERIOR
     dr_n = jnp.sum(dr * normal, axis=-1, keepdims=True) * normal
@@ -41,7 +43,7 @@ def shift_displacement(pairs: Pairs, v, lam, normal, V, h, d, dt, A, R=0.2, n=4,
 
 
 def carry_weight(lam):
-    """Weight (N,) of the first-order carry of a field to the shifted position: 1 where
+    """Weight (N,) of the first-order carry of the velocity to the shifted position: 1 where
     lambda >= 0.75 (the interior), 0 where lambda <= 0.2 (the surface), and the smoothstep
     3 s^2 - 2 s^3 of s = (lambda - 0.2) / 0.55 between (continuous with its derivative).
 
@@ -51,10 +53,18 @@ def carry_weight(lam):
     has a corrected velocity gradient that points away from its neighbours' values, and its
     shift (|dr| grows with its own speed) pushes it faster each step. Measured: in an inviscid
     Sec. 4 slug such a particle went from 2.6 to 27 m/s in 12 ms while the slug moved at
-    9.6 m/s. lambda, the smallest eigenvalue of the kernel-gradient renormalisation matrix, is
-    continuous in the particle positions, and this weight is continuous in lambda with its
+    9.6 m/s. lambda, the smallest eigenvalue of the symmetric part of the kernel-gradient
+    renormalisation matrix Gamma, is continuous in the particle positions (differentiable
+    except where its two eigenvalues coincide), and this weight is continuous in lambda with its
     first derivative: the carry adds no switch or kink to the step (a clip on the carried
     value did, and broke the step's derivatives against central differences).
     """
     s = jnp.clip((lam - LAMBDA_SURFACE) / (LAMBDA_INTERIOR - LAMBDA_SURFACE), 0.0, 1.0)
     return s * s * (3.0 - 2.0 * s)
+
+
+def carried_velocity(v, grad_v, dr, lam):
+    """The velocity (N, 2) at the shifted position: v + w(lambda) grad(v) . dr, with
+    ``grad_v`` (N, 2, 2) (row a: the gradient of component a) and the weight of
+    :func:`carry_weight`."""
+    return v + jnp.einsum("nab,nb->na", grad_v, dr) * carry_weight(lam)[:, None]

@@ -218,6 +218,22 @@ def _moving_length(r):
     return np.asarray(out)
 
 
+def _largest_piece_extent(x, link):
+    """Axial extent (m) of the largest connected piece of the points x (M, 2), two points
+    connected when closer than ``link``."""
+    if len(x) == 0:
+        return 0.0
+    near = np.linalg.norm(x[:, None] - x[None], axis=-1) < link
+    label = np.arange(len(x))
+    while True:
+        new = np.array([label[row].min() for row in near])
+        if np.array_equal(new, label):
+            break
+        label = new
+    big = np.bincount(label).argmax()
+    return float(np.ptp(x[label == big, 0]))
+
+
 def test_slug_travelling_twenty_lengths_sheds_holdup_and_breaks_up():
     """A 3 cm slug (7 rows) pushed by 2 kPa with wall friction travels 20 times its length.
 
@@ -257,17 +273,20 @@ def test_slug_travelling_twenty_lengths_sheds_holdup_and_breaks_up():
     length = _moving_length(r)
     fit = (travel > 0) & (travel <= 20 * L0)
     slope = -np.polyfit(travel[fit], length[fit], 1)[0]
-    # measured 0.0413 (this one deterministic run); asserted within 15 %: about 4 times the
-    # fit's standard error (4 %, 23 outputs), as code changes that move round-off move the
-    # ragged shedding (ending the fit at 15 or 18 L0 instead of 20 gives 0.0430 and 0.0445)
+    # measured 0.0413, and 0.0388 with the shifting carry weighted at the surface; asserted
+    # within 15 % of 0.0413: about 4 times the fit's standard error (4 %, 23 outputs), as code
+    # changes that move round-off move the ragged shedding (ending the fit at 15 or 18 L0 instead of 20 gives 0.0430 and 0.0445)
     assert slope == pytest.approx(0.0413, rel=0.15), slope
-    # at that rate the slug is mostly used up after about 1 / slope lengths: the particles that
-    # still move with the front, counted (measured 18 and 25 of 133 in two code versions),
-    # asserted below a quarter. Their axial extent is no measure at the end: one droplet shed
-    # at the slug's speed sets it (0.52 L0; 1.8 L0 with a cluster of 12 particles 1.5 L0 back)
+    # at that rate the slug is mostly used up after about 1 / slope lengths. The particles that
+    # still move with the front (faster than 0.8 of its speed), counted: measured 18 and 25 of
+    # 133 in two code versions, asserted below a quarter; and the largest connected piece of
+    # them (particles within 2 d of each other) shorter than 0.75 L0: measured 0.29 and 0.24 L0.
+    # The extent of all of them is no measure at the end: a piece shed at the slug's speed sets
+    # it (0.52 L0; 1.8 L0 with a piece of 12 particles 1.5 L0 behind the front)
     fx, fv, fa = (r.snapshots[q][-1] for q in ("x", "v", "active"))
     with_front = fa & (fv[:, 0] > 0.8 * dg["front_velocity"][-1])
     assert with_front.sum() < 0.25 * n0, with_front.sum() / n0
+    assert _largest_piece_extent(fx[with_front], 2 * sc.d) < 0.75 * L0
     assert dg["n_detached"][-1] > 0.5 * n0, dg["n_detached"][-1] / n0
 
 

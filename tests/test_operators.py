@@ -288,36 +288,39 @@ def test_wall_particles_are_not_surface():
     assert np.array_equal(surface, expected)
 
 
-def test_shifting_carry_weight_is_one_inside_zero_at_a_lone_particle_and_smooth():
-    """jslug.shifting.carry_weight: the first-order carry of the velocity to the shifted
-    position is whole in the interior (a linear field carried exactly), absent at a particle
-    with a nearly empty support (where the Taylor step extrapolated from its own outlier
-    value: the film particle that ran away in an inviscid Sec. 4 slug), and the weight is
-    continuous in lambda with its derivative (no switch in the step)."""
-    from jslug.shifting import carry_weight
+def test_shifting_carry_is_whole_inside_absent_at_a_lone_particle_and_smooth():
+    """jslug.shifting.carried_velocity, the velocity shifting moves to the shifted position:
+    the whole first-order carry in the interior (a linear field carried exactly), none at a
+    particle with a nearly empty support (where the Taylor step extrapolated from its own
+    outlier value: the film particle that ran away in an inviscid Sec. 4 slug); its weight is
+    continuous in lambda with its derivative, and its derivative in Gamma is finite where
+    lambda's two eigenvalues coincide (an empty slot, Gamma = 0; a symmetric support)."""
+    from jslug.shifting import carried_velocity, carry_weight
     block = hex_block(Block(0.0, 0.0, 0.03, 0.02), D)
     lone = np.array([[0.015, 0.02 + 0.6 * H]])          # above the top face, few particles in reach
     x = np.concatenate([block, lone])
     spec, nl, x_all, pairs, G, Ginv, smin = _setup(x)
     lam = free_surface.smallest_eigenvalue(G)
-    w = np.asarray(carry_weight(lam))
     lo, hi = block.min(0), block.max(0)
     bulk = np.concatenate([np.all((block - lo > H) & (hi - block > H), axis=1), [False]])
     n_lone = int(np.sum(np.asarray(pairs.mask)[-1]))
     assert 0 < n_lone <= 8, n_lone
     assert float(lam[-1]) < free_surface.LAMBDA_SURFACE, float(lam[-1])
-    assert w[-1] == 0.0
-    np.testing.assert_array_equal(w[bulk], 1.0)
-    assert 0.0 <= w.min() and w.max() <= 1.0
-    # a linear velocity field in the bulk is carried to the shifted position exactly
+    # a linear velocity field, the lone particle an outlier at 17 m/s above it
     xa = np.asarray(x_all)
-    v_all = jnp.asarray(np.stack([linear(xa), -0.5 * linear(xa)], axis=1))
+    v_np = np.stack([linear(xa), -0.5 * linear(xa)], axis=1)
     n = len(x)
-    gv = np.asarray(operators.corrected_vector_gradient(pairs, v_all[:n], v_all, Ginv, V_HEX))
-    dr = 0.1 * h * np.random.default_rng(3).uniform(-1.0, 1.0, size=(n, 2))
-    carried = np.asarray(v_all[:n]) + np.einsum("nab,nb->na", gv, dr) * w[:, None]
+    v_np[n - 1] = [17.0, 0.0]
+    v_all = jnp.asarray(v_np)
+    gv = operators.corrected_vector_gradient(pairs, v_all[:n], v_all, Ginv, V_HEX)
+    assert float(jnp.max(jnp.abs(gv[-1]))) > 100.0   # its gradient points away from its neighbours
+    dr = jnp.asarray(0.1 * h * np.random.default_rng(3).uniform(-1.0, 1.0, size=(n, 2)))
+    carried = np.asarray(carried_velocity(v_all[:n], gv, dr, lam))
     exact = np.stack([linear(x + dr), -0.5 * linear(x + dr)], axis=1)
     np.testing.assert_allclose(carried[bulk], exact[bulk], rtol=0, atol=1e-10)
+    np.testing.assert_array_equal(carried[-1], [17.0, 0.0])
+    w = np.asarray(carry_weight(lam))
+    assert 0.0 <= w.min() and w.max() <= 1.0
     # continuity with the derivative at both ends of the ramp, and the ramp's middle
     grad = jax.grad(lambda s: carry_weight(s))
     for edge in (free_surface.LAMBDA_SURFACE, free_surface.LAMBDA_INTERIOR):
@@ -325,3 +328,7 @@ def test_shifting_carry_weight_is_one_inside_zero_at_a_lone_particle_and_smooth(
         assert float(grad(edge + 1e-9)) == pytest.approx(0.0, abs=1e-7)
     mid = 0.5 * (free_surface.LAMBDA_SURFACE + free_surface.LAMBDA_INTERIOR)
     assert float(carry_weight(jnp.asarray(mid))) == pytest.approx(0.5, abs=1e-12)
+    # finite derivatives in Gamma where the eigenvalues coincide
+    weight_of = jax.grad(lambda g: jnp.sum(carry_weight(free_surface.smallest_eigenvalue(g))))
+    for g in (jnp.zeros((1, 2, 2)), 0.5 * jnp.eye(2)[None], G):
+        assert bool(jnp.all(jnp.isfinite(weight_of(g))))

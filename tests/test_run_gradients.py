@@ -86,9 +86,11 @@ def test_jacobian_matches_central_differences(run, jacobian):
     jac = jacobian
     # measured |AD / FD - 1| at these steps, max over the four outcomes: P 1.5e-8 (the monitor
     # pressure; the old step of 1.5 Pa crossed the inner-length event: 7e-3), f 2.8e-9,
-    # theta 2.1e-8; asserted P 5e-8, f 2.5e-8, theta 5e-8
+    # theta 7.1e-8 (the inner length, whose difference in theta scatters with the step: 1.6e-8,
+    # 7.1e-8 and 1.8e-8 at 8e-5, 4e-5 and 2e-5, and 2.1e-8 at 4e-5 before a change that moved
+    # only round-off); asserted P 5e-8, f 2.5e-8, theta 1.5e-7
     steps = {"P": 0.125, "f": 4e-5, "theta": 4e-5}
-    rtol = {"P": 5e-8, "f": 2.5e-8, "theta": 5e-8}
+    rtol = {"P": 5e-8, "f": 2.5e-8, "theta": 1.5e-7}
 
     def central(nm, h):
         qp, qm = dict(q0), dict(q0)

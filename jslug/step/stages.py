@@ -16,7 +16,7 @@ import jax.numpy as jnp
 from .. import boundaries, neighbors, operators, pressure
 from ..effects import registry as effect_registry
 from ..effects import scope
-from ..shifting import carry_weight, shift_displacement
+from ..shifting import carried_velocity, shift_displacement
 from ..status import Status
 from .pairs import PairData, compatible_pair_data, ghost_offsets, near_free_surface, pair_data, with_ghosts
 from .surface import surface_depth
@@ -294,7 +294,7 @@ def correct(cfg, scheme: Scheme, fr: Frame, v_star, sol: PressureSolution, nb_of
 def shift(cfg, scheme: Scheme, fr: Frame, x_new, v_new, prm, frozen=None):
     """Particle shifting (the remedy for particle chains), the velocity carried along to first
     order, the carry weighted from 1 in the interior to 0 at the surface
-    (:func:`jslug.shifting.carry_weight`). ``frozen`` (N,) marks particles that must not
+    (:func:`jslug.shifting.carried_velocity`). ``frozen`` (N,) marks particles that must not
     shift. Returns (x, v, shift_limited)."""
     dr, limited = shift_displacement(fr.pd.pairs, v_new, fr.lam, fr.normal, cfg.V, cfg.h, cfg.d, fr.dt,
                                      prm.shift_A, max_fraction=cfg.particles.shift_max_fraction)
@@ -303,8 +303,7 @@ def shift(cfg, scheme: Scheme, fr: Frame, x_new, v_new, prm, frozen=None):
         dr = jnp.where(frozen[:, None], 0.0, dr)
     _, vgn = neighbors.ghost_positions(cfg.neighbors, fr.nl, fr.x, v_new)
     gv = scheme.vector_gradient(cfg, fr.pd, v_new, jnp.concatenate([v_new, vgn]))
-    carry = jnp.einsum("nab,nb->na", gv, dr) * carry_weight(fr.lam)[:, None]
-    return x_new + dr, v_new + carry, limited
+    return x_new + dr, carried_velocity(v_new, gv, dr, fr.lam), limited
 
 
 def walls(cfg, x_new, v_new, active):
