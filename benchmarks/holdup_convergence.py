@@ -150,12 +150,15 @@ def estimates(result_path, P):
 
 def film_growth(res, travel, window):
     """(beta, stderr) from the film's growth rate over ``window`` (m of front travel), and the
-    film's mean axial speed over the slug's front speed at the window's end."""
+    film's mean axial speed over the slug's front speed at the window's end.
+
+    The film's volume / D grows by r per unit travel where Eq. (B3)'s slug length falls by
+    r = beta / (1 - beta), so its negative is fitted as a length (:func:`beta_from_length`)."""
     snaps, dg = res.snapshots, res.diagnostics
     x_t = np.asarray(dg["x_t"], float)
     n = min(len(snaps["x"]), len(x_t), len(travel))
     V = res.scene.volume_per_particle
-    vol, speed = np.full(n, np.nan), np.full(n, np.nan)
+    vol, speed = np.zeros(n), np.full(n, np.nan)
     for k in range(n):
         x, v, act = (np.asarray(snaps[q][k]) for q in ("x", "v", "active"))
         film = act & (x[:, 0] < x_t[k])
@@ -163,16 +166,13 @@ def film_growth(res, travel, window):
         u_f = float(dg["front_velocity"][k])
         if film.any() and u_f > 0:
             speed[k] = float(np.mean(v[film, 0])) / u_f
-    m = np.isfinite(vol) & np.isfinite(x_t[:n]) & (travel[:n] >= window[0]) & (travel[:n] <= window[1])
-    if m.sum() < 3:
+    ok = np.isfinite(x_t[:n])
+    try:
+        est = jslug.holdup.beta_from_length(travel[:n][ok], -vol[ok], window=window)
+    except (jslug.holdup.HoldupError, ValueError):
         return (float("nan"), float("nan")), float("nan")
-    X = np.stack([travel[:n][m], np.ones(m.sum())], axis=1)
-    coef, *_ = np.linalg.lstsq(X, vol[m], rcond=None)
-    resid = vol[m] - X @ coef
-    cov = (resid @ resid) / max(m.sum() - 2, 1) * np.linalg.inv(X.T @ X)
-    r, r_err = float(coef[0]), float(math.sqrt(cov[0, 0]))
-    last = int(np.flatnonzero(m)[-1])
-    return (r / (1 + r), r_err / (1 + r) ** 2), float(speed[last])
+    in_window = np.flatnonzero(ok & (travel[:n] >= window[0]) & (travel[:n] <= window[1]))
+    return (est.beta, est.stderr), float(speed[in_window[-1]])
 
 
 #: results made with earlier code, kept in ``out/<name><suffix>/``, listed, not extrapolated:

@@ -39,7 +39,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from .kernels import wendland_grad
-from .operators import Pairs
+from .operators import Pairs, safe_norm
 from .effects import scoped
 
 LAMBDA_SURFACE = 0.2
@@ -56,9 +56,7 @@ def smallest_eigenvalue(G):
     a = G[:, 0, 0]
     d = G[:, 1, 1]
     b = 0.5 * (G[:, 0, 1] + G[:, 1, 0])
-    q = 0.25 * (a - d) ** 2 + b * b
-    split = q > 0
-    return 0.5 * (a + d) - jnp.where(split, jnp.sqrt(jnp.where(split, q, 1.0)), 0.0)
+    return 0.5 * (a + d) - safe_norm(jnp.stack([0.5 * (a - d), b], axis=-1))
 
 
 def surface_normal(pairs: Pairs, Ginv, V):

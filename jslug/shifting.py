@@ -20,7 +20,7 @@ import jax.numpy as jnp
 
 from .free_surface import LAMBDA_INTERIOR, LAMBDA_SURFACE
 from .kernels import SUPPORT_PER_H, wendland
-from .operators import Pairs
+from .operators import Pairs, safe_norm
 
 
 def shift_displacement(pairs: Pairs, v, lam, normal, V, h, d, dt, A, R=0.2, n=4, max_fraction=0.1):
@@ -28,9 +28,7 @@ def shift_displacement(pairs: Pairs, v, lam, normal, V, h, d, dt, A, R=0.2, n=4,
     w_d = wendland(jnp.asarray(d, v.dtype), SUPPORT_PER_H * h)
     fac = 1.0 + R * (pairs.w / w_d) ** n
     gradC = V * jnp.einsum("nk,nka->na", jnp.where(pairs.mask, fac, 0.0), pairs.gw)
-    v2 = jnp.sum(v * v, axis=-1)
-    moving = v2 > 0  # |v| with a finite derivative at rest (empty slots, a run's first step)
-    speed = jnp.where(moving, jnp.sqrt(jnp.where(moving, v2, 1.0)), 0.0)
+    speed = safe_norm(v)  # a finite derivative at rest (empty slots, a run's first step)
     dr = -(A * h * speed * dt)[:, None] * gradC
     near_surface = lam <= LAMBDA_INTERIOR
     dr_n = jnp.sum(dr * normal, axis=-1, keepdims=True) * normal

@@ -14,7 +14,8 @@ the final inner length jumps between P - 0.28 Pa and P - 0.375 Pa (at steps of
 front velocity between P + 3 Pa and P + 4 Pa (at 4 Pa its difference is 9 times the
 derivative). Below 0.28 Pa the differences are smooth: the step in P is 0.125 Pa, and
 the test checks that it crosses no event (the step 0.0625 Pa gives the same
-difference). f and theta agree to 1e-8 at steps of 2e-5 to 8e-5.
+difference). f agrees to 1.2e-8 at steps of 2e-5 to 8e-5; theta's inner length scatters
+from 1.6e-8 to 7.1e-8 with the step.
 
 The pressure solves run to cg_tol = 1e-11. At the presets' 1e-8 the solver's own error
 varies smoothly with the parameters and the differences see it where the implicit
