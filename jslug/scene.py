@@ -80,13 +80,15 @@ class Solver:
     pressure_corrections: extra PPE passes (surface depth, Laplacian defect); 0: plain scheme.
     projection_guard: an interior particle next to the free surface with a truncated support
         (lambda <= 0.75) and a wrong-signed projection self-coupling (D G)_ii becomes a
-        free-surface (Dirichlet) row; False leaves Marrone's classification alone. With
-        interior rows there the discrete projection amplifies velocity fields every step
-        (particles run away at ragged tails); see jslug/free_surface.py, jslug/stability.py.
-    scheme: the discrete operators: 'paper' (the corrected divergence and gradient of Eqs. 5-6
-        with the compact Laplacian) or 'compatible' (the gradient of the pressure increment is
-        the negative adjoint of the corrected divergence: a projection that cannot amplify
-        velocity fields on any particle configuration; docs/theory.md).
+        free-surface (Dirichlet) row; False leaves Marrone's classification alone; 'auto'
+        (default): on with the paper's scheme, off with the compatible one
+        (:attr:`guard_on`). With interior rows there the paper's discrete projection amplifies
+        velocity fields every step (particles run away at ragged tails); the compatible
+        scheme's cannot, so it needs no guard. See jslug/free_surface.py, jslug/stability.py.
+    scheme: the discrete operators: 'compatible' (default: the gradient of the pressure
+        increment is the negative adjoint of the corrected divergence, a projection that cannot
+        amplify velocity fields on any particle configuration; docs/theory.md) or 'paper' (the
+        corrected divergence and gradient of Eqs. 5-6 with the compact Laplacian, as printed).
     stabilization: the compatible scheme's pressure stabilisation eps > 0 (the compact Laplacian
         added to D D^T; without it D D^T is singular on the wide stencil's checkerboard modes).
     density_relaxation: share of a particle's kernel-sum error the PPE removes per step (0: off).
@@ -113,8 +115,8 @@ class Solver:
     max_cg_iter: int = 1000
     coarse_nodes: int = 64
     pressure_corrections: int = 2
-    projection_guard: bool = True
-    scheme: str = "paper"
+    projection_guard: bool | str = "auto"
+    scheme: str = "compatible"
     stabilization: float = 0.1
     density_relaxation: float = 0.0
     adaptive_dt: bool = False
@@ -135,6 +137,14 @@ class Solver:
     hybrid_capacity: int = 0
     hybrid_velocity_fit: str = "extremes"
     monitor_window: float = 5e-3
+
+    @property
+    def guard_on(self) -> bool:
+        """Whether the projection guard is applied: ``projection_guard``, with 'auto' resolved
+        (on with the paper's scheme, off with the compatible one)."""
+        if self.projection_guard == "auto":
+            return self.scheme == "paper"
+        return bool(self.projection_guard)
 
     @classmethod
     def from_preset(cls, name: str, **overrides) -> "Solver":
@@ -473,9 +483,10 @@ class Scene:
         finite_pos("solver.skin (in units of d)", s.skin)
         finite_pos("solver.shift_A", s.shift_A, allow_zero=True)
         finite_pos("solver.density_relaxation", s.density_relaxation, allow_zero=True)
-        if not isinstance(s.projection_guard, bool):
-            raise SceneError(f"solver.projection_guard must be true or false (false: Marrone's free-surface "
-                             f"classification alone), got {s.projection_guard!r}")
+        if not (isinstance(s.projection_guard, bool) or s.projection_guard == "auto"):
+            raise SceneError(f"solver.projection_guard must be true, false (Marrone's free-surface "
+                             f"classification alone) or 'auto' (on with the paper's scheme only), "
+                             f"got {s.projection_guard!r}")
         from .step.stages import SCHEMES
         if s.scheme not in SCHEMES:
             raise SceneError(f"solver.scheme must be one of {', '.join(repr(k) for k in SCHEMES)}, got {s.scheme!r}")
@@ -575,7 +586,7 @@ class Scene:
                          effects=frozenset(self.effects),
                          pressure=PressureSettings(max_cg_iter=s.max_cg_iter, coarse_nodes=s.coarse_nodes,
                                                    pressure_corrections=s.pressure_corrections,
-                                                   projection_guard=bool(s.projection_guard),
+                                                   projection_guard=s.guard_on,
                                                    scheme=s.scheme, stabilization=float(s.stabilization),
                                                    density_relaxation=float(s.density_relaxation),
                                                    sigma_ref=self.lattice_kernel_sum()),

@@ -86,7 +86,7 @@ def _run_away_fixes(scene) -> str:
     tries = []
     if s.scheme != "compatible":
         tries.append("solver.scheme = 'compatible' (its projection cannot amplify velocities)")
-    if s.scheme == "paper" and not s.projection_guard:
+    if s.scheme == "paper" and not s.guard_on:
         tries.append("solver.projection_guard = true")
     nu = scene.resolved_nu if "viscosity" in scene.effects else 0.0
     if not nu > 0:

@@ -15,7 +15,7 @@ import pytest
 
 import jslug
 from jslug import driver, status
-from jslug.step import CORRECTED_ISPH, PCG, Scheme, make_step
+from jslug.step import COMPATIBLE_ISPH, PCG, Scheme, make_step
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -42,9 +42,12 @@ def test_scheme_and_linear_solver_are_parts_the_step_uses():
             return fn(*a)
         return wrapped
 
-    scheme = CORRECTED_ISPH._replace(divergence=counted("divergence", CORRECTED_ISPH.divergence),
-                                     gradient=counted("gradient", CORRECTED_ISPH.gradient),
-                                     pressure_gradient=counted("pressure_gradient", CORRECTED_ISPH.pressure_gradient))
+    # the default scheme (solver.scheme = 'compatible'), wrapped
+    assert cfg.pressure.scheme == "compatible"
+    base = COMPATIBLE_ISPH
+    scheme = base._replace(divergence=counted("divergence", base.divergence),
+                           gradient=counted("gradient", base.gradient),
+                           pressure_gradient=counted("pressure_gradient", base.pressure_gradient))
     assert isinstance(scheme, Scheme)
 
     class CountingPCG(PCG):
@@ -75,10 +78,10 @@ def test_every_status_bit_has_a_message_and_faults_read_as_text():
 
 def test_step_config_is_nested_and_replace_reaches_the_groups():
     cfg = _scene().build()[0]
-    c2 = cfg.replace(projection_guard=False, cfl_max=0.3, wall_gap=0.4, V=2 * cfg.V)
-    assert (c2.pressure.projection_guard, c2.time.cfl_max, c2.particles.wall_gap) == (False, 0.3, 0.4)
+    c2 = cfg.replace(projection_guard=True, cfl_max=0.3, wall_gap=0.4, V=2 * cfg.V)
+    assert (c2.pressure.projection_guard, c2.time.cfl_max, c2.particles.wall_gap) == (True, 0.3, 0.4)
     assert c2.V == 2 * cfg.V and c2.h == cfg.h and c2.neighbors == cfg.neighbors
-    assert cfg.pressure.projection_guard is True  # the original is unchanged (frozen)
+    assert cfg.pressure.projection_guard is False  # the original is unchanged (frozen)
     with pytest.raises(TypeError):
         cfg.replace(no_such_setting=1)
 

@@ -285,6 +285,12 @@ def test_slug_coasts_round_a_bend_with_free_vortex_pressure():
     wall images carry it through the centripetal term 2 d rho k u_t^2 (without it this
     run stops with a CFL failure as particles pile onto the outer wall). Checked with
     the circulation Gamma measured from the particles' velocities, within 5 %.
+
+    With the paper's scheme (measured: pressure rise 0.993 of the vortex's at d = 12.5 mm,
+    0.998 at 8.3 mm). The compatible scheme, the default, gives 0.915 and 0.891 (not
+    converging with d) for the same flow (Gamma within 0.5 % of the paper scheme's): its
+    pressure, lift plus increment, is not the field whose corrected gradient drives the
+    flow next to curved walls (docs/limitations.md).
     """
     R, U, Ls, d = 0.3, 2.0, 0.8, 0.0125
     cl = Centreline(start=(-1.0, 0.0), heading=0.0, pieces=(("line", 1.0), ("arc", R, math.pi / 2), ("line", 1.5)))
@@ -293,7 +299,7 @@ def test_slug_coasts_round_a_bend_with_free_vortex_pressure():
     _, _, tang, _ = cl.locate(jnp.asarray(pos))
     sc = Scene(name="coasting_bend", d=d, D=D, conduit=pc, positions=pos, velocities=U * np.asarray(tang),
                dt=1e-3, t_end=0.25, output_interval=0.05, nu=0.002,
-               effects=("free_surface", "bends", "shifting", "viscosity"))
+               effects=("free_surface", "bends", "shifting", "viscosity"), solver=jslug.Solver(scheme="paper"))
     r = jslug.simulate(sc)
     assert r.status == "completed"
     dg = r.diagnostics
@@ -375,7 +381,7 @@ def test_adaptive_run_that_runs_away_stops_with_a_diagnosis():
     r = jslug.simulate(sc, throw=False)
     assert r.status == "failed"
     assert "time step collapsed" in r.fault and "step 1" in r.fault
-    assert "solver.scheme = 'compatible'" in r.fault  # the diagnosis names the likely fix
+    assert "larger viscosity nu" in r.fault  # the diagnosis names the likely fix
     last = r.last_state
     assert float(last.t) == 0.0  # frozen at the last good state: the initial one
     np.testing.assert_array_equal(np.asarray(last.x)[: len(x)], x)

@@ -112,7 +112,10 @@ def test_isolated_particles_and_droplets_fall_freely():
     # pressure is zero everywhere: exact free fall (Eq. 8 is exact for constant g)
     expect = pos + v0 * t + 0.5 * g * t * t
     np.testing.assert_allclose(r.snapshots["x"][-1], expect, rtol=0, atol=1e-10)
-    assert np.max(np.abs(r.snapshots["p"][-1])) == 0.0
+    # zero to round-off: the compatible scheme's increment solve leaves 4.7e-16 Pa at the
+    # droplet's one interior particle (measured; the paper's scheme gives exactly 0), where
+    # rho g d is 9.8 Pa
+    assert np.max(np.abs(r.snapshots["p"][-1])) <= 1e-12 * sc.rho * sc.g * d
 
 
 def test_driven_slug_accelerates_as_a_block_with_a_linear_pressure():
@@ -239,13 +242,14 @@ def test_slug_travelling_twenty_lengths_sheds_holdup_and_breaks_up():
 
     It leaves a holdup film behind it; by Sec. 4.3 the slug shortens by beta/(1-beta) per
     unit travel, with beta about 0.04 in the paper. Here the loss rate is checked against
-    the measured 0.0413 per unit travel (below); the liquid left behind breaks up into droplets
+    the measured 0.0517 per unit travel (below); the liquid left behind breaks up into droplets
     (detached particles) without blowing up; the step adapts to the accelerating slug (it
     gets faster as it gets shorter). The particle count is exact (no particle is dropped
     or made) and no particle leaves the pipe.
 
-    At that rate the slug is mostly used up after about 23 lengths (measured: slope 0.039-0.041,
-    78 % of the particles detached and 14-19 % still moving with the front at 21.2-21.6
+    At that rate the slug is mostly used up after about 20 lengths (measured with the compatible
+    scheme: slope 0.052, 77 % of the particles detached and 16 % still moving with the front at
+    25.1 lengths; with the paper's scheme slope 0.039-0.041, 78 % and 14-19 % at 21.2-21.6
     lengths, varying between code versions). Before the projection guard (jslug/free_surface.py)
     this run stopped at about 16 lengths: the worn-down slug's ragged tail carried a mode the projection amplified
     every step, and a particle ran away.
@@ -254,7 +258,7 @@ def test_slug_travelling_twenty_lengths_sheds_holdup_and_breaks_up():
     sc = jslug.scenes.horizontal_slug("coarse", L0=L0, P=2e3, dt=1e-4, t_end=0.12, output_interval=0.005,
                                       solver=jslug.Solver(cg_tol=1e-6, density_relaxation=0.05, adaptive_dt=True))
     r = jslug.simulate(sc)
-    # fluid_volume: measured 7.4e-4; asserted 2.5e-3
+    # fluid_volume: measured 6.0e-4 (7.4e-4 with the paper's scheme); asserted 2.5e-3
     _healthy(r, sc.get_conduit().walls, volume_tol=2.5e-3)
     dg = r.diagnostics
     travel = dg["front_position"] - dg["front_position"][0]
@@ -263,7 +267,7 @@ def test_slug_travelling_twenty_lengths_sheds_holdup_and_breaks_up():
     assert np.all(r.snapshots["active"].sum(axis=1) == n0)
     # the liquid area, independent of the kernel sum that density relaxation drives, while at
     # most 2 % of the particles are detached (the first 7 outputs, 1 L0 of travel): measured
-    # 2.5e-2 (a 19-column slug; its faces roughen), asserted 7.5e-2. Later the droplets dominate
+    # 4.0e-2 (2.5e-2 with the paper's scheme; a 19-column slug, its faces roughen), asserted 7.5e-2. Later the droplets dominate
     # it (30 % less area at 78 % detached: a lone particle counts 0.64 d^2 of its 0.87 d^2); the
     # exact particle count stands there.
     whole = dg["n_detached"] <= 0.02 * n0
@@ -273,14 +277,17 @@ def test_slug_travelling_twenty_lengths_sheds_holdup_and_breaks_up():
     length = _moving_length(r)
     fit = (travel > 0) & (travel <= 20 * L0)
     slope = -np.polyfit(travel[fit], length[fit], 1)[0]
-    # measured 0.0413, and 0.0388 with the shifting carry weighted at the surface; asserted
-    # within 15 % of 0.0413: about 4 times the fit's standard error (4 %, 23 outputs), as code
-    # changes that move round-off move the ragged shedding (ending the fit at 15 or 18 L0 instead of 20 gives 0.0430 and 0.0445)
-    assert slope == pytest.approx(0.0413, rel=0.15), slope
+    # measured 0.0517 with the compatible scheme (the default; ending the fit at 15 or 18 L0
+    # instead of 20 gives 0.0542 and 0.0538); the paper's scheme gave 0.0413, and 0.0388 with
+    # the shifting carry weighted at the surface. Asserted within 15 % of 0.0517: about 4 times
+    # the fit's standard error (4 %, 22 outputs), as code changes that move round-off move the
+    # ragged shedding
+    assert slope == pytest.approx(0.0517, rel=0.15), slope
     # at that rate the slug is mostly used up after about 1 / slope lengths. The particles that
-    # still move with the front (faster than 0.8 of its speed), counted: measured 18 and 25 of
-    # 133 in two code versions, asserted below a quarter; and the largest connected piece of
-    # them (particles within 2 d of each other) shorter than 0.75 L0: measured 0.29 and 0.24 L0.
+    # still move with the front (faster than 0.8 of its speed), counted: measured 21 of 133
+    # (18 and 25 with the paper's scheme), asserted below a quarter; and the largest connected
+    # piece of them (particles within 2 d of each other) shorter than 0.75 L0: measured 0.25 L0
+    # (0.29 and 0.24).
     # The extent of all of them is no measure at the end: a piece shed at the slug's speed sets
     # it (0.52 L0; 1.8 L0 with a piece of 12 particles 1.5 L0 behind the front)
     fx, fv, fa = (r.snapshots[q][-1] for q in ("x", "v", "active"))

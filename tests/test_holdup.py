@@ -166,11 +166,12 @@ def test_beta_from_a_real_sph_run(p1e6_run):
     # beta alone, and beta with an effective P (the run's slug is slightly faster than B1 early on)
     one = holdup.fit_beta(r, window=window)
     two = holdup.fit_beta(r, window=window, free=("beta", "P"))
-    # beta of one deterministic coarse run, measured 0.0320 (beta alone, stderr 0.0017) and
-    # 0.0204 (with P, stderr 8e-5); asserted within 15 % of the measured values: about 3 times
-    # the one-parameter fit's stderr (5 %), as a change of round-off moves the few-particle holdup
-    # film of the coarse run (the old range 0.005 to 0.2 spanned a factor 40)
-    for fit, measured in ((one, 0.0320), (two, 0.0204)):
+    # beta of one deterministic coarse run, measured 0.0377 (beta alone, stderr 0.0015) and
+    # 0.0276 (with P, stderr 6e-4) with the compatible scheme (the paper's gave 0.0320 and
+    # 0.0204); asserted within 15 % of the measured values: about 4 times the one-parameter
+    # fit's stderr (4 %), as a change of round-off moves the few-particle holdup film of the
+    # coarse run (the old range 0.005 to 0.2 spanned a factor 40)
+    for fit, measured in ((one, 0.0377), (two, 0.0276)):
         assert fit.converged
         assert fit.beta == pytest.approx(measured, rel=0.15), fit.beta
     assert abs(two.P / 1e6 - 1.0) < 0.03
@@ -185,13 +186,15 @@ def test_beta_from_a_real_sph_run(p1e6_run):
     assert arr.beta == pytest.approx(one.beta, rel=1e-9)
     # Eq. (13): the inner length shrinks at a slope of the same order
     length = holdup.beta_from_length(r, window=window)
-    assert length.beta == pytest.approx(0.0243, rel=0.15), length.beta  # measured 0.0243 (stderr 2e-4)
+    # measured 0.0354 (stderr 3e-4; the paper's scheme 0.0243)
+    assert length.beta == pytest.approx(0.0354, rel=0.15), length.beta
     assert abs(length.beta - one.beta) < 0.01
     # Sec. 4.3: the tail-depth estimate settles once a tail has formed
     tail = holdup.beta_from_tail(r)
     late = tail.beta[tail.x > 1.2]
     assert late.size >= 3 and np.all(np.isfinite(late))
-    # measured 0.0389 to 0.0439 (5 outputs); asserted within 15 % of their middle, 0.0412
-    assert np.all(np.abs(late / 0.0412 - 1) < 0.15), late
+    # measured 0.0482 to 0.0521 (5 outputs, falling; the paper's scheme 0.0389 to 0.0439);
+    # asserted within 15 % of their middle, 0.0502
+    assert np.all(np.abs(late / 0.0502 - 1) < 0.15), late
     assert np.ptp(late) < 0.01
     assert np.all(np.diff(tail.tail_length[tail.x > 0.5]) > 0)  # the tail lengthens as holdup is laid down

@@ -14,7 +14,9 @@ from jslug import step as step_mod
 pytestmark = pytest.mark.xdist_group("pressure")
 
 # the plain scheme (one PPE solve per step), so that the system rebuilt below is the step's own
-PLAIN = jslug.Solver(pressure_corrections=0, density_relaxation=0.0)
+# the paper's scheme: these tests rebuild its PPE (Eq. 5) and divergence independently
+# (the compatible scheme's are tested in test_compatible.py)
+PLAIN = jslug.Solver(scheme="paper", pressure_corrections=0, density_relaxation=0.0)
 
 
 @pytest.fixture(scope="module")
@@ -207,7 +209,8 @@ PROJ_W = 0.05
 @pytest.fixture(scope="module")
 def proj_tank():
     """A 20 x 20 tank without gravity (so v* = v): the step is a pure projection."""
-    scene = jslug.scenes.hydrostatic_tank(width=PROJ_W, depth=PROJ_W, d=PROJ_D, g=0.0)
+    scene = jslug.scenes.hydrostatic_tank(width=PROJ_W, depth=PROJ_W, d=PROJ_D, g=0.0,
+                                          solver=jslug.Solver(scheme="paper"))
     return scene.build()
 
 

@@ -14,8 +14,8 @@ the final inner length jumps between P - 0.28 Pa and P - 0.375 Pa (at steps of
 front velocity between P + 3 Pa and P + 4 Pa (at 4 Pa its difference is 9 times the
 derivative). Below 0.28 Pa the differences are smooth: the step in P is 0.125 Pa, and
 the test checks that it crosses no event (the step 0.0625 Pa gives the same
-difference). f agrees to 1.2e-8 at steps of 2e-5 to 8e-5; theta's inner length scatters
-from 1.6e-8 to 7.1e-8 with the step.
+difference). f agrees to 5.7e-8 at steps of 2e-5 to 8e-5; theta's inner length, whose
+derivative is small, scatters from 1.1e-7 to 6.6e-7 with the step (the run's round-off).
 
 The pressure solves run to cg_tol = 1e-11. At the presets' 1e-8 the solver's own error
 varies smoothly with the parameters and the differences see it where the implicit
@@ -85,13 +85,15 @@ def jacobian(run):
 def test_jacobian_matches_central_differences(run, jacobian):
     sc, fn, raw, q0 = run
     jac = jacobian
-    # measured |AD / FD - 1| at these steps, max over the four outcomes: P 1.5e-8 (the monitor
-    # pressure; the old step of 1.5 Pa crossed the inner-length event: 7e-3), f 2.8e-9,
-    # theta 7.1e-8 (the inner length, whose difference in theta scatters with the step: 1.6e-8,
-    # 7.1e-8 and 1.8e-8 at 8e-5, 4e-5 and 2e-5, and 2.1e-8 at 4e-5 before a change that moved
-    # only round-off); asserted P 5e-8, f 2.5e-8, theta 1.5e-7
+    # measured |AD / FD - 1| at these steps with the compatible scheme, per outcome (front
+    # velocity, inner length, monitor pressure, kinetic energy): P 8e-10, 1.1e-8, 1.5e-8, 3e-10
+    # (the old step of 1.5 Pa crossed the inner-length event: 7e-3); f 3.4e-8, 3.1e-8, 3e-9,
+    # 1e-9 (at 8e-5 and 2e-5 up to 8e-9 and 5.7e-8: the difference's noise); theta 4.4e-8,
+    # 6.6e-7, 1.2e-8, 1.5e-9. The inner length's derivative in theta is small (1.6e-4 m/rad):
+    # its difference over 2 h is 1.2e-8 m, and the run's round-off scatters it by 8e-15 m
+    # (1.1e-7, 6.6e-7 and 4.4e-7 at steps of 8e-5, 4e-5 and 2e-5). Asserted per outcome
     steps = {"P": 0.125, "f": 4e-5, "theta": 4e-5}
-    rtol = {"P": 5e-8, "f": 2.5e-8, "theta": 1.5e-7}
+    rtol = {"P": [5e-8] * 4, "f": [1e-7] * 4, "theta": [1.5e-7, 1.5e-6, 1.5e-7, 1.5e-7]}
 
     def central(nm, h):
         qp, qm = dict(q0), dict(q0)
@@ -106,9 +108,11 @@ def test_jacobian_matches_central_differences(run, jacobian):
         if nm == "P":
             # no event lies within the step: half the step gives the same difference (a jump J
             # crossed by one of them would shift it by J / (2 h); the 0.375 Pa step's was 3e-2);
-            # measured 1.3e-8, asserted 4e-8
-            np.testing.assert_allclose(central(nm, steps[nm] / 2), fd, rtol=4e-8, err_msg="P: event in the step")
-        np.testing.assert_allclose(ad, fd, rtol=rtol[nm], err_msg=nm)
+            # measured 2.3e-7 (the inner length: the half step's difference carries twice the
+            # round-off), asserted 5e-7
+            np.testing.assert_allclose(central(nm, steps[nm] / 2), fd, rtol=5e-7, err_msg="P: event in the step")
+        err = np.abs(ad - fd) / np.abs(fd)
+        assert np.all(err <= np.asarray(rtol[nm])), (nm, err)
     # signs that physics fixes: more drive is faster and raises the pressure in the slug;
     # friction and a steeper rise slow the slug
     assert float(jac["P"][0]) > 0 and float(jac["P"][2]) > 0

@@ -240,9 +240,15 @@ def test_run_time_faults_name_their_fix():
     assert "CFL 0.8 > solver.cfl_max = 0.5" in text
     # far above it: a run-away, which a smaller dt does not cure
     text = describe_fault(fault(Status.CFL_EXCEEDED), sc, cfl=50.0)
-    assert "runs away" in text and "solver.scheme = 'compatible'" in text and "lower dt to" not in text
-    text = describe_fault(fault(Status.DT_COLLAPSED), sc)
+    assert "runs away" in text and "lower dt to" not in text and "larger viscosity" in text
+    assert "solver.scheme" not in text  # the default is already the compatible scheme
+    paper = sc.replace(solver=jslug.Solver(scheme="paper"))
+    text = describe_fault(fault(Status.CFL_EXCEEDED), paper, cfl=50.0)
+    assert "runs away" in text and "solver.scheme = 'compatible'" in text and "projection_guard" not in text
+    text = describe_fault(fault(Status.DT_COLLAPSED), paper.replace(solver=jslug.Solver(scheme="paper",
+                                                                                         projection_guard=False)))
     assert "time step collapsed" in text and "solver.scheme = 'compatible'" in text and "larger viscosity" in text
+    assert "solver.projection_guard = true" in text
     inviscid = sc.replace(nu=0.0, effects=("gravity", "free_surface", "drive", "friction"))
     assert "'shifting' in effects" in describe_fault(fault(Status.DT_COLLAPSED), inviscid)
     assert "nu = \"auto\"" in describe_fault(fault(Status.DT_COLLAPSED), inviscid)

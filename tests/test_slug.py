@@ -74,6 +74,7 @@ def test_inviscid_scheme_without_pressure_corrections_fails_on_the_tail():
     # projection guard, with which this run completes its 20 ms) are what keeps it alive
     sc = jslug.scenes.horizontal_slug("coarse", t_end=0.02, output_interval=0.001,
                                       effects=("gravity", "free_surface", "drive", "friction"),
-                                      solver=jslug.Solver(pressure_corrections=0, projection_guard=False))
+                                      solver=jslug.Solver(scheme="paper", pressure_corrections=0,
+                                                          projection_guard=False))
     with pytest.raises(jslug.SimulationError):
         jslug.simulate(sc)

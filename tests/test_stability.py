@@ -4,7 +4,8 @@ The state in tests/data/ragged_tail_dd8.npz is the ragged tail of the accuracy s
 D/d = 8 slug at CFL 0.1 with one PPE pass and Marrone's classification alone, a few
 milliseconds before it ran away (written by ``python benchmarks/projection_spectrum.py
 --save-state``). Measured there: spectral radius 1.17 to 1.32 without the guard, 1.001
-to 1.018 with it.
+to 1.018 with it. The guard belongs to the paper's scheme, so these tests run it
+(``solver.scheme = 'paper'``; the compatible scheme's bound is tested in test_compatible.py).
 """
 from __future__ import annotations
 
@@ -32,6 +33,7 @@ sys.path.insert(0, str(Path(__file__).parent.parent / "benchmarks"))
 def _scene(**solver):
     from accuracy_cost import scene
     sc, _ = scene(D_over_d=8.0, cfl=0.1)
+    solver = {"scheme": "paper", "projection_guard": True, **solver}
     return sc.replace(solver=dataclasses.replace(sc.solver, max_neighbors=64, pressure_corrections=0, **solver))
 
 
@@ -72,7 +74,7 @@ def test_lattice_projection_is_stable_and_unguarded(ragged):
     short = jslug.scenes.horizontal_slug("coarse", L0=0.03, D=0.01, d=0.01 / 8, P=1e4, f=0.02, dt=2.8e-5,
                                          t_end=0.01, output_interval=0.005, nu=1e-4,
                                          effects=("gravity", "free_surface", "drive", "friction", "viscosity",
-                                                  "shifting"))
+                                                  "shifting"), solver=jslug.Solver(scheme="paper"))
     cfg_s, prm_s, xs, _, acts = short.build(validate=False)
     r, _, _ = _spectrum(cfg_s, prm_s, np.asarray(xs), np.asarray(acts), True)
     assert r < 1.002
@@ -140,9 +142,18 @@ def test_guarded_state_runs_on(ragged):
     assert float(np.max(np.abs(np.asarray(st.p)[np.asarray(st.active)]))) < 3 * sc.P
 
 
-def test_projection_guard_must_be_a_bool():
+def test_projection_guard_must_be_a_bool_or_auto():
     with pytest.raises(jslug.SceneError, match="projection_guard"):
         _scene(projection_guard=0.5).validate()
+    with pytest.raises(jslug.SceneError, match="'auto'"):
+        _scene(projection_guard="on").validate()
+    # 'auto' (the default): on with the paper's scheme only
+    assert jslug.Solver().projection_guard == "auto" and jslug.Solver().scheme == "compatible"
+    assert [jslug.Solver(scheme=k).guard_on for k in ("paper", "compatible")] == [True, False]
+    assert jslug.Solver(scheme="compatible", projection_guard=True).guard_on
+    for scheme, on in (("paper", True), ("compatible", False)):
+        cfg = _scene(scheme=scheme, projection_guard="auto").build(validate=False)[0]
+        assert cfg.pressure.projection_guard is on and cfg.pressure.scheme == scheme
     cfg, prm, x, _, act = _scene().build(validate=False)
     with pytest.raises(ValueError, match="hybrid"):
         stability.projection_matrix(dataclasses.replace(cfg, hybrid=object()), prm, x, act)

@@ -93,7 +93,9 @@ def test_slug_length_axis_and_fitted_beta():
         fp, u, t = (single.diagnostics[k] for k in ("front_position", "front_velocity", "time"))
         fit = jslug.holdup.fit_beta(fp[1:] - fp[0], u[1:], t=t[1:], **jslug.holdup.model_parameters(single))
         assert np.isfinite(fit.beta)
-        assert res.summary["beta"][b] == pytest.approx(fit.beta, rel=1e-6)
+        # the short run sheds next to nothing (beta 3.9e-8 measured), so its beta is compared
+        # absolutely: the histories agree to 1e-8 and the fits to 1e-9 (measured 9.7e-10)
+        assert res.summary["beta"][b] == pytest.approx(fit.beta, rel=1e-6, abs=1e-8)
     assert np.all(np.isfinite(res.summary["beta"]))
 
 

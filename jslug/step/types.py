@@ -26,13 +26,15 @@ class PressureSettings:
             particle's depth and remove the Laplacian's first-order defect (0: the plain scheme).
         projection_guard: an interior particle next to the surface with a truncated support and a
             wrong-signed projection self-coupling is a Dirichlet row
-            (:func:`jslug.free_surface.dirichlet_rows`; False: Marrone's classification alone).
+            (:func:`jslug.free_surface.dirichlet_rows`; False, the default, which the compatible
+            scheme needs: Marrone's classification alone).
         density_relaxation: fraction of the kernel-sum error removed per step (0: off).
         sigma_ref: kernel sum of the undisturbed lattice.
-        scheme: the discrete operators, a key of :data:`jslug.step.stages.SCHEMES`: 'paper'
-            (Eqs. 5-6: corrected divergence and gradient, compact Laplacian) or 'compatible'
-            (the gradient of the pressure increment is the negative adjoint of the corrected
-            divergence, so the projection cannot amplify; :class:`jslug.pressure.CompatibleSystem`).
+        scheme: the discrete operators, a key of :data:`jslug.step.stages.SCHEMES`: 'compatible'
+            (default: the gradient of the pressure increment is the negative adjoint of the
+            corrected divergence, so the projection cannot amplify;
+            :class:`jslug.pressure.CompatibleSystem`) or 'paper' (Eqs. 5-6: corrected divergence
+            and gradient, compact Laplacian).
         stabilization: the compatible scheme's weight eps of the compact Laplacian added to
             D D^T (keeps checkerboard pressure modes out; > 0 for a run, 0 only for the dense
             projection matrix of :mod:`jslug.stability`).
@@ -41,10 +43,10 @@ class PressureSettings:
     max_cg_iter: int = 1000
     coarse_nodes: int = 64
     pressure_corrections: int = 2
-    projection_guard: bool = True
+    projection_guard: bool = False
     density_relaxation: float = 0.0
     sigma_ref: float = 1.0
-    scheme: str = "paper"
+    scheme: str = "compatible"
     stabilization: float = 0.1
 
 
