@@ -3,7 +3,8 @@
 Each notebook's parameters cell (tagged 'parameters') takes the suite's own runs instead of
 running them a second time: 02_holdup.ipynb the coarse P = 1e6 Pa run (conftest.p1e6_run)
 as RESULT_FILE, 03_hybrid.ipynb the full and hybrid Sec. 3.2 runs (conftest.sec32_pair) as
-RESULT_FILES, 04_inclined_pipe.ipynb the coarse Sec. 5 run (conftest.bozkus_coarse).
+RESULT_FILES, 04_inclined_pipe.ipynb the coarse Sec. 5 run (conftest.bozkus_coarse);
+01_quickstart.ipynb drives its slug for 5 ms instead of 20 (T_END).
 """
 from pathlib import Path
 
@@ -32,6 +33,8 @@ def _suite_runs(name, request) -> dict:
         return {"RESULT_FILES": (str(pf), str(ph))}
     if name.startswith("04_inclined"):
         return {"RESULT_FILE": str(request.getfixturevalue("bozkus_coarse")[1])}
+    if name.startswith("01_quickstart"):
+        return {"T_END": 0.005}  # a quarter of the shipped run: the cells' code is the same
     return {}
 
 
