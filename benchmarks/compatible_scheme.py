@@ -35,7 +35,7 @@ OUT = Path(__file__).parent / "results"
 
 
 def solver_of(sc, scheme):
-    return dataclasses.replace(sc.solver, scheme=scheme, projection_guard=(scheme == "paper"))
+    return dataclasses.replace(sc.solver, scheme=scheme, projection_guard="auto")
 
 
 def tank(scheme):

@@ -233,7 +233,7 @@ def dam_break(a: float = 0.1, a_over_d: int = 40, T_end: float = 8.0, T_out: flo
     kw = dict(name="dam_break", d=d, D=None, conduit=conduit, positions=pos, particle_volume=d * d, dt=dt,
               t_end=T_end * t_unit, output_interval=T_out * t_unit,
               effects=("gravity", "free_surface", "shifting"),
-              solver=Solver(scheme=scheme, projection_guard=(scheme == "paper"), adaptive_dt=True))
+              solver=Solver(scheme=scheme, adaptive_dt=True))  # the guard follows the scheme ("auto")
     check_keys("dam_break", overrides, _SCENE_KEYS)
     kw.update(overrides)
     return Scene(**kw)
