@@ -22,6 +22,7 @@ Definitions (s is the axial coordinate of the conduit):
 """
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -112,13 +113,16 @@ def make_diagnostics(cfg: StepConfig, sigma_ref: float):
 
 
 def reference_kernel_sum(cfg: StepConfig, state) -> float:
-    """Median kernel sum over interior particles of the initial state (sigma_ref)."""
-    geo = pair_data(cfg, state.nbr, state.x)
-    sigma = operators.kernel_sum(geo.pairs, cfg.V, cfg.H)
-    interior = state.active & ~state.surface
-    vals = jnp.where(interior, sigma, jnp.nan)
-    med = jnp.nanmedian(vals)
-    return float(jnp.where(jnp.isfinite(med), med, 1.0))
+    """Median kernel sum over interior particles of the initial state (sigma_ref).
+
+    Jitted as one program: run op by op, its few dozen operations each compiled on their own
+    (a new scene's shapes miss every cache) and cost several seconds of every run's set-up."""
+    def median_sum(nbr, x, active, surface):
+        geo = pair_data(cfg, nbr, x)
+        sigma = operators.kernel_sum(geo.pairs, cfg.V, cfg.H)
+        med = jnp.nanmedian(jnp.where(active & ~surface, sigma, jnp.nan))
+        return jnp.where(jnp.isfinite(med), med, 1.0)
+    return float(jax.jit(median_sum)(state.nbr, state.x, state.active, state.surface))
 
 
 def moving_average(t_end, dt, values, window):
