@@ -28,6 +28,9 @@ and writes benchmarks/results/accuracy_cost.{json,md} and a Pareto plot of error
 against time, accuracy_cost.png.
 
     python benchmarks/accuracy_cost.py            # about 15 minutes on 2 cores
+    python benchmarks/accuracy_cost.py --sizes 8,12,16,24 --scheme compatible --tag _compatible
+        # a subset of the spacings (the finest given is the reference; the solver presets at
+        # D/d = 24 only with 24 among them), one scheme, written to accuracy_cost_compatible.*
     python benchmarks/accuracy_cost.py --report   # table and plot again from the json
     python benchmarks/accuracy_cost.py --dt8      # add the CFL pair at D/d = 8 (order in dt)
 """
@@ -158,39 +161,59 @@ def analyse(runs):
             "order_in_dt": order_dt, "order_in_dt_at": dt_at, "u_max_finest": umax}
 
 
+def _option(name, default=None):
+    """The value after ``name`` on the command line, or ``default``."""
+    return sys.argv[sys.argv.index(name) + 1] if name in sys.argv else default
+
+
+TAG = _option("--tag", "")
+
+
 def main():
+    global RESOLUTIONS
+    if "--sizes" in sys.argv:
+        RESOLUTIONS = tuple(sorted(float(v) for v in _option("--sizes").split(",")))
+    scheme = _option("--scheme")
     if "--report" in sys.argv or "--dt8" in sys.argv:
-        data = json.loads((OUT / "accuracy_cost.json").read_text())
+        data = json.loads((OUT / f"accuracy_cost{TAG}.json").read_text())
+        RESOLUTIONS = tuple(data["meta"].get("resolutions", RESOLUTIONS))
         runs, meta = data["runs"], data["meta"]
         if "--dt8" in sys.argv:  # the time-step pair at D/d = 8, added to a finished study
             runs = [r for r in runs if not r["label"].endswith(", D/d = 8")]
             runs += [run("CFL 0.1, D/d = 8", D_over_d=8.0, cfl=0.1), run("CFL 0.45, D/d = 8", D_over_d=8.0, cfl=0.45)]
             meta.update(analyse(runs))
-            (OUT / "accuracy_cost.json").write_text(json.dumps({"meta": meta, "runs": runs}, indent=1))
+            (OUT / f"accuracy_cost{TAG}.json").write_text(json.dumps({"meta": meta, "runs": runs}, indent=1))
         return report(meta, runs)
-    runs = [run(f"D/d = {q:g}", D_over_d=q) for q in RESOLUTIONS]
+    sk = {} if scheme is None else {"scheme": scheme}
+    runs = [run(f"D/d = {q:g}", D_over_d=q, **sk) for q in RESOLUTIONS]
     q = VARIANT_AT
-    runs += [run("CFL 0.1", D_over_d=q, cfl=0.1), run("CFL 0.45", D_over_d=q, cfl=0.45),
-             run("float32 (fast preset)", D_over_d=q, dtype="float32", solver="fast"),
-             run("shifting off", D_over_d=q, shifting=False), run("hybrid on", D_over_d=q, hybrid=True)]
+    runs += [run("CFL 0.1", D_over_d=q, cfl=0.1, **sk), run("CFL 0.45", D_over_d=q, cfl=0.45, **sk),
+             run("float32 (fast preset)", D_over_d=q, dtype="float32", solver="fast", **sk),
+             run("shifting off", D_over_d=q, shifting=False, **sk), run("hybrid on", D_over_d=q, hybrid=True, **sk)]
     for qq in (q, 24.0):
+        if qq not in RESOLUTIONS:
+            continue
         for name in jslug.SOLVER_PRESETS:
-            runs.append(run(f"{name}, D/d = {qq:g}", D_over_d=qq, solver=name))
+            runs.append(run(f"{name}, D/d = {qq:g}", D_over_d=qq, solver=name, **sk))
     meta = analyse(runs)
+    meta.update({"resolutions": list(RESOLUTIONS),
+                 "scheme": scheme or jslug.Solver().scheme})
     dev = jax.devices()[0]
     meta.update({"device": f"{dev.platform}", "cpus": os.cpu_count(), "jax": jax.__version__,
                  "machine": platform.machine(),
                  "scene": {"D": D, "L0": L0, "P": P, "f": F, "t_end": T_END, "output_interval": DT_OUT}})
     OUT.mkdir(exist_ok=True)
-    (OUT / "accuracy_cost.json").write_text(json.dumps({"meta": meta, "runs": runs}, indent=1))
+    (OUT / f"accuracy_cost{TAG}.json").write_text(json.dumps({"meta": meta, "runs": runs}, indent=1))
     report(meta, runs)
 
 
 def report(meta, runs):
     f4 = lambda v: "n/a" if v != v else f"{v:.4f}"
     e2 = lambda v: "n/a" if v != v else f"{v:.2e}"
-    lines = [f"Accuracy against cost ({meta['device']}, {meta['cpus']} cores, jax {meta['jax']}; "
-             f"{L0:g} m slug, D = {D:g} m, P = {P:g} Pa, f = {F:g}, nu = {NU:.3g} m^2/s, to t = {T_END:g} s)", "",
+    finest = f"D/d = {RESOLUTIONS[-1]:g}"
+    scheme = meta.get("scheme", "paper (the default before the compatible scheme)")
+    lines = [f"Accuracy against cost ({meta['device']}, {meta['cpus']} cores, jax {meta['jax']}; solver.scheme = "
+             f"{scheme}; {L0:g} m slug, D = {D:g} m, P = {P:g} Pa, f = {F:g}, nu = {NU:.3g} m^2/s, to t = {T_END:g} s)", "",
              "| run | particles | dt s | steps | status | run s | compile + first chunk s | CG it./step | "
              "err B1 (early) | err B2, fitted beta (late) | fitted beta | err u vs finest | err inner length vs finest |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -199,16 +222,16 @@ def report(meta, runs):
                      f"{r['run_s']:.1f} | {r['compile_s']:.1f} | {r['cg_iters_mean']:.1f} | {f4(r['err_b1'])} | "
                      f"{f4(r['err_b2'])} | {f4(r['beta'])} | {e2(r['err_u'])} | {e2(r['err_inner'])} |")
     failed = [f"{r['label']}: {r['fault']}" for r in runs if r["status"] != "completed"]
-    lines += ["", f"Fitted beta of the finest run (D/d = 40): {meta['beta_finest']:.4f}; (B2) uses it for every run.",
+    lines += ["", f"Fitted beta of the finest run ({finest}): {meta['beta_finest']:.4f}; (B2) uses it for every run.",
               f"Observed order in d: {meta['order_in_d']:.2f} (front velocity), {meta['order_in_d_inner']:.2f} "
-              f"(inner length), from D/d = 8 to 32 against D/d = 40.",
+              f"(inner length), from D/d = {RESOLUTIONS[0]:g} to {RESOLUTIONS[-2]:g} against {finest}.",
               f"Observed order in dt: {meta['order_in_dt']:.2f} (front velocity at D/d = "
               f"{meta.get('order_in_dt_at') or VARIANT_AT:g}, CFL 0.25 and 0.45 against CFL 0.1).", "",
               "err B1: max |u/u_B1 - 1| for t >= 5 ms and travel <= L0/2. err B2: max |u/u_B2 - 1| for travel > "
               "L0/2. err u: RMS(u - u_finest) / max u_finest over t >= 5 ms. err inner: RMS(inner length - "
               "finest's) / L0. Run time excludes compilation and the first chunk."] + \
         (["", "Failed: " + "; ".join(failed)] if failed else [])
-    (OUT / "accuracy_cost.md").write_text("\n".join(lines) + "\n")
+    (OUT / f"accuracy_cost{TAG}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     fig, axs = plt.subplots(1, 2, figsize=(12, 4.8))
     for ax, key, name in ((axs[0], "err_u", "front velocity"), (axs[1], "err_inner", "inner length")):
@@ -218,10 +241,10 @@ def report(meta, runs):
                 ax.loglog(r["run_s"], r[key], mk)
                 ax.annotate(r["label"], (r["run_s"], r[key]), fontsize=7, xytext=(3, 3), textcoords="offset points")
         ax.set_xlabel(f"run time, s ({meta['cpus']} CPU cores, compile excluded)")
-        ax.set_ylabel(f"RMS {name} difference from D/d = 40")
+        ax.set_ylabel(f"RMS {name} difference from {finest}")
         ax.set_title(f"What accuracy costs: {name}")
     fig.tight_layout()
-    fig.savefig(OUT / "accuracy_cost.png", dpi=120)
+    fig.savefig(OUT / f"accuracy_cost{TAG}.png", dpi=120)
 
 
 if __name__ == "__main__":
