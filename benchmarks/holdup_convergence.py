@@ -185,12 +185,18 @@ EARLIER = {".pre-fix": "before the cut faces took the corrected gradient (commit
 
 
 def summarise():
-    summary = {}
+    """Summaries of the runs whose result files are here; a run whose file is not here (made
+    on another machine, or in an earlier session: only the summaries are kept in the
+    repository) keeps its stored summary."""
+    stored = OUT / "holdup_convergence.json"
+    summary = json.loads(stored.read_text()) if stored.exists() else {}
     for P, q, viscous in runs():
         n = name(P, q, viscous)
         for suffix in ("",) + tuple(EARLIER):
             path = SCENES / "out" / (n + suffix) / "result.h5"
             if not path.exists():
+                if n + suffix in summary:
+                    print(f"{n + suffix}: no result file here; its stored summary is kept")
                 continue
             try:
                 summary[n + suffix] = {"P": P, "D_over_d": q, "viscous": viscous, "earlier": suffix,
