@@ -207,6 +207,18 @@ def main():
     report(meta, runs)
 
 
+def beta_length(r):
+    """beta from Eq. (13), the inner length's slope over the travel from L0 / 2 to the run's end
+    (nan for a failed run or one too short)."""
+    if r["status"] != "completed":
+        return float("nan")
+    x, inner = np.asarray(r["x"], float), np.asarray(r["inner"], float)
+    try:
+        return jslug.holdup.beta_from_length(x, inner, window=(0.5 * L0, float(np.max(x)))).beta
+    except (jslug.holdup.HoldupError, ValueError):
+        return float("nan")
+
+
 def report(meta, runs):
     f4 = lambda v: "n/a" if v != v else f"{v:.4f}"
     e2 = lambda v: "n/a" if v != v else f"{v:.2e}"
@@ -215,12 +227,14 @@ def report(meta, runs):
     lines = [f"Accuracy against cost ({meta['device']}, {meta['cpus']} cores, jax {meta['jax']}; solver.scheme = "
              f"{scheme}; {L0:g} m slug, D = {D:g} m, P = {P:g} Pa, f = {F:g}, nu = {NU:.3g} m^2/s, to t = {T_END:g} s)", "",
              "| run | particles | dt s | steps | status | run s | compile + first chunk s | CG it./step | "
-             "err B1 (early) | err B2, fitted beta (late) | fitted beta | err u vs finest | err inner length vs finest |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "err B1 (early) | err B2, fitted beta (late) | fitted beta | beta, length slope | err u vs finest | "
+             "err inner length vs finest |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in runs:
         lines.append(f"| {r['label']} | {r['particles']} | {r['dt']:.3g} | {r['steps']} | {r['status']} | "
                      f"{r['run_s']:.1f} | {r['compile_s']:.1f} | {r['cg_iters_mean']:.1f} | {f4(r['err_b1'])} | "
-                     f"{f4(r['err_b2'])} | {f4(r['beta'])} | {e2(r['err_u'])} | {e2(r['err_inner'])} |")
+                     f"{f4(r['err_b2'])} | {f4(r['beta'])} | {f4(beta_length(r))} | {e2(r['err_u'])} | "
+                     f"{e2(r['err_inner'])} |")
     failed = [f"{r['label']}: {r['fault']}" for r in runs if r["status"] != "completed"]
     lines += ["", f"Fitted beta of the finest run ({finest}): {meta['beta_finest']:.4f}; (B2) uses it for every run.",
               f"Observed order in d: {meta['order_in_d']:.2f} (front velocity), {meta['order_in_d_inner']:.2f} "
@@ -228,7 +242,8 @@ def report(meta, runs):
               f"Observed order in dt: {meta['order_in_dt']:.2f} (front velocity at D/d = "
               f"{meta.get('order_in_dt_at') or VARIANT_AT:g}, CFL 0.25 and 0.45 against CFL 0.1).", "",
               "err B1: max |u/u_B1 - 1| for t >= 5 ms and travel <= L0/2. err B2: max |u/u_B2 - 1| for travel > "
-              "L0/2. err u: RMS(u - u_finest) / max u_finest over t >= 5 ms. err inner: RMS(inner length - "
+              "L0/2. fitted beta: (B2) fitted to the front velocity for t >= 5 ms; beta, length slope: Eq. (13) "
+              "fitted to the inner length over the travel from L0/2 to the end. err u: RMS(u - u_finest) / max u_finest over t >= 5 ms. err inner: RMS(inner length - "
               "finest's) / L0. Run time excludes compilation and the first chunk."] + \
         (["", "Failed: " + "; ".join(failed)] if failed else [])
     (OUT / f"accuracy_cost{TAG}.md").write_text("\n".join(lines) + "\n")
