@@ -179,8 +179,11 @@ def main():
         RESOLUTIONS = tuple(data["meta"].get("resolutions", RESOLUTIONS))
         runs, meta = data["runs"], data["meta"]
         if "--dt8" in sys.argv:  # the time-step pair at D/d = 8, added to a finished study
+            # with the study's own scheme (a study without one predates the compatible default)
+            sk = {"scheme": meta.get("scheme", "paper")}
             runs = [r for r in runs if not r["label"].endswith(", D/d = 8")]
-            runs += [run("CFL 0.1, D/d = 8", D_over_d=8.0, cfl=0.1), run("CFL 0.45, D/d = 8", D_over_d=8.0, cfl=0.45)]
+            runs += [run("CFL 0.1, D/d = 8", D_over_d=8.0, cfl=0.1, **sk),
+                     run("CFL 0.45, D/d = 8", D_over_d=8.0, cfl=0.45, **sk)]
             meta.update(analyse(runs))
             (OUT / f"accuracy_cost{TAG}.json").write_text(json.dumps({"meta": meta, "runs": runs}, indent=1))
         return report(meta, runs)
@@ -243,7 +246,8 @@ def report(meta, runs):
               f"{meta.get('order_in_dt_at') or VARIANT_AT:g}, CFL 0.25 and 0.45 against CFL 0.1).", "",
               "err B1: max |u/u_B1 - 1| for t >= 5 ms and travel <= L0/2. err B2: max |u/u_B2 - 1| for travel > "
               "L0/2. fitted beta: (B2) fitted to the front velocity for t >= 5 ms; beta, length slope: Eq. (13) "
-              "fitted to the inner length over the travel from L0/2 to the end. err u: RMS(u - u_finest) / max u_finest over t >= 5 ms. err inner: RMS(inner length - "
+              "fitted to the inner length over the travel from L0/2 to the end. err u: RMS(u - u_finest) / "
+              "max u_finest over t >= 5 ms. err inner: RMS(inner length - "
               "finest's) / L0. Run time excludes compilation and the first chunk."] + \
         (["", "Failed: " + "; ".join(failed)] if failed else [])
     (OUT / f"accuracy_cost{TAG}.md").write_text("\n".join(lines) + "\n")

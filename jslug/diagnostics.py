@@ -22,6 +22,8 @@ Definitions (s is the axial coordinate of the conduit):
 """
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -112,17 +114,24 @@ def make_diagnostics(cfg: StepConfig, sigma_ref: float):
     return diag
 
 
-def reference_kernel_sum(cfg: StepConfig, state) -> float:
-    """Median kernel sum over interior particles of the initial state (sigma_ref).
-
-    Jitted as one program: run op by op, its few dozen operations each compiled on their own
-    (a new scene's shapes miss every cache) and cost several seconds of every run's set-up."""
+@functools.lru_cache(maxsize=None)
+def _median_kernel_sum(cfg: StepConfig):
+    """The jitted median kernel sum of one step configuration (one compilation per cfg)."""
     def median_sum(nbr, x, active, surface):
         geo = pair_data(cfg, nbr, x)
         sigma = operators.kernel_sum(geo.pairs, cfg.V, cfg.H)
         med = jnp.nanmedian(jnp.where(active & ~surface, sigma, jnp.nan))
         return jnp.where(jnp.isfinite(med), med, 1.0)
-    return float(jax.jit(median_sum)(state.nbr, state.x, state.active, state.surface))
+    return jax.jit(median_sum)
+
+
+def reference_kernel_sum(cfg: StepConfig, state) -> float:
+    """Median kernel sum over interior particles of the initial state (sigma_ref).
+
+    Jitted as one program, cached per step configuration: run op by op, its few dozen
+    operations each compiled on their own (a new scene's shapes miss every cache) and cost
+    several seconds of every run's set-up."""
+    return float(_median_kernel_sum(cfg)(state.nbr, state.x, state.active, state.surface))
 
 
 def moving_average(t_end, dt, values, window):
