@@ -257,7 +257,7 @@ def coupling_in_unknowns(sys, cpl, p_known):
     return cpl._replace(rhs=cpl.rhs - shift)
 
 
-def coarse_space(sys: PoissonSystem, s, n_nodes: int, min_width=0.0):
+def coarse_space(sys: PoissonSystem, s, n_nodes: int, min_width=0.0, factor=True):
     """Hat-function coarse space in the axial coordinate s (N,) and its Galerkin matrix.
 
     Returns (node index a_i (N,), weight w_i (N,), Cholesky factor of Z^T A Z).
@@ -300,12 +300,19 @@ def coarse_space(sys: PoissonSystem, s, n_nodes: int, min_width=0.0):
     c_ = jnp.clip(jnp.stack(cols_, axis=1), 0, m - 1)  # clipped entries carry zero
     E = jax.ops.segment_sum(jnp.stack(vals_, axis=1).ravel(), (r_ * m + c_).ravel(), num_segments=m * m)
     E = E.reshape(m, m)
+    if not factor:
+        return a, w, z0, E
+    return a, w, z0, _coarse_factor(E, s.dtype)
+
+
+def _coarse_factor(E, dtype):
+    """Cholesky factor of a coarse matrix, symmetrised; empty nodes get a unit-scale diagonal."""
+    m = E.shape[0]
     E = 0.5 * (E + E.T)
     dg = jnp.diagonal(E)
-    scale = jnp.maximum(jnp.max(dg), jnp.finfo(s.dtype).tiny)
+    scale = jnp.maximum(jnp.max(dg), jnp.finfo(dtype).tiny)
     E = E + jnp.diag(jnp.where(dg <= 1e-12 * scale, scale, 0.0)) + 1e-12 * scale * jnp.eye(m, dtype=E.dtype)
-    L = jnp.linalg.cholesky(E)
-    return a, w, z0, L
+    return jnp.linalg.cholesky(E)
 
 
 def make_preconditioner(sys: PoissonSystem, s=None, n_nodes: int = 0, min_width=0.0):
@@ -315,6 +322,76 @@ def make_preconditioner(sys: PoissonSystem, s=None, n_nodes: int = 0, min_width=
         return lambda r: minv * r
     a, w, z0, L = coarse_space(sys, s, n_nodes, min_width)
     m = n_nodes
+
+    def apply(r):
+        rc = (jax.ops.segment_sum(z0 * r, a, num_segments=m)
+              + jax.ops.segment_sum(w * r, a + 1, num_segments=m))
+        y = jax.scipy.linalg.cho_solve((L, True), rc)
+        return minv * r + z0 * y[a] + w * y[a + 1]
+    return apply
+
+
+def compatible_diagonal(sys: CompatibleSystem):
+    """(N,) the diagonal of D D^T + eps L_c on the rows, up to repeated sources.
+
+    Row i of D holds the 2-vector D_ij = sum over i's entries k with source j of BM_ik, less
+    Bsum_i for j = i; the diagonal is sum_j |D_ij|^2 + eps diag(L_c). A fluid neighbour and
+    its wall image (two entries, one source) are counted as |a|^2 + |b|^2, not |a + b|^2: a
+    Jacobi scaling needs the size, not the last digit.
+    """
+    n = sys.unknown.shape[0]
+    own = sys.nb_src == jnp.arange(n, dtype=sys.nb_src.dtype)[:, None]
+    other = (sys.nb_src < n) & ~own
+    d_self = sys.Bsum - jnp.sum(jnp.where(own[..., None], sys.BM, 0.0), axis=1)
+    dd = jnp.sum(jnp.where(other[..., None], sys.BM * sys.BM, 0.0), axis=(1, 2)) + jnp.sum(d_self * d_self, axis=-1)
+    return dd + sys.eps * sys.compact.diag
+
+
+def compatible_coarse_matrix(sys: CompatibleSystem, a, w, z0, m: int):
+    """Z^T (D D^T) Z (m, m) for the hat-function coarse space (a, w, z0) of :func:`coarse_space`.
+
+    (D^T Z)_j, the velocity that each hat function's pressure gives particle j, is nonzero
+    for the nodes a_j - 2 .. a_j + 3 only (the coarse width keeps every coupling within two
+    nodes), so it is held per particle as six 2-vectors: two scatters over the entries, then
+    36 products per particle into the coarse matrix. A contribution outside the six nodes
+    (a particle whose node was clipped to the ends) is left out, which keeps the result a
+    Gram matrix, symmetric positive semi-definite.
+    """
+    n = a.shape[0]
+    j = jnp.minimum(sys.nb_src, n)                           # (N, K); n: the pad
+    a_pad = jnp.concatenate([a, jnp.zeros((1,), a.dtype)])
+    e0 = a[:, None] - a_pad[j] + 2                           # slot of node a_i in j's six
+    ok = (j < n)[..., None]
+    T = jnp.zeros((n + 1, 6, 2), z0.dtype)
+    for slot, z in ((e0, z0), (e0 + 1, w)):
+        good = (slot >= 0) & (slot < 6)
+        val = jnp.where((ok & good[..., None]), sys.BM * z[:, None, None], 0.0)
+        seg = jnp.where(good, j * 6 + jnp.clip(slot, 0, 5), n * 6)
+        T = T + jax.ops.segment_sum(val.reshape(-1, 2), seg.reshape(-1), num_segments=(n + 1) * 6).reshape(n + 1, 6, 2)
+    T = T[:n]
+    T = T.at[:, 2].add(-sys.Bsum * z0[:, None]).at[:, 3].add(-sys.Bsum * w[:, None])
+    prod = jnp.einsum("nea,nfa->nef", T, T)                 # (N, 6, 6)
+    node = a[:, None] + jnp.arange(-2, 4, dtype=a.dtype)[None, :]
+    inside = (node >= 0) & (node < m)
+    prod = jnp.where(inside[:, :, None] & inside[:, None, :], prod, 0.0)
+    nc = jnp.clip(node, 0, m - 1)
+    idx = nc[:, :, None] * m + nc[:, None, :]
+    return jax.ops.segment_sum(prod.ravel(), idx.ravel(), num_segments=m * m).reshape(m, m)
+
+
+def make_compatible_preconditioner(sys: CompatibleSystem, s=None, n_nodes: int = 0, min_width=0.0):
+    """The preconditioner of the compatible increment's operator D D^T + eps L_c: Jacobi on its
+    own diagonal (:func:`compatible_diagonal`) plus, with ``n_nodes`` > 1, the axial coarse
+    correction with its own Galerkin matrix Z^T (D D^T + eps L_c) Z; returns r -> M^-1 r."""
+    dg = compatible_diagonal(sys)
+    ok = sys.unknown & (dg > 0)
+    minv = jnp.where(ok, 1.0 / jnp.where(ok, dg, 1.0), 1.0)
+    if n_nodes <= 1 or s is None:
+        return lambda r: minv * r
+    m = n_nodes
+    a, w, z0, Lc = coarse_space(sys.compact, s, n_nodes, min_width, factor=False)
+    E = compatible_coarse_matrix(sys, a, w, z0, m) + sys.eps * Lc
+    L = _coarse_factor(E, s.dtype)
 
     def apply(r):
         rc = (jax.ops.segment_sum(z0 * r, a, num_segments=m)
@@ -365,6 +442,12 @@ def preconditioner(sys: PoissonSystem, s=None, coarse_nodes: int = 0, coarse_min
     sys = sys.compact if isinstance(sys, CompatibleSystem) else sys
     return make_preconditioner(jax.lax.stop_gradient(sys), None if s is None else jax.lax.stop_gradient(s),
                                coarse_nodes, coarse_min_width)
+
+
+def compatible_preconditioner(sys: CompatibleSystem, s=None, coarse_nodes: int = 0, coarse_min_width=0.0):
+    """:func:`make_compatible_preconditioner` outside differentiation, for reuse (as :func:`preconditioner`)."""
+    return make_compatible_preconditioner(jax.lax.stop_gradient(sys), None if s is None else jax.lax.stop_gradient(s),
+                                          coarse_nodes, coarse_min_width)
 
 
 def solve(sys: PoissonSystem, rhs, p_guess, tol, max_iter, s=None, coarse_nodes: int = 0,

@@ -103,6 +103,56 @@ def test_compatible_operator_is_symmetric_positive_definite(ragged):
     np.testing.assert_array_equal(A[~rows][:, ~rows], np.eye(int((~rows).sum())))
 
 
+def test_increment_preconditioner_is_built_on_its_own_operator(ragged):
+    """The increment's preconditioner (jslug.pressure.compatible_preconditioner) is built on
+    D D^T + eps L_c itself: its Jacobi part is that operator's diagonal (exact on rows where no
+    two list entries share a source; a fluid neighbour and its wall image are summed in squares)
+    and its coarse matrix is the Galerkin product Z^T A Z of the hat functions. On the ragged
+    tail CG then needs fewer iterations than with the compact Laplacian's preconditioner, for
+    the same solution."""
+    cfg, prm, x, act = ragged
+    n = x.shape[0]
+    m = cfg.pressure.coarse_nodes
+
+    @jax.jit
+    def parts(x, act):
+        _, pd, surface = _operators(cfg, prm, x, act)
+        coef = operators.laplacian_coefficients(pd.pairs, cfg.V, cfg.h)
+        B, BM, Bsum = pd.weights
+        sys0, _ = pressure.compatible_operator(B, BM, Bsum, coef, pd.nb_src, jnp.zeros_like(coef), act & ~surface,
+                                               jnp.zeros(n), cfg.pressure.stabilization)
+        A = jax.vmap(lambda e: pressure.matvec(sys0, e))(jnp.eye(n)).T
+        s = cfg.conduit.axial(x)
+        a, w, z0, Ec = pressure.coarse_space(sys0.compact, s, m, 4.0 * cfg.H, factor=False)
+        E = pressure.compatible_coarse_matrix(sys0, a, w, z0, m) + sys0.eps * Ec
+        b = jnp.where(sys0.unknown, jax.random.normal(jax.random.PRNGKey(2), (n,)), 0.0)
+        runs = []
+        for pc in (pressure.compatible_preconditioner(sys0, s, m, 4.0 * cfg.H),
+                   pressure.preconditioner(sys0, s, m, 4.0 * cfg.H)):
+            runs.append(pressure.solve(sys0, b, jnp.zeros(n), 1e-10, 2000, precond=pc))
+        return A, pressure.compatible_diagonal(sys0), sys0.unknown, pd.nb_src, a, w, z0, E, runs
+
+    A, dg, rows, nb_src, a, w, z0, E, runs = jax.tree_util.tree_map(np.asarray, parts(jnp.asarray(x), jnp.asarray(act)))
+    own = np.diag(A)
+    src = np.where(nb_src < n, nb_src, -1 - np.arange(nb_src.shape[1])[None, :])
+    single = np.array([len(set(r)) == len(r) for r in src]) & rows
+    assert single.sum() > 100 and (rows & ~single).sum() > 100  # both kinds on this state (239, 477)
+    np.testing.assert_allclose(dg[single], own[single], rtol=1e-12)
+    ratio = dg[rows & ~single] / own[rows & ~single]
+    print("diagonal with repeated sources / exact:", ratio.min(), ratio.max())
+    assert 0.7 < ratio.min() and ratio.max() < 1.15  # measured 0.763-1.069
+    Z = np.zeros((n, m))
+    Z[np.arange(n), a] += z0
+    Z[np.arange(n), a + 1] += w
+    E_ref = Z.T @ A @ Z
+    np.testing.assert_allclose(E, E_ref, atol=1e-12 * np.abs(E_ref).max())
+    (p_m, it_m, res_m), (p_c, it_c, res_c) = runs
+    print("CG iterations, matched / compact:", it_m, it_c)
+    assert res_m < 1e-9 and res_c < 1e-9
+    np.testing.assert_allclose(p_m, p_c, atol=1e-8 * np.abs(p_c).max())
+    assert it_m < 0.8 * it_c, (it_m, it_c)
+
+
 def test_cut_faces_take_the_consistent_gradient(ragged):
     """The hybrid model's cut faces (unknown columns with Eq. (A6) rows) take the corrected
     gradient of the increment: on a one-sided support the sum-form -D^T is not consistent, and

@@ -27,6 +27,7 @@ from .. import neighbors, pressure
 from ..effects import scope, scoped
 from ..status import NEIGHBOR_OVERFLOW, Status
 from ..step.core import Begin, warm_starts
+from ..step.stages import pick
 from ..step.surface import classify
 from ..step.types import State, StepConfig
 from . import model as hm
@@ -174,7 +175,8 @@ class HybridModel:
 
             def solve(system, b, x0, rhs_norm=None, p_known=None):
                 return pressure.solve_coupled(system, pressure.coupling_in_unknowns(system, cpl, p_known), b, x0,
-                                              prm.cg_tol, cfg.pressure.max_cg_iter, precond=pc, rhs_norm=rhs_norm)
+                                              prm.cg_tol, cfg.pressure.max_cg_iter, precond=pick(pc, system),
+                                              rhs_norm=rhs_norm)
             return sys0, parts, solve
 
         def plain_solver():

@@ -48,13 +48,28 @@ class Scheme(NamedTuple):
 
 
 class PCG:
-    """The default PPE solve: Jacobi plus axial coarse-space preconditioned CG (jslug.pressure)."""
+    """The default PPE solve: Jacobi plus axial coarse-space preconditioned CG (jslug.pressure).
+
+    A compatible scheme's increment is preconditioned on its own operator D D^T + eps L_c
+    (:func:`jslug.pressure.compatible_preconditioner`: its diagonal and its Galerkin coarse
+    matrix), the lift on the compact Laplacian. ``matched=False`` preconditions both on the
+    compact Laplacian, the earlier default (the same solution to the tolerance, about 1.5 times the
+    iterations; kept for the benchmark's before and after).
+    """
+
+    def __init__(self, matched: bool = True):
+        self.matched = matched
 
     def system(self, cfg, op, s):
         """(operator, right-hand-side parts, preconditioner) of one step's Poisson rows; ``op`` is
         the scheme's (system, rhs parts) (:attr:`Scheme.poisson`), ``s`` the axial coordinate."""
         sys0, parts = op
         pc = pressure.preconditioner(sys0, s=s, coarse_nodes=cfg.pressure.coarse_nodes, coarse_min_width=4.0 * cfg.H)
+        if isinstance(sys0, pressure.CompatibleSystem) and self.matched:
+            pc = (pc, pressure.compatible_preconditioner(sys0, s=s, coarse_nodes=cfg.pressure.coarse_nodes,
+                                                         coarse_min_width=4.0 * cfg.H))
+        else:
+            pc = (pc, pc)
         return sys0, parts, pc
 
     def solver(self, cfg, prm, system):
@@ -64,8 +79,14 @@ class PCG:
         sys0, parts, pc = system
 
         def solve(system_, b, x0, rhs_norm=None, p_known=None):
-            return pressure.solve(system_, b, x0, prm.cg_tol, cfg.pressure.max_cg_iter, precond=pc, rhs_norm=rhs_norm)
+            return pressure.solve(system_, b, x0, prm.cg_tol, cfg.pressure.max_cg_iter, precond=pick(pc, system_),
+                                  rhs_norm=rhs_norm)
         return sys0, parts, solve
+
+
+def pick(pc, system):
+    """The preconditioner of ``system`` from a :meth:`PCG.system` pair (compact, increment)."""
+    return pc[1] if isinstance(system, pressure.CompatibleSystem) else pc[0]
 
 
 class Frame(NamedTuple):
