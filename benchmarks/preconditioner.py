@@ -3,7 +3,7 @@
 The compatible scheme solves two kinds of system a step: the lift (the compact Laplacian
 L_c, three passes) and the increment (D D^T + eps L_c). Its increment used to be
 preconditioned on L_c (Jacobi on L_c's diagonal plus L_c's axial coarse space); it is now
-preconditioned on its own operator (:func:`jslug.pressure.compatible_preconditioner`: the
+preconditioned on its own operator (:func:`jslug.pressure.compatible_preconditioners`: the
 diagonal of D D^T + eps L_c and the Galerkin product Z^T (D D^T + eps L_c) Z). This script
 runs the same compiled-once chunk of steps with both (``jslug.step.stages.PCG(matched=...)``)
 on the same states and reports CG iterations per step and wall time per step (median of

@@ -260,7 +260,8 @@ def coupling_in_unknowns(sys, cpl, p_known):
 def coarse_space(sys: PoissonSystem, s, n_nodes: int, min_width=0.0, factor=True):
     """Hat-function coarse space in the axial coordinate s (N,) and its Galerkin matrix.
 
-    Returns (node index a_i (N,), weight w_i (N,), Cholesky factor of Z^T A Z).
+    Returns (node index a_i (N,), weight w_i (N,), 1 - w_i on the unknown rows (N,), Cholesky
+    factor of Z^T A Z); with ``factor=False`` Z^T A Z itself (m, m), unsymmetrised.
     """
     n = s.shape[0]
     m = n_nodes
@@ -321,7 +322,13 @@ def make_preconditioner(sys: PoissonSystem, s=None, n_nodes: int = 0, min_width=
     if n_nodes <= 1 or s is None:
         return lambda r: minv * r
     a, w, z0, L = coarse_space(sys, s, n_nodes, min_width)
-    m = n_nodes
+    return _two_level(minv, a, w, z0, L)
+
+
+def _two_level(minv, a, w, z0, L):
+    """r -> minv r + Z (Z^T A Z)^-1 Z^T r for the hat functions (a, w, z0) and the Cholesky
+    factor L of their coarse matrix."""
+    m = L.shape[0]
 
     def apply(r):
         rc = (jax.ops.segment_sum(z0 * r, a, num_segments=m)
@@ -379,26 +386,23 @@ def compatible_coarse_matrix(sys: CompatibleSystem, a, w, z0, m: int):
     return jax.ops.segment_sum(prod.ravel(), idx.ravel(), num_segments=m * m).reshape(m, m)
 
 
-def make_compatible_preconditioner(sys: CompatibleSystem, s=None, n_nodes: int = 0, min_width=0.0):
-    """The preconditioner of the compatible increment's operator D D^T + eps L_c: Jacobi on its
-    own diagonal (:func:`compatible_diagonal`) plus, with ``n_nodes`` > 1, the axial coarse
-    correction with its own Galerkin matrix Z^T (D D^T + eps L_c) Z; returns r -> M^-1 r."""
+def make_compatible_preconditioners(sys: CompatibleSystem, s=None, n_nodes: int = 0, min_width=0.0):
+    """The two preconditioners of a compatible step, on one coarse space: the compact
+    Laplacian's (:func:`make_preconditioner` of ``sys.compact``, for the lift) and the
+    increment's, on D D^T + eps L_c itself: Jacobi on its own diagonal
+    (:func:`compatible_diagonal`) plus, with ``n_nodes`` > 1, the axial coarse correction with
+    its own Galerkin matrix Z^T (D D^T + eps L_c) Z. Returns (compact, increment), each r -> M^-1 r."""
+    c = sys.compact
+    minv_c = jnp.where(c.unknown, 1.0 / jnp.where(c.unknown, c.diag, 1.0), 1.0)
     dg = compatible_diagonal(sys)
     ok = sys.unknown & (dg > 0)
     minv = jnp.where(ok, 1.0 / jnp.where(ok, dg, 1.0), 1.0)
     if n_nodes <= 1 or s is None:
-        return lambda r: minv * r
-    m = n_nodes
-    a, w, z0, Lc = coarse_space(sys.compact, s, n_nodes, min_width, factor=False)
-    E = compatible_coarse_matrix(sys, a, w, z0, m) + sys.eps * Lc
-    L = _coarse_factor(E, s.dtype)
-
-    def apply(r):
-        rc = (jax.ops.segment_sum(z0 * r, a, num_segments=m)
-              + jax.ops.segment_sum(w * r, a + 1, num_segments=m))
-        y = jax.scipy.linalg.cho_solve((L, True), rc)
-        return minv * r + z0 * y[a] + w * y[a + 1]
-    return apply
+        return (lambda r: minv_c * r), (lambda r: minv * r)
+    a, w, z0, Ec = coarse_space(c, s, n_nodes, min_width, factor=False)
+    E = compatible_coarse_matrix(sys, a, w, z0, n_nodes) + sys.eps * Ec
+    return (_two_level(minv_c, a, w, z0, _coarse_factor(Ec, s.dtype)),
+            _two_level(minv, a, w, z0, _coarse_factor(E, s.dtype)))
 
 
 def pcg(A, b, x0, precond, tol, max_iter, bnorm=None):
@@ -444,10 +448,11 @@ def preconditioner(sys: PoissonSystem, s=None, coarse_nodes: int = 0, coarse_min
                                coarse_nodes, coarse_min_width)
 
 
-def compatible_preconditioner(sys: CompatibleSystem, s=None, coarse_nodes: int = 0, coarse_min_width=0.0):
-    """:func:`make_compatible_preconditioner` outside differentiation, for reuse (as :func:`preconditioner`)."""
-    return make_compatible_preconditioner(jax.lax.stop_gradient(sys), None if s is None else jax.lax.stop_gradient(s),
-                                          coarse_nodes, coarse_min_width)
+def compatible_preconditioners(sys: CompatibleSystem, s=None, coarse_nodes: int = 0, coarse_min_width=0.0):
+    """:func:`make_compatible_preconditioners` (compact, increment) outside differentiation, for
+    reuse (as :func:`preconditioner`)."""
+    return make_compatible_preconditioners(jax.lax.stop_gradient(sys), None if s is None else jax.lax.stop_gradient(s),
+                                           coarse_nodes, coarse_min_width)
 
 
 def solve(sys: PoissonSystem, rhs, p_guess, tol, max_iter, s=None, coarse_nodes: int = 0,

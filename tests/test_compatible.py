@@ -54,6 +54,16 @@ def _operators(cfg, prm, x, act):
     return nl, pd, surface
 
 
+def _compatible_system(cfg, prm, x, act):
+    """The ragged state's compatible system on its interior rows, and its pair data."""
+    _, pd, surface = _operators(cfg, prm, x, act)
+    coef = operators.laplacian_coefficients(pd.pairs, cfg.V, cfg.h)
+    B, BM, Bsum = pd.weights
+    sys0, _ = pressure.compatible_operator(B, BM, Bsum, coef, pd.nb_src, jnp.zeros_like(coef), act & ~surface,
+                                           jnp.zeros(x.shape[0]), cfg.pressure.stabilization)
+    return sys0, pd
+
+
 def test_divergence_weights_reproduce_the_corrected_divergence_and_its_transpose(ragged):
     cfg, prm, x, act = ragged
 
@@ -86,11 +96,7 @@ def test_compatible_operator_is_symmetric_positive_definite(ragged):
 
     @jax.jit
     def dense(x, act):
-        _, pd, surface = _operators(cfg, prm, x, act)
-        coef = operators.laplacian_coefficients(pd.pairs, cfg.V, cfg.h)
-        B, BM, Bsum = pd.weights
-        sys0, _ = pressure.compatible_operator(B, BM, Bsum, coef, pd.nb_src, jnp.zeros_like(coef), act & ~surface,
-                                               jnp.zeros(n), cfg.pressure.stabilization)
+        sys0, _ = _compatible_system(cfg, prm, x, act)
         return jax.vmap(lambda e: pressure.matvec(sys0, e))(jnp.eye(n)).T, sys0.unknown
 
     A, rows = dense(jnp.asarray(x), jnp.asarray(act))
@@ -104,7 +110,7 @@ def test_compatible_operator_is_symmetric_positive_definite(ragged):
 
 
 def test_increment_preconditioner_is_built_on_its_own_operator(ragged):
-    """The increment's preconditioner (jslug.pressure.compatible_preconditioner) is built on
+    """The increment's preconditioner (jslug.pressure.compatible_preconditioners) is built on
     D D^T + eps L_c itself: its Jacobi part is that operator's diagonal (exact on rows where no
     two list entries share a source; a fluid neighbour and its wall image are summed in squares)
     and its coarse matrix is the Galerkin product Z^T A Z of the hat functions. On the ragged
@@ -116,20 +122,14 @@ def test_increment_preconditioner_is_built_on_its_own_operator(ragged):
 
     @jax.jit
     def parts(x, act):
-        _, pd, surface = _operators(cfg, prm, x, act)
-        coef = operators.laplacian_coefficients(pd.pairs, cfg.V, cfg.h)
-        B, BM, Bsum = pd.weights
-        sys0, _ = pressure.compatible_operator(B, BM, Bsum, coef, pd.nb_src, jnp.zeros_like(coef), act & ~surface,
-                                               jnp.zeros(n), cfg.pressure.stabilization)
+        sys0, pd = _compatible_system(cfg, prm, x, act)
         A = jax.vmap(lambda e: pressure.matvec(sys0, e))(jnp.eye(n)).T
         s = cfg.conduit.axial(x)
         a, w, z0, Ec = pressure.coarse_space(sys0.compact, s, m, 4.0 * cfg.H, factor=False)
         E = pressure.compatible_coarse_matrix(sys0, a, w, z0, m) + sys0.eps * Ec
         b = jnp.where(sys0.unknown, jax.random.normal(jax.random.PRNGKey(2), (n,)), 0.0)
-        runs = []
-        for pc in (pressure.compatible_preconditioner(sys0, s, m, 4.0 * cfg.H),
-                   pressure.preconditioner(sys0, s, m, 4.0 * cfg.H)):
-            runs.append(pressure.solve(sys0, b, jnp.zeros(n), 1e-10, 2000, precond=pc))
+        compact_pc, increment_pc = pressure.compatible_preconditioners(sys0, s, m, 4.0 * cfg.H)
+        runs = [pressure.solve(sys0, b, jnp.zeros(n), 1e-10, 2000, precond=pc) for pc in (increment_pc, compact_pc)]
         return A, pressure.compatible_diagonal(sys0), sys0.unknown, pd.nb_src, a, w, z0, E, runs
 
     A, dg, rows, nb_src, a, w, z0, E, runs = jax.tree_util.tree_map(np.asarray, parts(jnp.asarray(x), jnp.asarray(act)))

@@ -51,10 +51,10 @@ class PCG:
     """The default PPE solve: Jacobi plus axial coarse-space preconditioned CG (jslug.pressure).
 
     A compatible scheme's increment is preconditioned on its own operator D D^T + eps L_c
-    (:func:`jslug.pressure.compatible_preconditioner`: its diagonal and its Galerkin coarse
+    (:func:`jslug.pressure.compatible_preconditioners`: its diagonal and its Galerkin coarse
     matrix), the lift on the compact Laplacian. ``matched=False`` preconditions both on the
-    compact Laplacian, the earlier default (the same solution to the tolerance, about 1.5 times the
-    iterations; kept for the benchmark's before and after).
+    compact Laplacian, the earlier default (the same solution to the tolerance, 1.04-2.2 times
+    the iterations per step in benchmarks/preconditioner.py; kept for its before and after).
     """
 
     def __init__(self, matched: bool = True):
@@ -64,13 +64,11 @@ class PCG:
         """(operator, right-hand-side parts, preconditioner) of one step's Poisson rows; ``op`` is
         the scheme's (system, rhs parts) (:attr:`Scheme.poisson`), ``s`` the axial coordinate."""
         sys0, parts = op
-        pc = pressure.preconditioner(sys0, s=s, coarse_nodes=cfg.pressure.coarse_nodes, coarse_min_width=4.0 * cfg.H)
+        kw = dict(s=s, coarse_nodes=cfg.pressure.coarse_nodes, coarse_min_width=4.0 * cfg.H)
         if isinstance(sys0, pressure.CompatibleSystem) and self.matched:
-            pc = (pc, pressure.compatible_preconditioner(sys0, s=s, coarse_nodes=cfg.pressure.coarse_nodes,
-                                                         coarse_min_width=4.0 * cfg.H))
-        else:
-            pc = (pc, pc)
-        return sys0, parts, pc
+            return sys0, parts, pressure.compatible_preconditioners(sys0, **kw)
+        pc = pressure.preconditioner(sys0, **kw)
+        return sys0, parts, (pc, pc)
 
     def solver(self, cfg, prm, system):
         """(system, rhs parts, solve) with solve(system, rhs, x0, rhs_norm=None, p_known=None) ->
