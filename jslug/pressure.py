@@ -307,13 +307,43 @@ def coarse_space(sys: PoissonSystem, s, n_nodes: int, min_width=0.0, factor=True
 
 
 def _coarse_factor(E, dtype):
-    """Cholesky factor of a coarse matrix, symmetrised; empty nodes get a unit-scale diagonal."""
+    """Cholesky factor of a coarse matrix, symmetrised; empty nodes get a unit-scale diagonal.
+
+    Factored by :func:`_cholesky` (plain jnp operations), not LAPACK: under vmap, jaxlib's CPU
+    LAPACK kernels split their batch over XLA's intra-op thread pool and wait for it, and two
+    such kernels running at once in one program (the two preconditioners of a compatible step)
+    can hold every thread of a 2-core machine while waiting for each other: the run hangs."""
     m = E.shape[0]
     E = 0.5 * (E + E.T)
     dg = jnp.diagonal(E)
     scale = jnp.maximum(jnp.max(dg), jnp.finfo(dtype).tiny)
     E = E + jnp.diag(jnp.where(dg <= 1e-12 * scale, scale, 0.0)) + 1e-12 * scale * jnp.eye(m, dtype=E.dtype)
-    return jnp.linalg.cholesky(E)
+    return _cholesky(E, 1e-12 * scale)
+
+
+def _cholesky(E, floor):
+    """Lower Cholesky factor L (L L^T = E) of a small SPD matrix, column by column (m steps of
+    one (m, m) matrix-vector product each); a pivot below ``floor`` is raised to it, so a matrix
+    that round-off left a little short of definite still gives a finite, SPD factor."""
+    m = E.shape[0]
+    idx = jnp.arange(m)
+
+    def column(j, L):
+        v = E[:, j] - L @ L[j, :]  # L's columns j.. are still zero: the sum runs over k < j
+        d = jnp.sqrt(jnp.maximum(v[j], floor))
+        return L.at[:, j].set(jnp.where(idx > j, v / d, jnp.where(idx == j, d, 0.0)))
+    return jax.lax.fori_loop(0, m, column, jnp.zeros_like(E))
+
+
+def _lower_inverse(L):
+    """L^-1 of a lower-triangular L by forward substitution, row by row (plain jnp, see
+    :func:`_coarse_factor`)."""
+    m = L.shape[0]
+    eye = jnp.eye(m, dtype=L.dtype)
+
+    def row(i, X):
+        return X.at[i, :].set((eye[i] - L[i, :] @ X) / L[i, i])  # X's rows i.. are still zero
+    return jax.lax.fori_loop(0, m, row, jnp.zeros_like(L))
 
 
 def make_preconditioner(sys: PoissonSystem, s=None, n_nodes: int = 0, min_width=0.0):
@@ -329,11 +359,12 @@ def _two_level(minv, a, w, z0, L):
     """r -> minv r + Z (Z^T A Z)^-1 Z^T r for the hat functions (a, w, z0) and the Cholesky
     factor L of their coarse matrix."""
     m = L.shape[0]
+    X = _lower_inverse(L)  # (Z^T A Z)^-1 = X^T X, applied as two matrix-vector products
 
     def apply(r):
         rc = (jax.ops.segment_sum(z0 * r, a, num_segments=m)
               + jax.ops.segment_sum(w * r, a + 1, num_segments=m))
-        y = jax.scipy.linalg.cho_solve((L, True), rc)
+        y = X.T @ (X @ rc)
         return minv * r + z0 * y[a] + w * y[a + 1]
     return apply
 

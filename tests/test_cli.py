@@ -171,10 +171,10 @@ def test_fit_beta_prints_beta_and_draws_figs_4_and_6(p1e6_run, tmp_path, capsys)
     assert code == 0, out
     line = next(ln for ln in out.splitlines() if ln.startswith("beta = "))
     beta, err = float(line.split()[2]), float(line.split()[4])
-    # measured beta = 0.0276 +- 0.0006 with the compatible scheme (the paper's: 0.0204 +- 0.0001;
-    # the fit of tests/test_holdup.py's P = 1e6 run with P free); asserted within 15 % of it
-    # (as there) and 0 < err < 1e-3 (the old range 0.005 to 0.2 spanned a factor 40)
-    assert beta == pytest.approx(0.0276, rel=0.15) and 0 < err < 1e-3, (beta, err)
+    # beta with P free over 8 runs that differ only by round-off: 0.0225-0.0298 (median 0.0285,
+    # stderr 6e-4; tests/test_holdup.py says why it scatters; the paper's scheme gave 0.0204);
+    # asserted within 25 % of the median (as there) and 0 < err < 1e-3
+    assert beta == pytest.approx(0.0285, rel=0.25) and 0 < err < 1e-3, (beta, err)
     assert "Eq. 13" in out and "tail depth" in out and "P    =" in out
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

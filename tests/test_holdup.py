@@ -166,14 +166,17 @@ def test_beta_from_a_real_sph_run(p1e6_run):
     # beta alone, and beta with an effective P (the run's slug is slightly faster than B1 early on)
     one = holdup.fit_beta(r, window=window)
     two = holdup.fit_beta(r, window=window, free=("beta", "P"))
-    # beta of one deterministic coarse run, measured 0.0377 (beta alone, stderr 0.0015) and
-    # 0.0276 (with P, stderr 6e-4) with the compatible scheme (the paper's gave 0.0320 and
-    # 0.0204); asserted within 15 % of the measured values: about 4 times the one-parameter
-    # fit's stderr (4 %), as a change of round-off moves the few-particle holdup film of the
-    # coarse run (the old range 0.005 to 0.2 spanned a factor 40)
-    for fit, measured in ((one, 0.0377), (two, 0.0276)):
+    # beta of this coarse run depends on the path its few-particle holdup film takes, and
+    # round-off picks the path: over 8 runs that differ only by round-off (this code at cg_tol
+    # 0.7-1.3e-6, and the revision before, whose coarse factor differed at round-off: the golden
+    # outputs moved by up to 1.6e-8 between them)
+    # beta alone ran 0.0336-0.0406 (median 0.0390, stderr 0.0016) and beta with P
+    # 0.0225-0.0298 (median 0.0285); one run of the 8 took a visibly other path (0.0336,
+    # 0.0225). Asserted within 20 % and 25 % of the medians, which holds all 8 (the old range
+    # 0.005 to 0.2 spanned a factor 40; the paper's scheme gave 0.0320 and 0.0204)
+    for fit, median, rel in ((one, 0.0390, 0.20), (two, 0.0285, 0.25)):
         assert fit.converged
-        assert fit.beta == pytest.approx(measured, rel=0.15), fit.beta
+        assert fit.beta == pytest.approx(median, rel=rel), fit.beta
     assert abs(two.P / 1e6 - 1.0) < 0.03
     sel = (h["x"] >= window[0]) & (h["x"] <= window[1])
     # the 1D model with the fitted parameters explains the SPH front velocity to 0.2 %
@@ -186,15 +189,15 @@ def test_beta_from_a_real_sph_run(p1e6_run):
     assert arr.beta == pytest.approx(one.beta, rel=1e-9)
     # Eq. (13): the inner length shrinks at a slope of the same order
     length = holdup.beta_from_length(r, window=window)
-    # measured 0.0354 (stderr 3e-4; the paper's scheme 0.0243)
-    assert length.beta == pytest.approx(0.0354, rel=0.15), length.beta
+    # over the same 8 runs 0.0296-0.0356 (median 0.0353, stderr 3e-4; the paper's scheme 0.0243)
+    assert length.beta == pytest.approx(0.0353, rel=0.2), length.beta
     assert abs(length.beta - one.beta) < 0.01
     # Sec. 4.3: the tail-depth estimate settles once a tail has formed
     tail = holdup.beta_from_tail(r)
     late = tail.beta[tail.x > 1.2]
     assert late.size >= 3 and np.all(np.isfinite(late))
-    # measured 0.0482 to 0.0521 (5 outputs, falling; the paper's scheme 0.0389 to 0.0439);
-    # asserted within 15 % of their middle, 0.0502
-    assert np.all(np.abs(late / 0.0502 - 1) < 0.15), late
+    # 5 outputs, falling; over the same 8 runs 0.0434 to 0.0547 (the paper's scheme 0.0389 to
+    # 0.0439); asserted within 20 % of 0.050
+    assert np.all(np.abs(late / 0.050 - 1) < 0.2), late
     assert np.ptp(late) < 0.01
     assert np.all(np.diff(tail.tail_length[tail.x > 0.5]) > 0)  # the tail lengthens as holdup is laid down

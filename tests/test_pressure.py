@@ -294,3 +294,28 @@ def test_tank_particle_volume_is_lattice_area(tank):
     np.testing.assert_allclose(G[deep], np.broadcast_to(np.eye(2), G[deep].shape), atol=0.02)
     np.testing.assert_allclose(shepard[deep], 1.0, atol=0.02)
     assert cfg.V == pytest.approx(d * d, rel=1e-12)
+
+
+def test_step_calls_no_lapack_kernel_and_the_coarse_factor_is_exact(short_slug):
+    """The coarse matrices are factored by plain jnp operations (jslug.pressure._cholesky), not
+    by jaxlib's LAPACK kernels: vmapped, those split their batch over XLA's intra-op thread pool
+    and wait for it, and the compatible step's two factorisations running at once held both
+    threads of a 2-core machine waiting for each other (the test suite hung in CI). The batched
+    step, as a sweep runs it, must carry no LAPACK call; the factor and the inverse agree with
+    numpy's to round-off, and a pivot that round-off left negative is raised to the floor."""
+    cfg, prm, s0 = short_slug
+    _, step = step_mod.make_step(cfg)
+    batch = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), (s0, prm))
+    text = jax.jit(jax.vmap(lambda s, p: step(s, p)[0])).lower(*batch).as_text()
+    assert "lapack" not in text.lower(), [ln.strip()[:120] for ln in text.splitlines() if "lapack" in ln.lower()][:3]
+    rng = np.random.default_rng(3)
+    B = rng.normal(size=(64, 64))
+    E = B @ B.T + 1e-3 * np.eye(64)  # condition number about 1e7
+    L = np.asarray(pressure._coarse_factor(jnp.asarray(E), jnp.float64))
+    np.testing.assert_allclose(L, np.linalg.cholesky(E + 1e-12 * np.max(np.diag(E)) * np.eye(64)),
+                               rtol=0, atol=1e-9 * np.abs(L).max())
+    X = np.asarray(pressure._lower_inverse(jnp.asarray(L)))
+    np.testing.assert_allclose(X.T @ X @ E, np.eye(64), rtol=0, atol=1e-6)
+    semi = np.diag([1.0, 1.0, -1e-15])  # indefinite by round-off
+    Ls = np.asarray(pressure._cholesky(jnp.asarray(semi), 1e-12))
+    assert np.all(np.isfinite(Ls)) and Ls[2, 2] == pytest.approx(1e-6)
