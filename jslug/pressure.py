@@ -260,8 +260,8 @@ def coupling_in_unknowns(sys, cpl, p_known):
 def coarse_space(sys: PoissonSystem, s, n_nodes: int, min_width=0.0, factor=True):
     """Hat-function coarse space in the axial coordinate s (N,) and its Galerkin matrix.
 
-    Returns (node index a_i (N,), weight w_i (N,), 1 - w_i on the unknown rows (N,), Cholesky
-    factor of Z^T A Z); with ``factor=False`` Z^T A Z itself (m, m), unsymmetrised.
+    Returns (node index a_i (N,), weight w_i (N,), 1 - w_i on the unknown rows (N,), the
+    inverse of Z^T A Z); with ``factor=False`` Z^T A Z itself (m, m), unsymmetrised.
     """
     n = s.shape[0]
     m = n_nodes
@@ -303,47 +303,40 @@ def coarse_space(sys: PoissonSystem, s, n_nodes: int, min_width=0.0, factor=True
     E = E.reshape(m, m)
     if not factor:
         return a, w, z0, E
-    return a, w, z0, _coarse_factor(E, s.dtype)
+    return a, w, z0, _coarse_inverse(E, s.dtype)
 
 
-def _coarse_factor(E, dtype):
-    """Cholesky factor of a coarse matrix, symmetrised; empty nodes get a unit-scale diagonal.
+def _coarse_inverse(E, dtype):
+    """Inverse of a coarse matrix, symmetrised; empty nodes get a unit-scale diagonal.
 
-    Factored by :func:`_cholesky` (plain jnp operations), not LAPACK: under vmap, jaxlib's CPU
-    LAPACK kernels split their batch over XLA's intra-op thread pool and wait for it, and two
-    such kernels running at once in one program (the two preconditioners of a compatible step)
-    can hold every thread of a 2-core machine while waiting for each other: the run hangs."""
+    Inverted by :func:`_sweep_inverse` (plain jnp operations), not LAPACK: under vmap, jaxlib's
+    CPU LAPACK kernels split their batch over XLA's intra-op thread pool and wait for it, and
+    two such kernels running at once in one program (the two preconditioners of a compatible
+    step) can hold every thread of a 2-core machine while waiting for each other: the run hangs."""
     m = E.shape[0]
     E = 0.5 * (E + E.T)
     dg = jnp.diagonal(E)
     scale = jnp.maximum(jnp.max(dg), jnp.finfo(dtype).tiny)
     E = E + jnp.diag(jnp.where(dg <= 1e-12 * scale, scale, 0.0)) + 1e-12 * scale * jnp.eye(m, dtype=E.dtype)
-    return _cholesky(E, 1e-12 * scale)
+    return _sweep_inverse(E, 1e-12 * scale)
 
 
-def _cholesky(E, floor):
-    """Lower Cholesky factor L (L L^T = E) of a small SPD matrix, column by column (m steps of
-    one (m, m) matrix-vector product each); a pivot below ``floor`` is raised to it, so a matrix
-    that round-off left a little short of definite still gives a finite, SPD factor."""
+def _sweep_inverse(E, floor):
+    """E^-1 of a small SPD matrix by the sweep operator (Gauss-Jordan on the pivots in order,
+    which for an SPD matrix needs no pivoting): m steps of one rank-one update each; the result
+    is exactly symmetric. A pivot below ``floor`` is raised to it, so a matrix that round-off
+    left a little short of definite still gives a finite, SPD inverse."""
     m = E.shape[0]
     idx = jnp.arange(m)
 
-    def column(j, L):
-        v = E[:, j] - L @ L[j, :]  # L's columns j.. are still zero: the sum runs over k < j
-        d = jnp.sqrt(jnp.maximum(v[j], floor))
-        return L.at[:, j].set(jnp.where(idx > j, v / d, jnp.where(idx == j, d, 0.0)))
-    return jax.lax.fori_loop(0, m, column, jnp.zeros_like(E))
-
-
-def _lower_inverse(L):
-    """L^-1 of a lower-triangular L by forward substitution, row by row (plain jnp, see
-    :func:`_coarse_factor`)."""
-    m = L.shape[0]
-    eye = jnp.eye(m, dtype=L.dtype)
-
-    def row(i, X):
-        return X.at[i, :].set((eye[i] - L[i, :] @ X) / L[i, i])  # X's rows i.. are still zero
-    return jax.lax.fori_loop(0, m, row, jnp.zeros_like(L))
+    def sweep(k, A):
+        col = A[:, k]
+        d = jnp.maximum(col[k], floor)
+        on = idx == k
+        edge = jnp.where(on[None, :], col[:, None], col[None, :]) / d
+        A = jnp.where(on[:, None] | on[None, :], edge, A - jnp.outer(col, col) / d)
+        return A.at[k, k].set(-1.0 / d)
+    return -jax.lax.fori_loop(0, m, sweep, E)
 
 
 def make_preconditioner(sys: PoissonSystem, s=None, n_nodes: int = 0, min_width=0.0):
@@ -351,20 +344,19 @@ def make_preconditioner(sys: PoissonSystem, s=None, n_nodes: int = 0, min_width=
     minv = jnp.where(sys.unknown, 1.0 / jnp.where(sys.unknown, sys.diag, 1.0), 1.0)
     if n_nodes <= 1 or s is None:
         return lambda r: minv * r
-    a, w, z0, L = coarse_space(sys, s, n_nodes, min_width)
-    return _two_level(minv, a, w, z0, L)
+    a, w, z0, Einv = coarse_space(sys, s, n_nodes, min_width)
+    return _two_level(minv, a, w, z0, Einv)
 
 
-def _two_level(minv, a, w, z0, L):
-    """r -> minv r + Z (Z^T A Z)^-1 Z^T r for the hat functions (a, w, z0) and the Cholesky
-    factor L of their coarse matrix."""
-    m = L.shape[0]
-    X = _lower_inverse(L)  # (Z^T A Z)^-1 = X^T X, applied as two matrix-vector products
+def _two_level(minv, a, w, z0, Einv):
+    """r -> minv r + Z (Z^T A Z)^-1 Z^T r for the hat functions (a, w, z0) and the inverse
+    Einv of their coarse matrix."""
+    m = Einv.shape[0]
 
     def apply(r):
         rc = (jax.ops.segment_sum(z0 * r, a, num_segments=m)
               + jax.ops.segment_sum(w * r, a + 1, num_segments=m))
-        y = X.T @ (X @ rc)
+        y = Einv @ rc
         return minv * r + z0 * y[a] + w * y[a + 1]
     return apply
 
@@ -432,8 +424,8 @@ def make_compatible_preconditioners(sys: CompatibleSystem, s=None, n_nodes: int 
         return (lambda r: minv_c * r), (lambda r: minv * r)
     a, w, z0, Ec = coarse_space(c, s, n_nodes, min_width, factor=False)
     E = compatible_coarse_matrix(sys, a, w, z0, n_nodes) + sys.eps * Ec
-    return (_two_level(minv_c, a, w, z0, _coarse_factor(Ec, s.dtype)),
-            _two_level(minv, a, w, z0, _coarse_factor(E, s.dtype)))
+    return (_two_level(minv_c, a, w, z0, _coarse_inverse(Ec, s.dtype)),
+            _two_level(minv, a, w, z0, _coarse_inverse(E, s.dtype)))
 
 
 def pcg(A, b, x0, precond, tol, max_iter, bnorm=None):

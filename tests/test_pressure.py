@@ -172,7 +172,7 @@ def test_coarse_matrix_is_the_galerkin_product(short_slug):
     s = cfg.conduit.axial(s0.x)
     m = 8
     # min_width 0: the width is then set by the widest coupling, two nodes per coupling at most
-    a, w, z0, L = jax.jit(lambda sy, s_: pressure.coarse_space(sy, s_, m, 0.0))(sys_, s)
+    a, w, z0, Einv = jax.jit(lambda sy, s_: pressure.coarse_space(sy, s_, m, 0.0))(sys_, s)
     n = s.shape[0]
     a, w, z0 = np.asarray(a), np.asarray(w), np.asarray(z0)
     Z = np.zeros((n, m))
@@ -184,8 +184,7 @@ def test_coarse_matrix_is_the_galerkin_product(short_slug):
     AZ = np.array(A(jnp.asarray(Z)))
     AZ[~unk] = 0.0  # identity rows do not belong to the Poisson block (Z is zero there)
     E = Z.T @ AZ
-    Lm = np.asarray(L)
-    np.testing.assert_allclose(Lm @ Lm.T, E, rtol=0, atol=1e-9 * np.max(np.abs(E)))
+    np.testing.assert_allclose(np.asarray(Einv) @ E, np.eye(m), rtol=0, atol=1e-9)
 
 
 def _divergent_field(x, W, depth, rng, K=2, M=1, amp=0.05):
@@ -296,13 +295,14 @@ def test_tank_particle_volume_is_lattice_area(tank):
     assert cfg.V == pytest.approx(d * d, rel=1e-12)
 
 
-def test_step_calls_no_lapack_kernel_and_the_coarse_factor_is_exact(short_slug):
-    """The coarse matrices are factored by plain jnp operations (jslug.pressure._cholesky), not
-    by jaxlib's LAPACK kernels: vmapped, those split their batch over XLA's intra-op thread pool
-    and wait for it, and the compatible step's two factorisations running at once held both
-    threads of a 2-core machine waiting for each other (the test suite hung in CI). The batched
-    step, as a sweep runs it, must carry no LAPACK call; the factor and the inverse agree with
-    numpy's to round-off, and a pivot that round-off left negative is raised to the floor."""
+def test_step_calls_no_lapack_kernel_and_the_coarse_inverse_is_exact(short_slug):
+    """The coarse matrices are inverted by plain jnp operations (the sweep operator,
+    jslug.pressure._sweep_inverse), not by jaxlib's LAPACK kernels: vmapped, those split their
+    batch over XLA's intra-op thread pool and wait for it, and the compatible step's two
+    factorisations running at once held both threads of a 2-core machine waiting for each
+    other (the test suite hung in CI). The batched step, as a sweep runs it, must carry no
+    LAPACK call; the inverse agrees with numpy's to round-off and is exactly symmetric, and a
+    pivot that round-off left negative is raised to the floor."""
     cfg, prm, s0 = short_slug
     _, step = step_mod.make_step(cfg)
     batch = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), (s0, prm))
@@ -311,11 +311,11 @@ def test_step_calls_no_lapack_kernel_and_the_coarse_factor_is_exact(short_slug):
     rng = np.random.default_rng(3)
     B = rng.normal(size=(64, 64))
     E = B @ B.T + 1e-3 * np.eye(64)  # condition number about 1e7
-    L = np.asarray(pressure._coarse_factor(jnp.asarray(E), jnp.float64))
-    np.testing.assert_allclose(L, np.linalg.cholesky(E + 1e-12 * np.max(np.diag(E)) * np.eye(64)),
-                               rtol=0, atol=1e-9 * np.abs(L).max())
-    X = np.asarray(pressure._lower_inverse(jnp.asarray(L)))
-    np.testing.assert_allclose(X.T @ X @ E, np.eye(64), rtol=0, atol=1e-6)
+    Einv = np.asarray(pressure._coarse_inverse(jnp.asarray(E), jnp.float64))
+    ref = np.linalg.inv(E + 1e-12 * np.max(np.diag(E)) * np.eye(64))
+    np.testing.assert_allclose(Einv, ref, rtol=0, atol=1e-8 * np.abs(ref).max())
+    np.testing.assert_array_equal(Einv, Einv.T)
+    np.testing.assert_allclose(Einv @ E, np.eye(64), rtol=0, atol=1e-6)
     semi = np.diag([1.0, 1.0, -1e-15])  # indefinite by round-off
-    Ls = np.asarray(pressure._cholesky(jnp.asarray(semi), 1e-12))
-    assert np.all(np.isfinite(Ls)) and Ls[2, 2] == pytest.approx(1e-6)
+    Si = np.asarray(pressure._sweep_inverse(jnp.asarray(semi), 1e-12))
+    assert np.all(np.isfinite(Si)) and Si[2, 2] == pytest.approx(1e12)
