@@ -257,11 +257,11 @@ def coupling_in_unknowns(sys, cpl, p_known):
     return cpl._replace(rhs=cpl.rhs - shift)
 
 
-def coarse_space(sys: PoissonSystem, s, n_nodes: int, min_width=0.0, factor=True):
+def coarse_space(sys: PoissonSystem, s, n_nodes: int, min_width=0.0, invert=True):
     """Hat-function coarse space in the axial coordinate s (N,) and its Galerkin matrix.
 
     Returns (node index a_i (N,), weight w_i (N,), 1 - w_i on the unknown rows (N,), the
-    inverse of Z^T A Z); with ``factor=False`` Z^T A Z itself (m, m), unsymmetrised.
+    inverse of Z^T A Z); with ``invert=False`` Z^T A Z itself (m, m), unsymmetrised.
     """
     n = s.shape[0]
     m = n_nodes
@@ -301,7 +301,7 @@ def coarse_space(sys: PoissonSystem, s, n_nodes: int, min_width=0.0, factor=True
     c_ = jnp.clip(jnp.stack(cols_, axis=1), 0, m - 1)  # clipped entries carry zero
     E = jax.ops.segment_sum(jnp.stack(vals_, axis=1).ravel(), (r_ * m + c_).ravel(), num_segments=m * m)
     E = E.reshape(m, m)
-    if not factor:
+    if not invert:
         return a, w, z0, E
     return a, w, z0, _coarse_inverse(E, s.dtype)
 
@@ -422,7 +422,7 @@ def make_compatible_preconditioners(sys: CompatibleSystem, s=None, n_nodes: int 
     minv = jnp.where(ok, 1.0 / jnp.where(ok, dg, 1.0), 1.0)
     if n_nodes <= 1 or s is None:
         return (lambda r: minv_c * r), (lambda r: minv * r)
-    a, w, z0, Ec = coarse_space(c, s, n_nodes, min_width, factor=False)
+    a, w, z0, Ec = coarse_space(c, s, n_nodes, min_width, invert=False)
     E = compatible_coarse_matrix(sys, a, w, z0, n_nodes) + sys.eps * Ec
     return (_two_level(minv_c, a, w, z0, _coarse_inverse(Ec, s.dtype)),
             _two_level(minv, a, w, z0, _coarse_inverse(E, s.dtype)))

@@ -171,10 +171,10 @@ def test_fit_beta_prints_beta_and_draws_figs_4_and_6(p1e6_run, tmp_path, capsys)
     assert code == 0, out
     line = next(ln for ln in out.splitlines() if ln.startswith("beta = "))
     beta, err = float(line.split()[2]), float(line.split()[4])
-    # beta with P free over 8 runs that differ only by round-off: 0.0225-0.0298 (median 0.0285,
-    # stderr 6e-4; tests/test_holdup.py says why it scatters; the paper's scheme gave 0.0204);
+    # beta with P free over 9 runs that differ only by round-off: 0.0225-0.0298 (median 0.0288,
+    # this code 0.0241, stderr 6e-4; tests/test_holdup.py says why it scatters; the paper's scheme gave 0.0204);
     # asserted within 25 % of the median (as there) and 0 < err < 1e-3
-    assert beta == pytest.approx(0.0285, rel=0.25) and 0 < err < 1e-3, (beta, err)
+    assert beta == pytest.approx(0.0288, rel=0.25) and 0 < err < 1e-3, (beta, err)
     assert "Eq. 13" in out and "tail depth" in out and "P    =" in out
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

@@ -125,7 +125,7 @@ def test_increment_preconditioner_is_built_on_its_own_operator(ragged):
         sys0, pd = _compatible_system(cfg, prm, x, act)
         A = jax.vmap(lambda e: pressure.matvec(sys0, e))(jnp.eye(n)).T
         s = cfg.conduit.axial(x)
-        a, w, z0, Ec = pressure.coarse_space(sys0.compact, s, m, 4.0 * cfg.H, factor=False)
+        a, w, z0, Ec = pressure.coarse_space(sys0.compact, s, m, 4.0 * cfg.H, invert=False)
         E = pressure.compatible_coarse_matrix(sys0, a, w, z0, m) + sys0.eps * Ec
         b = jnp.where(sys0.unknown, jax.random.normal(jax.random.PRNGKey(2), (n,)), 0.0)
         compact_pc, increment_pc = pressure.compatible_preconditioners(sys0, s, m, 4.0 * cfg.H)

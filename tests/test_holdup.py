@@ -167,14 +167,15 @@ def test_beta_from_a_real_sph_run(p1e6_run):
     one = holdup.fit_beta(r, window=window)
     two = holdup.fit_beta(r, window=window, free=("beta", "P"))
     # beta of this coarse run depends on the path its few-particle holdup film takes, and
-    # round-off picks the path: over 8 runs that differ only by round-off (this code at cg_tol
-    # 0.7-1.3e-6, and the revision before, whose coarse factor differed at round-off: the golden
-    # outputs moved by up to 1.6e-8 between them)
-    # beta alone ran 0.0336-0.0406 (median 0.0390, stderr 0.0016) and beta with P
-    # 0.0225-0.0298 (median 0.0285); one run of the 8 took a visibly other path (0.0336,
-    # 0.0225). Asserted within 20 % and 25 % of the medians, which holds all 8 (the old range
-    # 0.005 to 0.2 spanned a factor 40; the paper's scheme gave 0.0320 and 0.0204)
-    for fit, median, rel in ((one, 0.0390, 0.20), (two, 0.0285, 0.25)):
+    # round-off picks the path. Over 9 runs that differ only by round-off (7 of a Cholesky-loop
+    # coarse factor at cg_tol 0.7-1.3e-6, one of LAPACK's factor, and this code's sweep
+    # inverse; the golden outputs moved by up to 3e-8 between them) beta alone ran
+    # 0.0336-0.0406 (median 0.0390, stderr 0.0016) and beta with P 0.0225-0.0298 (median
+    # 0.0288); seven cluster within 4 %, two (LAPACK's 0.0336 / 0.0225, this code's
+    # 0.0346 / 0.0241) took another path for the film. Asserted within 20 % and 25 % of the
+    # medians, which holds all 9 (the old range 0.005 to 0.2 spanned a factor 40; the paper's
+    # scheme gave 0.0320 and 0.0204)
+    for fit, median, rel in ((one, 0.0390, 0.20), (two, 0.0288, 0.25)):
         assert fit.converged
         assert fit.beta == pytest.approx(median, rel=rel), fit.beta
     assert abs(two.P / 1e6 - 1.0) < 0.03
@@ -189,15 +190,16 @@ def test_beta_from_a_real_sph_run(p1e6_run):
     assert arr.beta == pytest.approx(one.beta, rel=1e-9)
     # Eq. (13): the inner length shrinks at a slope of the same order
     length = holdup.beta_from_length(r, window=window)
-    # over the same 8 runs 0.0296-0.0356 (median 0.0353, stderr 3e-4; the paper's scheme 0.0243)
-    assert length.beta == pytest.approx(0.0353, rel=0.2), length.beta
+    # over the same 9 runs 0.0296-0.0356 (median 0.0352, this code 0.0314, stderr 3e-4; the
+    # paper's scheme 0.0243)
+    assert length.beta == pytest.approx(0.0352, rel=0.2), length.beta
     assert abs(length.beta - one.beta) < 0.01
     # Sec. 4.3: the tail-depth estimate settles once a tail has formed
     tail = holdup.beta_from_tail(r)
     late = tail.beta[tail.x > 1.2]
     assert late.size >= 3 and np.all(np.isfinite(late))
-    # 5 outputs, falling; over the same 8 runs 0.0434 to 0.0547 (the paper's scheme 0.0389 to
-    # 0.0439); asserted within 20 % of 0.050
+    # 5 outputs, falling; over the same 9 runs 0.0434 to 0.0547 (this code 0.0448-0.0476; the
+    # paper's scheme 0.0389 to 0.0439); asserted within 20 % of 0.050
     assert np.all(np.abs(late / 0.050 - 1) < 0.2), late
     assert np.ptp(late) < 0.01
     assert np.all(np.diff(tail.tail_length[tail.x > 0.5]) > 0)  # the tail lengthens as holdup is laid down

@@ -184,7 +184,9 @@ def test_coarse_matrix_is_the_galerkin_product(short_slug):
     AZ = np.array(A(jnp.asarray(Z)))
     AZ[~unk] = 0.0  # identity rows do not belong to the Poisson block (Z is zero there)
     E = Z.T @ AZ
-    np.testing.assert_allclose(np.asarray(Einv) @ E, np.eye(m), rtol=0, atol=1e-9)
+    # coarse_space returns the inverse of the symmetrised E with a 1e-12 relative diagonal
+    # shift: measured |Einv E - I| 4.9e-12, asserted 1.5e-11
+    np.testing.assert_allclose(np.asarray(Einv) @ E, np.eye(m), rtol=0, atol=1.5e-11)
 
 
 def _divergent_field(x, W, depth, rng, K=2, M=1, amp=0.05):
@@ -313,9 +315,11 @@ def test_step_calls_no_lapack_kernel_and_the_coarse_inverse_is_exact(short_slug)
     E = B @ B.T + 1e-3 * np.eye(64)  # condition number about 1e7
     Einv = np.asarray(pressure._coarse_inverse(jnp.asarray(E), jnp.float64))
     ref = np.linalg.inv(E + 1e-12 * np.max(np.diag(E)) * np.eye(64))
-    np.testing.assert_allclose(Einv, ref, rtol=0, atol=1e-8 * np.abs(ref).max())
+    # measured 9.5e-14 of the largest entry, and |Einv E - I| 3.9e-10 (the condition number
+    # times the round-off); asserted about 3 times those
+    np.testing.assert_allclose(Einv, ref, rtol=0, atol=3e-13 * np.abs(ref).max())
     np.testing.assert_array_equal(Einv, Einv.T)
-    np.testing.assert_allclose(Einv @ E, np.eye(64), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(Einv @ E, np.eye(64), rtol=0, atol=1.2e-9)
     semi = np.diag([1.0, 1.0, -1e-15])  # indefinite by round-off
     Si = np.asarray(pressure._sweep_inverse(jnp.asarray(semi), 1e-12))
     assert np.all(np.isfinite(Si)) and Si[2, 2] == pytest.approx(1e12)
