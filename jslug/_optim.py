@@ -1,8 +1,8 @@
 """The optimisers jslug fits with, behind one door: jaxopt today, a successor later.
 
-``holdup`` fits the 1D model by least squares (:func:`least_squares`, jaxopt's
-Levenberg-Marquardt) and ``gradients`` fits scene parameters through the SPH solver
-(:func:`minimize`, jaxopt's L-BFGS). jaxopt still works but warns on import that it is no
+``holdup`` fits the 1D model by least squares (:func:`least_squares`, Levenberg-Marquardt
+written here for a few parameters) and ``gradients`` fits scene parameters through the SPH
+solver (:func:`minimize`, jaxopt's L-BFGS). jaxopt still works but warns on import that it is no
 longer maintained; that one warning is filtered here so that it never reaches a user, and
 a successor optimiser replaces jaxopt in this module alone.
 """
@@ -12,6 +12,7 @@ import warnings
 from typing import Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
 
 # the start of jaxopt's import-time warning (a regular expression, matched case-insensitively)
 _UNMAINTAINED = "jaxopt is no longer maintained"
@@ -41,19 +42,80 @@ def _jaxopt():
 
 
 def least_squares(residual, x0, *, maxiter: int, tol: float, gtol: float, xtol: float) -> Solution:
-    """Minimum of 0.5 |residual(x)|^2 from ``x0`` by Levenberg-Marquardt (jaxopt).
+    """Minimum of 0.5 |residual(x)|^2 from ``x0`` by Levenberg-Marquardt (Madsen and Nielsen,
+    "Introduction to Optimization and Data Fitting", Algorithm 6.18: the algorithm jaxopt's
+    ``LevenbergMarquardt`` implements), for a few parameters.
 
-    Pure and traceable: call it under ``jit`` or ``vmap``.
+    Pure and traceable: call it under ``jit`` or ``vmap``. Written here rather than taken from
+    jaxopt, whose solver compiled in 22 s for a three-parameter fit of the (B2) model (it
+    applies J^T J by a vjp of a jvp inside a CG loop, and evaluates the residual both ways of
+    each accept-or-reject branch): here each iteration evaluates the residual and its
+    Jacobian once, by n forward-mode passes in one batched evaluation, and solves the n x n
+    damped normal equations by a Cholesky factorisation written out in jnp (no LAPACK call,
+    which under ``vmap`` on two cores can deadlock; see :mod:`jslug.pressure`).
 
     Args:
         residual: ``residual(x) -> (m,)`` array.
-        x0: start, (n,) array.
+        x0: start, (n,) array (n small: the factorisation is unrolled).
         maxiter: most iterations.
-        tol, gtol, xtol: jaxopt's stopping tolerances (loss, gradient, step).
+        tol, gtol: stop when the gradient J^T r has an l2 norm at most max(tol, gtol).
+        xtol: or when a step h has |h| <= xtol (|x| + xtol).
+    Returns:
+        :class:`Solution` with ``error`` the gradient norm at ``x``.
     """
-    solver = _jaxopt().LevenbergMarquardt(residual_fun=residual, maxiter=maxiter, tol=tol, gtol=gtol, xtol=xtol)
-    x, state = solver.run(x0)
-    return Solution(x, state.value, state.iter_num, state.error)
+    x0 = jnp.asarray(x0)
+    n = x0.shape[0]
+    eye = jnp.eye(n, dtype=x0.dtype)
+    gstop = max(float(tol), float(gtol))
+
+    def value_and_jacobian(x):
+        # residual and Jacobian (m, n) together: n jvps of one batched evaluation
+        return jax.vmap(lambda e: jax.jvp(residual, (x,), (e,)), out_axes=(None, 1))(eye)
+
+    def solve_spd(A, b):
+        # Cholesky A = L L^T, unrolled for the static n, then the two triangular solves
+        L = {}
+        for j in range(n):
+            L[j, j] = jnp.sqrt(jnp.maximum(A[j, j] - sum(L[j, k] ** 2 for k in range(j)), jnp.finfo(A.dtype).tiny))
+            for i in range(j + 1, n):
+                L[i, j] = (A[i, j] - sum(L[i, k] * L[j, k] for k in range(j))) / L[j, j]
+        y = {}
+        for i in range(n):
+            y[i] = (b[i] - sum(L[i, k] * y[k] for k in range(i))) / L[i, i]
+        z = {}
+        for i in reversed(range(n)):
+            z[i] = (y[i] - sum(L[k, i] * z[k] for k in range(i + 1, n))) / L[i, i]
+        return jnp.stack([z[i] for i in range(n)])
+
+    r0, J0 = value_and_jacobian(x0)
+    A0 = J0.T @ J0
+    g0 = J0.T @ r0
+    mu0 = 1e-6 * jnp.max(jnp.diag(A0))
+    # (k, x, r, J, gradient, damping mu, its growth nu, step too small)
+    init = (jnp.asarray(0), x0, r0, J0, g0, mu0, jnp.asarray(2.0, x0.dtype), jnp.asarray(False))
+
+    def cond(c):
+        k, x, _, _, g, _, _, small = c
+        return (k < maxiter) & (jnp.sqrt(jnp.sum(g * g)) > gstop) & ~small
+
+    def body(c):
+        k, x, r, J, g, mu, nu, _ = c
+        A = J.T @ J
+        h = solve_spd(A + mu * eye, -g)
+        small = jnp.sqrt(jnp.sum(h * h)) <= xtol * (jnp.sqrt(jnp.sum(x * x)) + xtol)
+        x_new = x + h
+        r_new, J_new = value_and_jacobian(x_new)
+        predicted = 0.5 * jnp.dot(h, mu * h - g)
+        gain = (0.5 * jnp.sum(r * r) - 0.5 * jnp.sum(r_new * r_new)) / predicted
+        ok = (gain > 0) & ~small
+        pick = lambda a, b: jnp.where(ok, a, b)
+        mu_new = pick(mu * jnp.maximum(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3), mu * nu)
+        nu_new = pick(jnp.asarray(2.0, x.dtype), 2.0 * nu)
+        return (k + 1, pick(x_new, x), pick(r_new, r), pick(J_new, J), pick(J_new.T @ r_new, g), mu_new, nu_new,
+                small)
+
+    k, x, r, _, g, _, _, _ = jax.lax.while_loop(cond, body, init)
+    return Solution(x, 0.5 * jnp.sum(r * r), k, jnp.sqrt(jnp.sum(g * g)))
 
 
 def minimize(fun, x0, *, maxiter: int, tol: float) -> Solution:

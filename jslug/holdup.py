@@ -9,7 +9,7 @@
 - :func:`fit_beta` / :func:`fit_beta_batch`: beta (and optionally an effective P
   or f) such that the 1D model's front velocity matches an SPH history u(x)
   (closed form, corrected B2) or u(t) (the ODE of :mod:`jslug.oned`), by
-  jaxopt's Levenberg-Marquardt (a gradient-based least-squares method: each
+  Levenberg-Marquardt (a gradient-based least-squares method: each
   iteration is a damped Gauss-Newton step built from the residuals' Jacobian,
   which jax differentiates through the model) on a least-squares loss. beta = beta_max sigmoid(phi), P and f are
   P0 exp(phi): kept in range by the parameterisation, never clipped. beta_max =
@@ -490,8 +490,7 @@ def fit_beta(data, u=None, *, t=None, P=None, L0=None, f=None, D=None, rho=None,
     """Fit the holdup coefficient beta (and optionally an effective P and/or f) to a front history.
 
     The loss is (1/2) mean over the window of ((u_model - u_data) / u_scale)^2, u_scale the
-    largest |u| in the window; minimised by jaxopt.LevenbergMarquardt in phi with
-    beta = beta_max sigmoid(phi_beta)
+    largest |u| in the window; minimised by Levenberg-Marquardt in phi with beta = beta_max sigmoid(phi_beta)
     (module docstring; a guess beta0 above beta_max / 2 starts at beta_max / 2),
     P = P_nominal exp(phi_P), f = f_nominal exp(phi_f). u_model is the corrected (B2) at the
     samples' travel (against='x', horizontal pipes) or the ODE's u(t) at their times
