@@ -203,3 +203,31 @@ def test_beta_from_a_real_sph_run(p1e6_run):
     assert np.all(np.abs(late / 0.050 - 1) < 0.2), late
     assert np.ptp(late) < 0.01
     assert np.all(np.diff(tail.tail_length[tail.x > 0.5]) > 0)  # the tail lengthens as holdup is laid down
+
+
+def test_levenberg_marquardt_solves_rosenbrock_batched_without_lapack():
+    """The fits' least-squares solver (jslug._optim.least_squares): Rosenbrock's function as
+    residuals r = (10 (x1 - x0^2), 1 - x0) has its zero at (1, 1) from any start; the solver
+    reaches it to 1e-8 under vmap, reports the gradient norm it stopped at, stops on a step
+    below xtol, and its batched program calls no LAPACK kernel (batched LAPACK can deadlock
+    XLA's intra-op pool on two cores)."""
+    import jax
+    import jax.numpy as jnp
+    from jslug._optim import least_squares
+
+    def residual(x):
+        return jnp.stack([10.0 * (x[1] - x[0] ** 2), 1.0 - x[0]])
+
+    def solve(x0):
+        s = least_squares(residual, x0, maxiter=200, tol=1e-12, gtol=1e-12, xtol=1e-14)
+        return s.x, s.iterations, s.error, s.value
+
+    starts = jnp.array([[-1.2, 1.0], [2.0, -3.0], [0.0, 0.0], [5.0, 25.0]])
+    fn = jax.jit(jax.vmap(solve))
+    x, k, err, val = fn(starts)
+    assert np.allclose(np.asarray(x), 1.0, atol=1e-8), x
+    assert np.all(np.asarray(k) < 200) and np.all(np.asarray(err) <= 1e-12) and np.all(np.asarray(val) < 1e-20)
+    assert "lapack" not in fn.lower(starts).as_text().lower()
+    # a loose xtol stops on the step size, before the gradient tolerance
+    s = least_squares(residual, jnp.array([-1.2, 1.0]), maxiter=200, tol=1e-30, gtol=1e-30, xtol=1e-2)
+    assert 0 < int(s.iterations) < 200 and float(s.error) > 1e-30
