@@ -79,6 +79,11 @@ class LineWall:
         n = self.normal_at(x)
         return v - 2.0 * jnp.sum(v * n, axis=-1, keepdims=True) * n
 
+    def reflection(self, x):
+        """(signed distance (...,), inward normal (..., 2), curvature (...,)) at points x: the
+        mirror image is x - 2 d n and a mirrored vector v - 2 (v.n) n."""
+        return self.signed_distance(x), self.normal_at(x), self.curvature_at(x)
+
     def to_dict(self):
         return {"type": "line", "point": list(self.point), "normal": list(self.normal)}
 
@@ -173,6 +178,14 @@ def _rot90(v):
     return jnp.stack([-v[..., 1], v[..., 0]], axis=-1)
 
 
+def _in_order(blocks, order, axis):
+    """The pieces' columns of ``blocks`` (lines, then arcs, along ``axis``) in piece order."""
+    v = blocks[0] if len(blocks) == 1 else jnp.concatenate(blocks, axis=axis)
+    if order == tuple(range(len(order))):
+        return v
+    return jnp.take(v, jnp.asarray(order), axis=axis)
+
+
 @dataclass(frozen=True)
 class Centreline:
     """A pipe centreline: straight pieces and circular arcs joined tangentially.
@@ -262,54 +275,73 @@ class Centreline:
         to the left of the flow, m; tangent (..., 2); curvature k of the centreline
         there, 1/m (positive for a left turn). Ties between pieces (at a joint)
         give the same values, since pieces join with a common tangent.
+
+        All straight pieces are evaluated as one array operation, and all arcs as another
+        (:meth:`_piece_arrays`), so the traced program does not grow with the number of
+        pieces: a Bozkuş layout's step compiles as fast as a straight pipe's.
         """
+        P = self._piece_arrays()
+        dt = x.dtype
+        xe = x[..., None, :]                                        # (..., 1, 2)
+        cols = []                                                   # (dist, s, q, t, k) per group
+        if P["line"] is not None:
+            a, e, s0, lo, hi = (jnp.asarray(v, dt) for v in P["line"])
+            rel = xe - a                                            # (..., Pl, 2)
+            t_loc = jnp.sum(rel * e, axis=-1)
+            near = a + jnp.clip(t_loc, lo, hi)[..., None] * e
+            dvec = xe - near
+            cols.append((jnp.sqrt(jnp.sum(dvec * dvec, axis=-1)), s0 + t_loc, jnp.sum(rel * _rot90(e), axis=-1),
+                         jnp.broadcast_to(e, rel.shape), jnp.zeros(t_loc.shape, dt)))
+        if P["arc"] is not None:
+            a, c, u0, end, s0, R, sgn, turn = (jnp.asarray(v, dt) for v in P["arc"])
+            rel = xe - c
+            r = jnp.sqrt(jnp.sum(rel * rel, axis=-1))
+            ang = jnp.arctan2(u0[:, 0] * rel[..., 1] - u0[:, 1] * rel[..., 0], jnp.sum(rel * u0, axis=-1))
+            trav = sgn * ang  # travelled angle from the start radius, in (-pi, pi]
+            inside = (trav >= 0) & (trav <= turn)
+            rs = jnp.where(r > 0, r, 1.0)
+            u = rel / rs[..., None]
+            # outside the angular range the nearest arc point is an end point
+            d0 = jnp.sqrt(jnp.sum((xe - a) ** 2, axis=-1))
+            d1 = jnp.sqrt(jnp.sum((xe - end) ** 2, axis=-1))
+            cols.append((jnp.where(inside, jnp.abs(r - R), jnp.minimum(d0, d1)), s0 + R * jnp.clip(trav, 0.0, turn),
+                         sgn * (R - r), sgn[:, None] * _rot90(u), jnp.broadcast_to(sgn / R, r.shape)))
+        order = P["order"]
+        ss, qs, ts, ks, dist = (_in_order([c_[i] for c_ in cols], order, -2 if i == 3 else -1)
+                                for i in (1, 2, 3, 4, 0))
+        if len(order) == 1:
+            return ss[..., 0], qs[..., 0], ts[..., 0, :], ks[..., 0]
+        pick = jnp.argmin(dist, axis=-1)
+        sel = lambda v: jnp.take_along_axis(v, pick[..., None], axis=-1)[..., 0]
+        t = jnp.take_along_axis(ts, pick[..., None, None], axis=-2)[..., 0, :]
+        return sel(ss), sel(qs), t, sel(ks)
+
+    def _piece_arrays(self):
+        """Host-side arrays of the pieces for :meth:`locate`: ``line`` (start a, tangent e,
+        s0, clip bounds lo, hi; the first piece extends upstream without end, the last
+        downstream), ``arc`` (start a, centre c, start radius direction u0, end point, s0,
+        R, turn sign, |turn|), each None if there is no such piece, and ``order``: the
+        columns of [lines, arcs] in piece order."""
         rows = self.table()
         last = len(rows) - 1
-        dist, ss, qs, ts, ks = [], [], [], [], []
-        for k, (kind, a, e, L, s0, c, R, sgn, turn) in enumerate(rows):
-            a_ = jnp.asarray(a, x.dtype)
-            e_ = jnp.asarray(e, x.dtype)
-            if kind == 0:
-                rel = x - a_
-                t_loc = jnp.sum(rel * e_, axis=-1)
-                lo = -jnp.inf if k == 0 else 0.0
-                hi = jnp.inf if k == last else L
-                tc = jnp.clip(t_loc, lo, hi)
-                near = a_ + tc[..., None] * e_
-                dvec = x - near
-                dist.append(jnp.sqrt(jnp.sum(dvec * dvec, axis=-1)))
-                ss.append(s0 + t_loc)
-                qs.append(jnp.sum(rel * _rot90(e_), axis=-1))
-                ts.append(jnp.broadcast_to(e_, x.shape))
-                ks.append(jnp.zeros(x.shape[:-1], x.dtype))
-            else:
-                c_ = jnp.asarray(c, x.dtype)
-                u0 = (a_ - c_) / R
-                rel = x - c_
-                r = jnp.sqrt(jnp.sum(rel * rel, axis=-1))
-                ang = jnp.arctan2(u0[0] * rel[..., 1] - u0[1] * rel[..., 0], jnp.sum(rel * u0, axis=-1))
-                trav = sgn * ang  # travelled angle from the start radius, in (-pi, pi]
-                inside = (trav >= 0) & (trav <= abs(turn))
-                rs = jnp.where(r > 0, r, 1.0)
-                u = rel / rs[..., None]
-                # outside the angular range the nearest arc point is an end point
-                end = c_ + R * jnp.asarray([np.cos(turn) * u0[0] - np.sin(turn) * u0[1],
-                                            np.sin(turn) * u0[0] + np.cos(turn) * u0[1]], x.dtype)
-                d0 = jnp.sqrt(jnp.sum((x - a_) ** 2, axis=-1))
-                d1 = jnp.sqrt(jnp.sum((x - end) ** 2, axis=-1))
-                dist.append(jnp.where(inside, jnp.abs(r - R), jnp.minimum(d0, d1)))
-                ss.append(s0 + R * jnp.clip(trav, 0.0, abs(turn)))
-                qs.append(sgn * (R - r))
-                ts.append(sgn * _rot90(u))
-                ks.append(jnp.full(x.shape[:-1], sgn / R, x.dtype))
-        if len(rows) == 1:
-            return ss[0], qs[0], ts[0], ks[0]
-        D_ = jnp.stack(dist, axis=-1)
-        pick = jnp.argmin(D_, axis=-1)
-        sel = lambda lst: jnp.take_along_axis(jnp.stack(lst, axis=-1), pick[..., None], axis=-1)[..., 0]
-        T = jnp.stack(ts, axis=-2)
-        t = jnp.take_along_axis(T, pick[..., None, None], axis=-2)[..., 0, :]
-        return sel(ss), sel(qs), t, sel(ks)
+        lines = [(k, r) for k, r in enumerate(rows) if r[0] == 0]
+        arcs = [(k, r) for k, r in enumerate(rows) if r[0] != 0]
+        line = arc = None
+        if lines:
+            line = (np.stack([r[1] for _, r in lines]), np.stack([r[2] for _, r in lines]),
+                    np.array([r[4] for _, r in lines]),
+                    np.array([-np.inf if k == 0 else 0.0 for k, _ in lines]),
+                    np.array([np.inf if k == last else r[3] for k, r in lines]))
+        if arcs:
+            u0 = [(r[1] - r[5]) / r[6] for _, r in arcs]
+            end = [r[5] + r[6] * np.array([np.cos(r[8]) * u[0] - np.sin(r[8]) * u[1],
+                                           np.sin(r[8]) * u[0] + np.cos(r[8]) * u[1]])
+                   for (_, r), u in zip(arcs, u0)]
+            arc = (np.stack([r[1] for _, r in arcs]), np.stack([r[5] for _, r in arcs]), np.stack(u0), np.stack(end),
+                   np.array([r[4] for _, r in arcs]), np.array([r[6] for _, r in arcs]),
+                   np.array([r[7] for _, r in arcs]), np.array([abs(r[8]) for _, r in arcs]))
+        pos = [k for k, _ in lines] + [k for k, _ in arcs]
+        return {"line": line, "arc": arc, "order": tuple(int(i) for i in np.argsort(pos))}
 
     def point(self, s, q=0.0):
         """Host-side: the point at arc length s (array) and lateral offset q, m -> (..., 2)."""
@@ -383,6 +415,13 @@ class PipeWall:
     def mirror_vector(self, x, v):
         n = self.normal_at(x)
         return v - 2.0 * jnp.sum(v * n, axis=-1, keepdims=True) * n
+
+    def reflection(self, x):
+        """(signed distance, inward normal, curvature) at points x from one :meth:`Centreline.locate`
+        (the same values as :meth:`signed_distance`, :meth:`normal_at`, :meth:`curvature_at`)."""
+        _, q, t, k = self.centreline.locate(x)
+        sk = self.side * k
+        return 0.5 * self.D - self.side * q, -self.side * _rot90(t), -sk / (1.0 - sk * 0.5 * self.D)
 
     def outline(self, n_per_piece: int = 64, extend: float = 0.0):
         """Host-side polyline (M, 2) of the wall for drawing, extended ``extend`` m at both ends."""

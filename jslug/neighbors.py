@@ -112,15 +112,52 @@ class NeighborList(NamedTuple):
         return self.ghost_w1 >= 0
 
 
-def _mirror_by_index(walls, w, x, v=None):
-    """Mirror points x (G, 2) (and vectors v) in wall number w (G,), -1 leaves them."""
-    xo, vo = x, v
-    for k, wall in enumerate(walls):
-        sel = (w == k)[:, None]
-        xo = jnp.where(sel, wall.mirror(x), xo)
-        if v is not None:
-            vo = jnp.where(sel, wall.mirror_vector(x, v), vo)
-    return xo, vo
+class GhostMap(NamedTuple):
+    """The wall images of one set of positions and the reflections that make them (one
+    evaluation of the walls per step: every field mirrored at those positions reuses it).
+
+    Each image is its source reflected in wall ``ghost_w1`` and, for a double image, the
+    result reflected in ``ghost_w2``; a reflection in a wall with inward normal n at distance
+    d maps a point x to x - 2 d n and a vector v to v - 2 (v.n) n (free slip).
+    """
+
+    x: jax.Array     # (G, 2) image positions, m
+    n1: jax.Array    # (G, 2) normal of the first reflection, at the source (0: no image)
+    n2: jax.Array    # (G, 2) normal of the second, at the first image (0: single image)
+    d1: jax.Array    # (G,) the source's distance from the first wall, m (0: no image)
+    k1: jax.Array    # (G,) that wall's curvature seen from the fluid there, 1/m
+
+
+def _reflect_by_index(walls, w, x):
+    """(distance, normal, curvature) of points x (G, 2) from wall number w (G,); zeros where w = -1."""
+    d = jnp.zeros(x.shape[:1], x.dtype)
+    k = jnp.zeros(x.shape[:1], x.dtype)
+    n = jnp.zeros_like(x)
+    for i, wall in enumerate(walls):
+        sel = w == i
+        d_i, n_i, k_i = wall.reflection(x)
+        d = jnp.where(sel, d_i, d)
+        n = jnp.where(sel[:, None], n_i, n)
+        k = jnp.where(sel, k_i, k)
+    return d, n, k
+
+
+def ghost_map(spec: NeighborSpec, nl: NeighborList, x) -> GhostMap:
+    """The :class:`GhostMap` of fluid positions x (N, 2), m."""
+    src = jnp.minimum(nl.ghost_src, spec.capacity - 1)
+    xs = x[src]
+    d1, n1, k1 = _reflect_by_index(spec.walls, nl.ghost_w1, xs)
+    x1 = jnp.where((nl.ghost_w1 >= 0)[:, None], xs - 2.0 * d1[:, None] * n1, xs)
+    d2, n2, _ = _reflect_by_index(spec.walls, nl.ghost_w2, x1)
+    x2 = jnp.where((nl.ghost_w2 >= 0)[:, None], x1 - 2.0 * d2[:, None] * n2, x1)
+    return GhostMap(x2, n1, n2, d1, k1)
+
+
+def mirror_velocities(spec: NeighborSpec, nl: NeighborList, gm: GhostMap, v):
+    """The images' free-slip velocities (G, 2) of fluid velocities v (N, 2), by the reflections of ``gm``."""
+    vs = v[jnp.minimum(nl.ghost_src, spec.capacity - 1)]
+    v1 = jnp.where((nl.ghost_w1 >= 0)[:, None], vs - 2.0 * jnp.sum(vs * gm.n1, axis=-1, keepdims=True) * gm.n1, vs)
+    return jnp.where((nl.ghost_w2 >= 0)[:, None], v1 - 2.0 * jnp.sum(v1 * gm.n2, axis=-1, keepdims=True) * gm.n2, v1)
 
 
 def ghost_positions(spec: NeighborSpec, nl: NeighborList, x, v=None):
@@ -129,14 +166,12 @@ def ghost_positions(spec: NeighborSpec, nl: NeighborList, x, v=None):
     Args:
         x: (N, 2) fluid positions, m. v: optional (N, 2) velocities, m/s.
     Returns:
-        (G, 2) ghost positions and (G, 2) ghost velocities (or None).
+        (G, 2) ghost positions and (G, 2) ghost velocities (or None). Inside a step, where
+        several fields are mirrored at the same positions, build the :func:`ghost_map` once
+        and use :func:`mirror_velocities`.
     """
-    src = jnp.minimum(nl.ghost_src, spec.capacity - 1)
-    xs = x[src]
-    vs = None if v is None else v[src]
-    x1, v1 = _mirror_by_index(spec.walls, nl.ghost_w1, xs, vs)
-    x2, v2 = _mirror_by_index(spec.walls, nl.ghost_w2, x1, v1)
-    return x2, v2
+    gm = ghost_map(spec, nl, x)
+    return gm.x, (None if v is None else mirror_velocities(spec, nl, gm, v))
 
 
 def _select_ghosts(spec: NeighborSpec, x, active):

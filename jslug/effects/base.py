@@ -19,8 +19,9 @@ class Effect:
         body_force: ``force(cfg, frame, prm, model) -> (N, 2)`` m/s^2, summed into Eq. (4).
         ghost_offset: ``offset(cfg, nl, x, pair_data, prm, v, src) -> (G,)`` Pa or None, added
             to each wall image's pressure (the Neumann condition at the walls).
-        image_area: ``area(cfg, nl, x) -> (G,)``, each wall image's area relative to its
-            source's (folded into the image's kernel values and its Eq. 14 weight).
+        image_area: ``area(cfg, nl, x, ghosts) -> (G,)``, each wall image's area relative to its
+            source's (folded into the image's kernel values and its Eq. 14 weight); ``ghosts``
+            is the step's :class:`jslug.neighbors.GhostMap` of x, or None.
         image_velocity: ``part(cfg, frame, prm) -> (N, 2)`` m/s, the part of v* that the
             wall images carry unmirrored (its normal part is the Neumann offset's).
         after_correction: ``post(cfg, scheme, frame, x, v, prm, frozen) -> (x, v, records)``

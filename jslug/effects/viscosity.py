@@ -12,7 +12,7 @@ from .base import Effect
 
 
 def force(cfg, fr, prm, model):
-    _, vg0 = neighbors.ghost_positions(cfg.neighbors, fr.nl, fr.x, fr.v)
+    vg0 = neighbors.mirror_velocities(cfg.neighbors, fr.nl, fr.pd.ghosts, fr.v)
     v_nb = operators.gather(jnp.concatenate([fr.v, vg0]), fr.nl.idx)
     return -(prm.nu * jnp.einsum("nk,nka->na", fr.coef, fr.v[:, None, :] - v_nb))
 

@@ -21,7 +21,7 @@ def monitor_pressure(cfg, nl, pd: PairData, x, p, active, off_g, parked=None):
     xm = jnp.asarray(cfg.monitors, x.dtype)
     src = jnp.minimum(nl.ghost_src, n - 1)
     pg = p[src] + (0.0 if off_g is None else off_g)
-    vg = image_area(cfg, nl, x)
+    vg = image_area(cfg, nl, x, pd.ghosts)
     vg = jnp.ones(src.shape, x.dtype) if vg is None else vg
     pts = [(x, p, active.astype(x.dtype)), (pd.x_all[n:], pg, jnp.where(nl.ghost_valid, vg, 0.0))]
     if parked is not None:

@@ -22,77 +22,73 @@ class PairData(NamedTuple):
     G: jax.Array           # (N, 2, 2) Gamma of Eq. (9)
     Ginv: jax.Array        # (N, 2, 2) its regularised inverse
     weights: object = None  # (B, BM, Bsum) of operators.divergence_weights (compatible scheme), or None
+    ghosts: object = None   # neighbors.GhostMap of the step's positions: mirror fields with it
 
 
 def pair_data(cfg, nl, x) -> PairData:
     """Pairs, sources, Gamma (Eq. 9) and its regularised inverse for positions ``x`` (N, 2), m."""
     spec = cfg.neighbors
-    xg, _ = neighbors.ghost_positions(spec, nl, x)
+    gm = neighbors.ghost_map(spec, nl, x)
+    xg = gm.x
     x_all = jnp.concatenate([x, xg])
     pairs = operators.pair_geometry(x, x_all, nl.idx, spec.n_all, cfg.H)
     src_all = jnp.concatenate([jnp.arange(spec.capacity, dtype=jnp.int32), nl.ghost_src])
     src_pad = jnp.concatenate([src_all, jnp.array([spec.capacity], jnp.int32)])
     nb_src = src_pad[nl.idx]
-    jac = image_area(cfg, nl, x)
+    jac = image_area(cfg, nl, x, gm)
     if jac is not None:
         # fold the images' area factor into their kernel values
         vol = operators.gather(jnp.concatenate([jnp.ones((spec.capacity,), x.dtype), jac]), nl.idx)
         pairs = pairs._replace(w=pairs.w * vol, gw=pairs.gw * vol[..., None])
     G = operators.gamma_matrix(pairs, cfg.V)
     Ginv, _ = operators.regularized_inverse(G)
-    return PairData(pairs, nb_src, src_all, x_all, G, Ginv)
+    return PairData(pairs, nb_src, src_all, x_all, G, Ginv, ghosts=gm)
 
 
 def compatible_pair_data(cfg, nl, x) -> PairData:
     """:func:`pair_data` with the weights of the corrected divergence and gradient as linear maps
     (:func:`jslug.operators.divergence_weights`), for the compatible scheme."""
     pd = pair_data(cfg, nl, x)
-    return pd._replace(weights=operators.divergence_weights(pd.pairs, pd.Ginv, cfg.V, mirror_table(cfg, nl, x)))
+    return pd._replace(weights=operators.divergence_weights(pd.pairs, pd.Ginv, cfg.V, mirror_table(cfg, nl, x, pd.ghosts)))
 
 
-def image_area(cfg, nl, x):
+def image_area(cfg, nl, x, ghosts=None):
     """Area of each wall image relative to its source (G,) from the declared effects' hooks
-    (curved walls), or None where every image has its source's area."""
+    (curved walls), or None where every image has its source's area. ``ghosts``: the
+    :class:`jslug.neighbors.GhostMap` of x if built already."""
     jac = None
     for name, area in effect_registry.hooks(cfg, "image_area"):
         with scope(name):
-            a = area(cfg, nl, x)
+            a = area(cfg, nl, x, ghosts)
         jac = a if jac is None else jac * a
     return jac
 
 
-def mirror_table(cfg, nl, x):
+def mirror_table(cfg, nl, x, ghosts=None):
     """(n_all + 1, 2, 2) linear map from each particle's source velocity to its own: the
     identity for fluid particles (and the pad), the free-slip mirror for images."""
     spec = cfg.neighbors
     n = spec.capacity
-    _, ex = neighbors.ghost_positions(spec, nl, x, jnp.broadcast_to(jnp.array([1.0, 0.0], x.dtype), x.shape))
-    _, ey = neighbors.ghost_positions(spec, nl, x, jnp.broadcast_to(jnp.array([0.0, 1.0], x.dtype), x.shape))
+    gm = neighbors.ghost_map(spec, nl, x) if ghosts is None else ghosts
+    ex = neighbors.mirror_velocities(spec, nl, gm, jnp.broadcast_to(jnp.array([1.0, 0.0], x.dtype), x.shape))
+    ey = neighbors.mirror_velocities(spec, nl, gm, jnp.broadcast_to(jnp.array([0.0, 1.0], x.dtype), x.shape))
     eye = jnp.broadcast_to(jnp.eye(2, dtype=x.dtype), (n, 2, 2))
     return jnp.concatenate([eye, jnp.stack([ex, ey], axis=-1), eye[:1]])
 
 
-def ghost_wall_data(cfg, nl, x):
+def ghost_wall_data(cfg, nl, x, ghosts=None):
     """Per ghost (G,): its source's distance from the first reflecting wall, m, that wall's
-    curvature seen from the fluid, 1/m, and the wall's inward normal (G, 2)."""
-    n = cfg.neighbors.capacity
-    xs = x[jnp.minimum(nl.ghost_src, n - 1)]
-    d = jnp.zeros(xs.shape[:1], x.dtype)
-    k = jnp.zeros(xs.shape[:1], x.dtype)
-    nrm = jnp.zeros_like(xs)
-    for w, wall in enumerate(cfg.conduit.walls):
-        sel = nl.ghost_w1 == w
-        d = jnp.where(sel, wall.signed_distance(xs), d)
-        k = jnp.where(sel, wall.curvature_at(xs), k)
-        nrm = jnp.where(sel[:, None], wall.normal_at(xs), nrm)
-    return d, k, nrm
+    curvature seen from the fluid, 1/m, and the wall's inward normal (G, 2) (zeros for an
+    empty slot). ``ghosts``: the :class:`jslug.neighbors.GhostMap` of x if built already."""
+    gm = neighbors.ghost_map(cfg.neighbors, nl, x) if ghosts is None else ghosts
+    return gm.d1, gm.k1, gm.n1
 
 
 @scoped("bends")
-def ghost_area_factor(cfg, nl, x):
+def ghost_area_factor(cfg, nl, x, ghosts=None):
     """Area of each mirror image relative to its source (G,): (1 + k d) / (1 - k d) across a
     wall of curvature k (r_m / r_i in an arc), 1 for a straight wall and for double images."""
-    d_w, k_w, _ = ghost_wall_data(cfg, nl, x)
+    d_w, k_w, _ = ghost_wall_data(cfg, nl, x, ghosts)
     return jnp.where(nl.ghost_w2 >= 0, 1.0, (1.0 + k_w * d_w) / (1.0 - k_w * d_w))
 
 

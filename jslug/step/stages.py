@@ -170,10 +170,9 @@ def pressure_source(cfg, scheme: Scheme, fr: Frame, v_star, prm):
             u = part(cfg, fr, prm)
         unmirrored = u if unmirrored is None else unmirrored + u
     if unmirrored is None:
-        _, vg = neighbors.ghost_positions(spec, nl, x, v_star)
+        vg = neighbors.mirror_velocities(spec, nl, fr.pd.ghosts, v_star)
     else:
-        _, vg = neighbors.ghost_positions(spec, nl, x, v_star - unmirrored)
-        vg = vg + unmirrored
+        vg = neighbors.mirror_velocities(spec, nl, fr.pd.ghosts, v_star - unmirrored) + unmirrored
     div = scheme.divergence(cfg, fr.pd, v_star, jnp.concatenate([v_star, vg]))
     nb_off = ghost_offsets(cfg, nl, x, fr.pd, prm, fr.v)
     source = -(prm.rho / dt) * div
@@ -320,7 +319,7 @@ def shift(cfg, scheme: Scheme, fr: Frame, x_new, v_new, prm, frozen=None):
     dr = jnp.where(fr.active[:, None], dr, 0.0)
     if frozen is not None:
         dr = jnp.where(frozen[:, None], 0.0, dr)
-    _, vgn = neighbors.ghost_positions(cfg.neighbors, fr.nl, fr.x, v_new)
+    vgn = neighbors.mirror_velocities(cfg.neighbors, fr.nl, fr.pd.ghosts, v_new)
     gv = scheme.vector_gradient(cfg, fr.pd, v_new, jnp.concatenate([v_new, vgn]))
     return x_new + dr, carried_velocity(v_new, gv, dr, fr.lam), limited
 
