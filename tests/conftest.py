@@ -108,3 +108,44 @@ def bozkus_coarse(tmp_path_factory):
     """
     path = tmp_path_factory.mktemp("bozkus") / "result.h5"
     return jslug.simulate(bozkus_coarse_scene(), out=path, throw=False), path
+
+
+# ---------------------------------------------------------------- opt-in compile accounting
+# JSLUG_TEST_COMPILE_LOG=DIR: each worker writes DIR/<worker>.jsonl, one line a test (setup,
+# call and teardown together) with its JAX tracing, lowering and XLA compile seconds and its
+# number of XLA compiles of a second or more. Measures where the suite's time goes; off by
+# default (listeners cost nothing then).
+_COMPILE_LOG = os.environ.get("JSLUG_TEST_COMPILE_LOG")
+if _COMPILE_LOG:
+    import json
+    import time
+
+    import jax.monitoring
+
+    _acc = {}
+    _cur = ["(collection)"]
+
+    def _on_duration(name, secs, **_):
+        if name.startswith("/jax/core/compile/"):
+            a = _acc.setdefault(_cur[0], {"trace": 0.0, "lower": 0.0, "compile": 0.0, "big": 0, "hits": 0})
+            key = {"jaxpr_trace_duration": "trace", "jaxpr_to_mlir_module_duration": "lower",
+                   "backend_compile_duration": "compile"}.get(name.rsplit("/", 1)[-1])
+            if key:
+                a[key] += secs
+                a["big"] += key == "compile" and secs >= 1.0
+    jax.monitoring.register_event_duration_secs_listener(_on_duration)
+
+    def _on_event(name, **_):
+        if name == "/jax/compilation_cache/cache_hits":
+            _acc.setdefault(_cur[0], {"trace": 0.0, "lower": 0.0, "compile": 0.0, "big": 0, "hits": 0})["hits"] += 1
+    jax.monitoring.register_event_listener(_on_event)
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        _cur[0] = item.nodeid
+        t0 = time.perf_counter()
+        yield
+        rec = dict(_acc.pop(item.nodeid, {}), test=item.nodeid, wall=time.perf_counter() - t0)
+        os.makedirs(_COMPILE_LOG, exist_ok=True)
+        with open(os.path.join(_COMPILE_LOG, f"{os.environ.get('PYTEST_XDIST_WORKER', 'main')}.jsonl"), "a") as fh:
+            fh.write(json.dumps(rec) + "\n")
