@@ -49,7 +49,8 @@ def compatible_pair_data(cfg, nl, x) -> PairData:
     """:func:`pair_data` with the weights of the corrected divergence and gradient as linear maps
     (:func:`jslug.operators.divergence_weights`), for the compatible scheme."""
     pd = pair_data(cfg, nl, x)
-    return pd._replace(weights=operators.divergence_weights(pd.pairs, pd.Ginv, cfg.V, mirror_table(cfg, nl, x, pd.ghosts)))
+    table = mirror_table(cfg, nl, x, pd.ghosts)
+    return pd._replace(weights=operators.divergence_weights(pd.pairs, pd.Ginv, cfg.V, table))
 
 
 def image_area(cfg, nl, x, ghosts=None):
