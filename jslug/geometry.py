@@ -390,38 +390,34 @@ class PipeWall:
 
     straight = False  # its mirror map is not one fixed reflection
 
+    def reflection(self, x):
+        """(signed distance (...,), inward normal (..., 2), curvature seen from the fluid (...,))
+        at points x, from one :meth:`Centreline.locate`: the mirror image is x - 2 d n (radial
+        in an arc: r_m = 2R - r) and a mirrored vector v - 2 (v.n) n. The curvature is
+        positive where the wall is concave (the outer wall of a bend, centre on the fluid
+        side), negative where it is convex (the inner wall), zero on straight pieces."""
+        _, q, t, k = self.centreline.locate(x)
+        sk = self.side * k
+        return 0.5 * self.D - self.side * q, -self.side * _rot90(t), -sk / (1.0 - sk * 0.5 * self.D)
+
     def signed_distance(self, x):
-        _, q, _, _ = self.centreline.locate(x)
-        return 0.5 * self.D - self.side * q
+        return self.reflection(x)[0]
 
     def normal_at(self, x):
-        _, _, t, _ = self.centreline.locate(x)
-        return -self.side * _rot90(t)
+        return self.reflection(x)[1]
 
     def curvature_at(self, x):
-        """Curvature of the wall as seen from the fluid, 1/m: positive where the wall is
-        concave (the outer wall of a bend, centre on the fluid side), negative where it
-        is convex (the inner wall), zero on straight pieces."""
-        _, _, _, k = self.centreline.locate(x)
-        sk = self.side * k
-        return -sk / (1.0 - sk * 0.5 * self.D)
+        """Curvature of the wall as seen from the fluid, 1/m (:meth:`reflection`)."""
+        return self.reflection(x)[2]
 
     def mirror(self, x):
         """Mirror image through the wall along its normal (radial in an arc: r_m = 2R - r)."""
-        _, q, t, _ = self.centreline.locate(x)
-        d = 0.5 * self.D - self.side * q
-        return x + 2.0 * d[..., None] * self.side * _rot90(t)
+        d, n, _ = self.reflection(x)
+        return x - 2.0 * d[..., None] * n
 
     def mirror_vector(self, x, v):
         n = self.normal_at(x)
         return v - 2.0 * jnp.sum(v * n, axis=-1, keepdims=True) * n
-
-    def reflection(self, x):
-        """(signed distance, inward normal, curvature) at points x from one :meth:`Centreline.locate`
-        (the same values as :meth:`signed_distance`, :meth:`normal_at`, :meth:`curvature_at`)."""
-        _, q, t, k = self.centreline.locate(x)
-        sk = self.side * k
-        return 0.5 * self.D - self.side * q, -self.side * _rot90(t), -sk / (1.0 - sk * 0.5 * self.D)
 
     def outline(self, n_per_piece: int = 64, extend: float = 0.0):
         """Host-side polyline (M, 2) of the wall for drawing, extended ``extend`` m at both ends."""

@@ -21,7 +21,7 @@ class Effect:
             to each wall image's pressure (the Neumann condition at the walls).
         image_area: ``area(cfg, nl, x, ghosts) -> (G,)``, each wall image's area relative to its
             source's (folded into the image's kernel values and its Eq. 14 weight); ``ghosts``
-            is the step's :class:`jslug.neighbors.GhostMap` of x, or None.
+            is the step's :class:`jslug.neighbors.GhostMap` of x.
         image_velocity: ``part(cfg, frame, prm) -> (N, 2)`` m/s, the part of v* that the
             wall images carry unmirrored (its normal part is the Neumann offset's).
         after_correction: ``post(cfg, scheme, frame, x, v, prm, frozen) -> (x, v, records)``

@@ -14,7 +14,7 @@ def ghost_offset(cfg, nl, x, pd, prm, v, src):
     if v is None:
         return None
     from ..step.pairs import ghost_wall_data
-    d_w, k_w, n_w = ghost_wall_data(cfg, nl, x, pd.ghosts)
+    d_w, k_w, n_w = ghost_wall_data(pd.ghosts)
     vs = v[src]
     vn = jnp.sum(vs * n_w, axis=-1)
     ut2 = jnp.sum(vs * vs, axis=-1) - vn * vn
@@ -42,9 +42,9 @@ def validate(scene, declared):
                     f"bend's centre: use a bend radius above {0.5 * conduit.D + scene.H:.4g} m or a smaller d")
 
 
-def image_area(cfg, nl, x, ghosts=None):
+def image_area(cfg, nl, x, ghosts):
     from ..step.pairs import ghost_area_factor
-    return ghost_area_factor(cfg, nl, x, ghosts)
+    return ghost_area_factor(nl, ghosts)
 
 
 EFFECT = Effect("bends", "curved walls: image area factor and centripetal wall pressure", validate=validate,

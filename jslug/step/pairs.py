@@ -53,10 +53,10 @@ def compatible_pair_data(cfg, nl, x) -> PairData:
     return pd._replace(weights=operators.divergence_weights(pd.pairs, pd.Ginv, cfg.V, table))
 
 
-def image_area(cfg, nl, x, ghosts=None):
+def image_area(cfg, nl, x, ghosts):
     """Area of each wall image relative to its source (G,) from the declared effects' hooks
     (curved walls), or None where every image has its source's area. ``ghosts``: the
-    :class:`jslug.neighbors.GhostMap` of x if built already."""
+    :class:`jslug.neighbors.GhostMap` of x."""
     jac = None
     for name, area in effect_registry.hooks(cfg, "image_area"):
         with scope(name):
@@ -77,19 +77,18 @@ def mirror_table(cfg, nl, x, ghosts=None):
     return jnp.concatenate([eye, jnp.stack([ex, ey], axis=-1), eye[:1]])
 
 
-def ghost_wall_data(cfg, nl, x, ghosts=None):
-    """Per ghost (G,): its source's distance from the first reflecting wall, m, that wall's
-    curvature seen from the fluid, 1/m, and the wall's inward normal (G, 2) (zeros for an
-    empty slot). ``ghosts``: the :class:`jslug.neighbors.GhostMap` of x if built already."""
-    gm = neighbors.ghost_map(cfg.neighbors, nl, x) if ghosts is None else ghosts
-    return gm.d1, gm.k1, gm.n1
+def ghost_wall_data(ghosts):
+    """Per ghost (G,) of a :class:`jslug.neighbors.GhostMap`: its source's distance from the
+    first reflecting wall, m, that wall's curvature seen from the fluid, 1/m, and the wall's
+    inward normal (G, 2) (zeros for an empty slot)."""
+    return ghosts.d1, ghosts.k1, ghosts.n1
 
 
 @scoped("bends")
-def ghost_area_factor(cfg, nl, x, ghosts=None):
+def ghost_area_factor(nl, ghosts):
     """Area of each mirror image relative to its source (G,): (1 + k d) / (1 - k d) across a
     wall of curvature k (r_m / r_i in an arc), 1 for a straight wall and for double images."""
-    d_w, k_w, _ = ghost_wall_data(cfg, nl, x, ghosts)
+    d_w, k_w, _ = ghost_wall_data(ghosts)
     return jnp.where(nl.ghost_w2 >= 0, 1.0, (1.0 + k_w * d_w) / (1.0 - k_w * d_w))
 
 
