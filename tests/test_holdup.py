@@ -208,7 +208,7 @@ def test_beta_from_a_real_sph_run(p1e6_run):
 def test_levenberg_marquardt_solves_rosenbrock_batched_without_lapack():
     """The fits' least-squares solver (jslug._optim.least_squares): Rosenbrock's function as
     residuals r = (10 (x1 - x0^2), 1 - x0) has its zero at (1, 1) from any start; the solver
-    reaches it to 1e-8 under vmap, reports the gradient norm it stopped at, stops on a step
+    reaches it to 2e-12 under vmap, reports the gradient norm it stopped at, stops on a step
     below xtol, and its batched program calls no LAPACK kernel (batched LAPACK can deadlock
     XLA's intra-op pool on two cores)."""
     import jax
@@ -225,9 +225,11 @@ def test_levenberg_marquardt_solves_rosenbrock_batched_without_lapack():
     starts = jnp.array([[-1.2, 1.0], [2.0, -3.0], [0.0, 0.0], [5.0, 25.0]])
     fn = jax.jit(jax.vmap(solve))
     x, k, err, val = fn(starts)
-    assert np.allclose(np.asarray(x), 1.0, atol=1e-8), x
-    assert np.all(np.asarray(k) < 200) and np.all(np.asarray(err) <= 1e-12) and np.all(np.asarray(val) < 1e-20)
+    # measured: |x - 1| <= 6.1e-13, 5-24 iterations, loss <= 4.6e-26 (bounds about 3x those)
+    assert np.allclose(np.asarray(x), 1.0, rtol=0, atol=2e-12), x
+    assert np.all(np.asarray(k) <= 72) and np.all(np.asarray(err) <= 1e-12) and np.all(np.asarray(val) < 1.5e-25)
     assert "lapack" not in fn.lower(starts).as_text().lower()
     # a loose xtol stops on the step size, before the gradient tolerance
     s = least_squares(residual, jnp.array([-1.2, 1.0]), maxiter=200, tol=1e-30, gtol=1e-30, xtol=1e-2)
-    assert 0 < int(s.iterations) < 200 and float(s.error) > 1e-30
+    # measured: 18 iterations, gradient norm 0.070 left
+    assert 0 < int(s.iterations) <= 54 and float(s.error) > 0.02
