@@ -23,6 +23,19 @@ Unlike a single run, a sweep does not shrink the active buffer once the model ha
 engaged (the members would each want their own size): a hybrid sweep keeps the
 scene's active capacity throughout.
 
+Beyond one machine, ``executor=`` farms the batches out: any object with the
+``concurrent.futures`` ``submit`` method will do, such as a Dask distributed ``Client``
+(``pip install "jslug[distributed]"``) or a ``ProcessPoolExecutor`` with the "spawn" start
+method (JAX does not survive a fork). Each task is one batch: the worker runs it as a
+sweep of its own, compiled for and sharded over the worker's devices, and the parent
+merges the parts in member order into one :class:`SweepResult`. Members are checked in
+the parent first, so a bad member fails before any work is sent. A member that fails
+on a worker is marked failed with its diagnosis, as in a local sweep; a task that raises
+(a worker that dies, a lost connection) marks its members failed with the error, and
+the other tasks' members finish. Each task sizes its capacities on its own, where a
+local sweep carries grown capacities from one batch to the next; the numbers are the
+same (extra capacity is padding).
+
 Not in sweeps: particle snapshots (only diagnostics and summaries are kept).
 """
 from __future__ import annotations
@@ -127,7 +140,7 @@ def _member(scene, ax, b):
 
 def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = None, travel: float | None = None,
           validate_members: bool = True, progress: bool = False, out=None, fit_beta: bool = False,
-          **axes) -> SweepResult:
+          executor=None, **axes) -> SweepResult:
     """Run ``scene`` for every member of the swept axes, batched with ``vmap``.
 
     Args:
@@ -137,7 +150,9 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
             axes not given keep the scene's value (a scene's ``nu = "auto"`` follows each
             member's P and rho, as in the member's own scene).
         t_end: end time, s (default the scene's).
-        batch_size: members per batch (default all B); each batch reuses the compiled chunk.
+        batch_size: members per batch (default all B; with an executor, B split evenly over its
+            workers where it says how many it has, else all B); each batch reuses the compiled
+            chunk.
         travel: front travel (m) at which the summary reports the front velocity
             (default: the velocity at the last output).
         validate_members: check every member as a scene of its own first (errors name the member).
@@ -145,6 +160,11 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
         fit_beta: also fit the holdup coefficient beta of the corrected (B2) to every completed
             member's front history (:func:`jslug.holdup.fit_beta`, all outputs after the first);
             needs a scene with one block and a diameter D.
+        executor: None runs the batches here, one after another. Otherwise an object with
+            ``submit(fn, *args)`` returning a future with ``result()`` (``concurrent.futures``
+            executors, a Dask distributed ``Client``): each batch is one task, run on a
+            worker as a sweep of its own, and the parts are merged here (see the module
+            docstring). ``timing`` then holds the parts' summed times and ``tasks``.
     Returns:
         :class:`SweepResult`; ``summary`` holds the axes, ``final_time``, ``front_travel``,
         ``front_velocity`` (at ``travel`` or at the end), ``inner_length`` at the end,
@@ -152,6 +172,9 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
         (largest Eq. (15) average at the first monitor point, Pa), with ``fit_beta`` also
         ``beta`` and ``beta_stderr`` (NaN for failed members).
     """
+    if executor is not None and not callable(getattr(executor, "submit", None)):
+        raise TypeError(f"executor must have a concurrent.futures-style submit(fn, *args) method "
+                        f"(a concurrent.futures executor, a dask.distributed Client), got {type(executor).__name__}")
     scene.validate()
     ax = _axes(scene, axes)
     B = len(next(iter(ax.values())))
@@ -162,24 +185,108 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
     bs = B if batch_size is None else int(batch_size)
     if bs < 1:
         raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
-    run = _SweepRun(scene, ax, t_end, progress)
-    bs_dev = int(math.ceil(bs / run.n_dev)) * run.n_dev
-    try:
-        parts = [run.batch(list(range(m0, min(m0 + bs, B))), bs_dev) for m0 in range(0, B, bs)]
-    finally:
-        run.bar.close()  # the last status line, also when a batch raises
-    diags = {name: np.concatenate([d[name] for d, _ in parts], axis=1) for name in parts[0][0]}
-    mons = [m for _, m in parts if m is not None]
-    monitors = {"t": np.concatenate([m[0] for m in mons]), "p": np.concatenate([m[1] for m in mons])} if mons else {}
-    run.timing["total_s"] = time.perf_counter() - run.t0
+    if executor is not None:
+        if batch_size is None:
+            bs = int(math.ceil(B / _worker_count(executor, B)))
+        diags, monitors, status, faults, timing, reallocs = _farm_out(executor, scene, ax, t_end, bs, progress)
+    else:
+        run = _SweepRun(scene, ax, t_end, progress)
+        bs_dev = int(math.ceil(bs / run.n_dev)) * run.n_dev
+        try:
+            parts = [run.batch(list(range(m0, min(m0 + bs, B))), bs_dev) for m0 in range(0, B, bs)]
+        finally:
+            run.bar.close()  # the last status line, also when a batch raises
+        diags = {name: np.concatenate([d[name] for d, _ in parts], axis=1) for name in parts[0][0]}
+        mons = [m for _, m in parts if m is not None]
+        monitors = {"t": np.concatenate([m[0] for m in mons]), "p": np.concatenate([m[1] for m in mons])} if mons else {}
+        run.timing["total_s"] = time.perf_counter() - run.t0
+        status, faults, timing, reallocs = run.status, run.faults, run.timing, run.reallocs
     summary = _summary(scene, ax, diags, travel, monitors)
     if fit_beta:
-        summary.update(_fit_beta(scene, ax, diags, run.status))
-    res = SweepResult(scene=scene, axes=ax, diagnostics=diags, status=run.status, faults=run.faults, summary=summary,
-                      timing=run.timing, reallocations=run.reallocs, monitors=monitors)
+        summary.update(_fit_beta(scene, ax, diags, status))
+    res = SweepResult(scene=scene, axes=ax, diagnostics=diags, status=status, faults=faults, summary=summary,
+                      timing=timing, reallocations=reallocs, monitors=monitors)
     if out is not None:
         res.save(out)
     return res
+
+
+def _worker_count(executor, B):
+    """How many tasks the executor runs at once, where it says (concurrent.futures executors,
+    a Dask Client), at most B; 1 (one task for all members) where it does not."""
+    n = getattr(executor, "_max_workers", None)  # ThreadPoolExecutor, ProcessPoolExecutor
+    if n is None and callable(getattr(executor, "nthreads", None)):  # dask.distributed.Client
+        try:
+            n = len(executor.nthreads())
+        except Exception:  # a client that cannot reach its scheduler says so at submit
+            n = None
+    return max(1, min(int(n), B)) if n else 1
+
+
+def _sweep_part(scene, ax_part, t_end):
+    """One task of a farmed-out sweep, run on a worker: a local sweep of the part's members
+    (checked by the parent), returned as plain arrays and lists."""
+    res = sweep(scene, t_end=t_end, validate_members=False, **ax_part)
+    return {"diagnostics": res.diagnostics, "monitors": res.monitors, "status": res.status, "faults": res.faults,
+            "timing": res.timing, "reallocations": res.reallocations}
+
+
+def _farm_out(executor, scene, ax, t_end, bs, progress):
+    """Submit one task per batch of bs members and merge the parts in member order."""
+    B = len(next(iter(ax.values())))
+    t0 = time.perf_counter()
+    starts = list(range(0, B, bs))
+    futures = [executor.submit(_sweep_part, scene, {k: a[m0:m0 + bs] for k, a in ax.items()}, t_end)
+               for m0 in starts]
+    n_out = int(math.ceil(t_end / scene.output_interval - 1e-9))
+    bar = Progress(B * n_out, progress, head="{done:.0f}/{total:.0f} member-outputs", rate_unit="member-steps/s")
+    parts, errors, done, steps = [], {}, 0, 0
+    try:
+        for m0, fut in zip(starts, futures):
+            n = min(bs, B - m0)
+            try:
+                part = fut.result()
+            except Exception as e:  # the task's members fail; the other tasks' members finish
+                part, errors[m0] = None, f"the worker's task raised {type(e).__name__}: {e}"
+            parts.append(part)
+            done += n * n_out
+            if part is not None:
+                steps += int(np.sum(part["diagnostics"]["steps"][-1]))
+            bar.update(done, steps, compiled=True)
+    finally:
+        bar.close()
+    ok = [p for p in parts if p is not None]
+    if not ok:
+        raise RuntimeError("every task of the sweep failed; the first: " + next(iter(errors.values())))
+    names, M = list(ok[0]["diagnostics"]), ok[0]["diagnostics"]["time"].shape[0]
+    diags = {k: [] for k in names}
+    status, faults, reallocs, mt, mp = [], [], [], [], []
+    timing = {"compile_and_first_chunk_s": 0.0, "run_s": 0.0, "batches": 0, "tasks": len(starts)}
+    for m0, part in zip(starts, parts):
+        n = min(bs, B - m0)
+        if part is None:
+            for k in names:
+                diags[k].append(np.full((M, n), np.nan))
+            status += ["failed"] * n
+            faults += [errors[m0]] * n
+            if ok[0]["monitors"]:
+                mt.append(np.full((n,) + ok[0]["monitors"]["t"].shape[1:], np.nan))
+                mp.append(np.full((n,) + ok[0]["monitors"]["p"].shape[1:], np.nan))
+            continue
+        for k in names:
+            diags[k].append(part["diagnostics"][k])
+        status += part["status"]
+        faults += part["faults"]
+        reallocs += [{**r, "batch_start": m0 + r.get("batch_start", 0)} for r in part["reallocations"]]
+        if part["monitors"]:
+            mt.append(part["monitors"]["t"])
+            mp.append(part["monitors"]["p"])
+        for k in ("compile_and_first_chunk_s", "run_s", "batches"):
+            timing[k] += part["timing"][k]
+    diags = {k: np.concatenate(v, axis=1) for k, v in diags.items()}
+    monitors = {"t": np.concatenate(mt), "p": np.concatenate(mp)} if mt else {}
+    timing["total_s"] = time.perf_counter() - t0
+    return diags, monitors, status, faults, timing, reallocs
 
 
 def _check_members(scene, ax, fit_beta, validate_members):

@@ -1,12 +1,14 @@
 """Batch sweeps (jslug.sweep): members equal single runs, capacities grow for the batch,
 failed members are marked while the others finish, bad input is named, HDF5 round trip,
-and the batch axis shards over two host devices. The hybrid model in a sweep is tested in
+the batch axis shards over two host devices, and a sweep farmed out to a Dask cluster of
+two worker processes equals the local one (a lost task fails only its own members). The hybrid model in a sweep is tested in
 tests/test_hybrid.py (against its frictional slug's single run)."""
 import json
 import os
 import subprocess
 import sys
 import textwrap
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import replace
 
 import numpy as np
@@ -66,6 +68,7 @@ def test_summary_table_and_hdf5_round_trip(swept):
     np.testing.assert_array_equal(back.diagnostics["front_position"], res.diagnostics["front_position"])
 
 
+@pytest.mark.xdist_group("farm")
 def test_failed_member_is_marked_and_the_others_finish():
     sc = _scene(solver=jslug.Solver())
     res = jslug.sweep(sc, P=[2e3, 5e7], validate_members=False)
@@ -133,3 +136,75 @@ def test_batch_shards_over_two_host_devices(swept):
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got["devices"] == 2
     np.testing.assert_allclose(np.asarray(got["fp"]), res.diagnostics["front_position"], rtol=1e-9)
+
+
+# the farm-out tests run the failed-member test's scene in batches of two members: the same
+# compiled program (this worker's jit cache; the Dask workers read it from the session's
+# persistent compilation cache, which they inherit through the environment)
+FARM_P = [2e3, 3e3, 4e3, 5e7]
+
+
+@pytest.fixture(scope="module")
+def farm_local():
+    sc = _scene(solver=jslug.Solver())
+    return sc, jslug.sweep(sc, P=FARM_P, batch_size=2, validate_members=False)
+
+
+def _assert_same_members(got, ref, members):
+    for key in ref.diagnostics:
+        np.testing.assert_array_equal(got.diagnostics[key][:, members], ref.diagnostics[key][:, members], err_msg=key)
+    for key in ref.summary:
+        np.testing.assert_array_equal(got.summary[key][members], ref.summary[key][members], err_msg=key)
+
+
+@pytest.mark.xdist_group("farm")
+def test_sweep_farmed_out_to_a_dask_cluster_equals_the_local_sweep(farm_local):
+    from dask.distributed import Client, LocalCluster
+    sc, ref = farm_local
+    assert ref.status == ["completed"] * 3 + ["failed"]
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        # batch_size from the cluster: 4 members over 2 workers, one task each
+        res = jslug.sweep(sc, P=FARM_P, executor=client, validate_members=False)
+    assert res.timing["tasks"] == 2 and res.timing["batches"] == 2
+    # the member that fails on the second worker is marked with its diagnosis; its
+    # batch mate on that worker and the first worker's members finish
+    assert res.status == ref.status and res.faults == ref.faults
+    assert "CFL" in res.faults[3]
+    assert res.diagnostics["time"][-1, 2] == pytest.approx(sc.t_end)
+    _assert_same_members(res, ref, [0, 1, 2, 3])
+
+
+class _LosesATask:
+    """A concurrent.futures executor whose task for the members from P = 4e3 Pa on is lost."""
+
+    def __init__(self, pool, lose_all=False):
+        self.pool, self.lose_all = pool, lose_all
+
+    def submit(self, fn, *args):
+        if self.lose_all or args[1]["P"][0] == 4e3:
+            f = Future()
+            f.set_exception(ConnectionError("worker tcp://10.0.0.7:4011 lost"))
+            return f
+        return self.pool.submit(fn, *args)
+
+
+@pytest.mark.xdist_group("farm")
+def test_a_lost_task_fails_its_own_members_and_bad_executors_are_named(farm_local):
+    sc, ref = farm_local
+    with ThreadPoolExecutor(2) as pool:
+        res = jslug.sweep(sc, P=FARM_P, batch_size=2, executor=_LosesATask(pool), validate_members=False)
+        assert res.status == ["completed", "completed", "failed", "failed"]
+        assert res.faults[:2] == ["", ""]
+        assert all("ConnectionError: worker tcp://10.0.0.7:4011 lost" in f for f in res.faults[2:])
+        _assert_same_members(res, ref, [0, 1])
+        assert np.all(np.isnan(res.diagnostics["front_position"][:, 2:]))
+        assert np.all(np.isnan(res.summary["front_velocity"][2:]))
+        with pytest.raises(RuntimeError, match="every task of the sweep failed.*ConnectionError"):
+            jslug.sweep(sc, P=FARM_P, batch_size=2, executor=_LosesATask(pool, lose_all=True), validate_members=False)
+        # a thread pool: batch_size defaults to the members split over its two workers
+        res = jslug.sweep(sc, P=FARM_P, executor=pool, validate_members=False)
+    assert res.timing["tasks"] == 2
+    _assert_same_members(res, ref, [0, 1, 2, 3])
+    with pytest.raises(TypeError, match="executor must have a concurrent.futures-style submit"):
+        jslug.sweep(sc, P=FARM_P, executor=object())
