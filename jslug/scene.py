@@ -474,6 +474,12 @@ class Scene:
         if s.dtype not in ("float64", "float32"):
             raise SceneError(f"solver.dtype must be 'float64' or 'float32', got {s.dtype!r}")
         finite_pos("solver.cg_tol", s.cg_tol)
+        if s.dtype == "float32" and s.cg_tol < 1e-6:
+            # the residual of a float32 PPE stalls near its rounding level (eps = 1.2e-7 times
+            # the operator's condition): CG would run to its cap at the first step
+            raise SceneError(f"solver.cg_tol = {s.cg_tol:g} cannot be met in float32 (solver.dtype), whose "
+                             f"residuals stall near 1e-7: set solver.cg_tol = 1e-5 (tested) or looser, "
+                             f"or use float64")
         finite_pos("solver.cfl_max", s.cfl_max)
         finite_pos("solver.cfl_target", s.cfl_target)
         if not (isinstance(s.wall_gap, (int, float)) and 0 <= s.wall_gap < 1):

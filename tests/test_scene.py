@@ -25,6 +25,7 @@ def base(**kw):
     (dict(effects=("gravity", "free_surface", "drive", "monitors")), ["'monitors' needs monitor points"]),
     (dict(effects=("gravity", "drive")), ["free_surface"]),
     (dict(effects=("gravity", "free_surface")), ["'drive' is not in effects"]),
+    (dict(solver=jslug.Solver(dtype="float32")), ["solver.cg_tol = 1e-08 cannot be met in float32", "1e-5"]),
 ])
 def test_invalid_parameters_raise_named_errors(kw, words):
     with pytest.raises(SceneError) as e:
