@@ -41,6 +41,26 @@ def _jaxopt():
     return jaxopt
 
 
+def spd_solve(A, b):
+    """x with A x = b for a small symmetric positive definite (n, n) A (n static): a Cholesky
+    factorisation A = L L^T unrolled in jnp, then the two triangular solves. No LAPACK call
+    (under ``vmap`` on two cores LAPACK kernels can deadlock; see :mod:`jslug.pressure`). A
+    pivot that round-off leaves at or below zero is floored at the dtype's tiny."""
+    n = A.shape[0]
+    L = {}
+    for j in range(n):
+        L[j, j] = jnp.sqrt(jnp.maximum(A[j, j] - sum(L[j, k] ** 2 for k in range(j)), jnp.finfo(A.dtype).tiny))
+        for i in range(j + 1, n):
+            L[i, j] = (A[i, j] - sum(L[i, k] * L[j, k] for k in range(j))) / L[j, j]
+    y = {}
+    for i in range(n):
+        y[i] = (b[i] - sum(L[i, k] * y[k] for k in range(i))) / L[i, i]
+    z = {}
+    for i in reversed(range(n)):
+        z[i] = (y[i] - sum(L[k, i] * z[k] for k in range(i + 1, n))) / L[i, i]
+    return jnp.stack([z[i] for i in range(n)])
+
+
 def least_squares(residual, x0, *, maxiter: int, tol: float, gtol: float, xtol: float) -> Solution:
     """Minimum of 0.5 |residual(x)|^2 from ``x0`` by Levenberg-Marquardt (Madsen and Nielsen,
     "Introduction to Optimization and Data Fitting", Algorithm 6.18: the algorithm jaxopt's
@@ -72,21 +92,6 @@ def least_squares(residual, x0, *, maxiter: int, tol: float, gtol: float, xtol: 
         # residual and Jacobian (m, n) together: n jvps of one batched evaluation
         return jax.vmap(lambda e: jax.jvp(residual, (x,), (e,)), out_axes=(None, 1))(eye)
 
-    def solve_spd(A, b):
-        # Cholesky A = L L^T, unrolled for the static n, then the two triangular solves
-        L = {}
-        for j in range(n):
-            L[j, j] = jnp.sqrt(jnp.maximum(A[j, j] - sum(L[j, k] ** 2 for k in range(j)), jnp.finfo(A.dtype).tiny))
-            for i in range(j + 1, n):
-                L[i, j] = (A[i, j] - sum(L[i, k] * L[j, k] for k in range(j))) / L[j, j]
-        y = {}
-        for i in range(n):
-            y[i] = (b[i] - sum(L[i, k] * y[k] for k in range(i))) / L[i, i]
-        z = {}
-        for i in reversed(range(n)):
-            z[i] = (y[i] - sum(L[k, i] * z[k] for k in range(i + 1, n))) / L[i, i]
-        return jnp.stack([z[i] for i in range(n)])
-
     r0, J0 = value_and_jacobian(x0)
     A0 = J0.T @ J0
     g0 = J0.T @ r0
@@ -101,7 +106,7 @@ def least_squares(residual, x0, *, maxiter: int, tol: float, gtol: float, xtol: 
     def body(c):
         k, x, r, J, g, mu, nu, _ = c
         A = J.T @ J
-        h = solve_spd(A + mu * eye, -g)
+        h = spd_solve(A + mu * eye, -g)
         small = jnp.sqrt(jnp.sum(h * h)) <= xtol * (jnp.sqrt(jnp.sum(x * x)) + xtol)
         x_new = x + h
         r_new, J_new = value_and_jacobian(x_new)

@@ -53,13 +53,20 @@ def test_fit_two_free_parameters_recovers_both(rng, second):
     assert abs(got - truth) < 4 * err  # the standard error is honest
 
 
-def test_batch_fit_is_one_compilation_and_its_stderr_matches_the_scatter(rng):
+def test_batch_fit_is_one_compilation_and_its_stderr_matches_the_scatter(rng, monkeypatch):
     B = 16
     rows = [_synthetic(rng) for _ in range(B)]
     X = np.stack([r[1] for r in rows])
     U = np.stack([r[2] for r in rows])
     before = holdup.compiled_fits()
+    calls, fit_jit = [], holdup._fit_jit
+    monkeypatch.setattr(holdup, "_fit_jit", lambda *a, **kw: calls.append((a, kw)) or fit_jit(*a, **kw))
     res = holdup.fit_beta_batch(X, U, **KW, beta0=np.linspace(0.005, 0.2, B))
+    # the batched program calls no LAPACK kernel (the fit's solves and the standard errors'
+    # inverse are unrolled Cholesky factorisations; batched LAPACK can deadlock on two cores)
+    monkeypatch.undo()
+    (a, kw), = calls
+    assert kw["batched"] and "lapack" not in fit_jit.lower(*a, **kw).as_text().lower()
     assert holdup.compiled_fits() == before + 1
     res2 = holdup.fit_beta_batch(X[::-1].copy(), U[::-1].copy(), **KW, beta0=0.05)
     assert holdup.compiled_fits() == before + 1  # same shapes: no recompilation
