@@ -2,7 +2,10 @@
 float32, and a 64-member sweep (issue 19's GPU check; driven by ``benchmarks/gpu.sh``).
 
 The step scenes are ``step_cost.py``'s family: horizontal slugs in D = 0.01 m at
-d = D / 8, as long as the particle count asks (so 10k matches step_cost's 10k row). For
+d = D / 8, as long as the particle count asks (so 10k matches step_cost's 10k row; the
+1M slug is 139 m long and steps at dt = 1.7e-5 s, the largest its CFL check accepts, where
+the others use 2e-5 s). CG iterations grow with the slug's length (the axial coarse space
+has 64 nodes), so the long slugs' steps are dearer per particle. For
 each size and dtype: the chunk's compile time, the wall time per step (median of
 repeats, compile excluded, from the state the first chunk reached, neighbour rebuilds
 included where the chunk rebuilds), particle-steps/s, CG iterations per step, the
@@ -59,6 +62,9 @@ def _peak_bytes(dev):
 
 def measure_step(n_target, dtype, steps, repeats):
     sc = scene_for(n_target)
+    if sc.dt > sc.max_stable_dt():  # the longest slugs' velocity scale: the largest dt the check accepts, to 1e-6 s
+        dt = float(np.floor(sc.max_stable_dt() * 1e6) / 1e6)
+        sc = sc.replace(dt=dt, output_interval=100 * dt)
     # float32 residuals stall near 1e-7: the tolerance the float32 tests use
     sc = sc.replace(solver=replace(sc.solver, dtype=dtype, cg_tol=sc.solver.cg_tol if dtype == "float64" else 1e-5))
     t0 = time.perf_counter()
@@ -147,6 +153,8 @@ def report(meta, rows, sweep, out, tag):
                           f"batch: {sweep['cold_s']:.1f} s cold (compile included), {sweep['warm_s']:.2f} s warm, "
                           f"{sweep['member_steps_per_s']:.3g} member-steps/s; {sweep['completed']} completed; "
                           f"warm equals cold: {sweep['same_as_cold']}.")
+    if meta.get("note"):
+        lines += ["", meta["note"]]
     if meta.get("skipped"):
         lines += ["", "Skipped (estimated past the time budget): " + ", ".join(meta["skipped"])]
     lines += ["", "x CPU: against `gpu_cpu.json`, this script run on the 2-core CPU machine, same size and dtype "
@@ -168,13 +176,14 @@ def main(argv=None):
     ap.add_argument("--members", type=int, default=64, help="sweep members (0: no sweep)")
     ap.add_argument("--budget-s", type=float, default=540.0, help="skip a size estimated to end past this wall time")
     ap.add_argument("--out", default=str(RESULTS))
+    ap.add_argument("--note", default="", help="a line for the report (what else ran beside it)")
     a = ap.parse_args(argv)
     t_start = time.perf_counter()
     dev = jax.devices()[0]
     tag = "gpu_cpu" if dev.platform == "cpu" else "gpu"
     meta = {"device": f"{dev.platform}: {getattr(dev, 'device_kind', '')}", "jax": jax.__version__,
             "machine": platform.machine(), "cpus": os.cpu_count(), "steps": a.steps, "repeats": a.repeats,
-            "date": time.strftime("%Y-%m-%d"), "skipped": []}
+            "date": time.strftime("%Y-%m-%d"), "skipped": [], "note": a.note}
     rows, sweep, last = [], None, None  # last: (particles, wall s) of the previous size
     for dtype in a.dtypes:
         for n in sorted(a.sizes):

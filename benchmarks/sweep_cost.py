@@ -5,9 +5,13 @@ to t = 0.02 s), swept over 16 values of P. Sequential: jslug.simulate for each m
 (the first run compiles, the others reuse the compiled step). Sweep: jslug.sweep
 over the same 16 values in one batch, and in batches of 4. Wall time with compile
 included (a fresh process state: the step caches are cleared first) and excluded
-(a second, warm call). Writes benchmarks/results/sweep_cost.{json,md}.
+(a second, warm call). With ``--dask-workers N``, also the sweep farmed out to a Dask
+``LocalCluster`` of N single-threaded worker processes (``executor=``): cold (the workers
+compile; no shared compilation cache) and warm (a second sweep on the same cluster), and
+whether the merged result equals the in-process one. Writes
+benchmarks/results/sweep_cost.{json,md}.
 
-    python benchmarks/sweep_cost.py [--members 16]
+    python benchmarks/sweep_cost.py [--members 16] [--dask-workers 2]
 """
 from __future__ import annotations
 
@@ -47,6 +51,7 @@ def timed(fn):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--members", type=int, default=16)
+    ap.add_argument("--dask-workers", type=int, default=0)
     a = ap.parse_args()
     sc = scene()
     Ps = np.linspace(2e3, 5e3, a.members)
@@ -62,6 +67,19 @@ def main():
         err = max(float(np.max(np.abs(res.diagnostics["front_velocity"][:, b] - runs[b].diagnostics["front_velocity"])))
                   for b in range(a.members))
         rows[f"sweep, batches of {bs}"] = {"cold_s": t_cold, "warm_s": t_warm, "max_abs_front_velocity_diff": err}
+    if a.dask_workers:
+        from dask.distributed import Client, LocalCluster
+        bs = int(np.ceil(a.members / a.dask_workers))
+        ref = jslug.sweep(sc, P=Ps, batch_size=bs)
+        with LocalCluster(n_workers=a.dask_workers, threads_per_worker=1, processes=True,
+                          dashboard_address=None) as cluster, Client(cluster) as client:
+            t_cold, res = timed(lambda: jslug.sweep(sc, P=Ps, executor=client))
+            t_warm, res = timed(lambda: jslug.sweep(sc, P=Ps, executor=client))
+        err = max(float(np.max(np.abs(res.diagnostics["front_velocity"][:, b] - runs[b].diagnostics["front_velocity"])))
+                  for b in range(a.members))
+        same = all(np.array_equal(res.diagnostics[k], ref.diagnostics[k]) for k in ref.diagnostics)
+        rows[f"sweep, {a.dask_workers} Dask workers (batches of {bs})"] = {
+            "cold_s": t_cold, "warm_s": t_warm, "max_abs_front_velocity_diff": err, "equals_in_process": same}
     dev = jax.devices()[0]
     meta = {"device": f"{dev.platform}: {getattr(dev, 'device_kind', '')}", "devices": len(jax.devices()),
             "jax": jax.__version__, "machine": platform.machine(), "cpus": os.cpu_count(), "members": a.members,
@@ -79,6 +97,8 @@ def main():
     lines += ["", "Largest difference of any member's front velocity from its own sequential run: "
               + ", ".join(f"{k}: {r['max_abs_front_velocity_diff']:.1e} m/s" for k, r in rows.items()
                           if "max_abs_front_velocity_diff" in r)]
+    lines += [f"{k}: merged result equal to the in-process sweep with the same batches: {r['equals_in_process']}"
+              for k, r in rows.items() if "equals_in_process" in r]
     (OUT / "sweep_cost.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
