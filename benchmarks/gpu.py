@@ -99,8 +99,9 @@ def measure_step(n_target, dtype, steps, repeats):
             "peak_device_bytes": _peak_bytes(jax.devices()[0])}
 
 
-def measure_sweep(members):
-    sc = sweep_scene()
+def measure_sweep(members, scene=None):
+    """A sweep of ``members`` values of P over ``scene`` (default sweep_cost.py's slug), cold and warm."""
+    sc = sweep_scene() if scene is None else scene
     Ps = np.linspace(2e3, 5e3, members)
     t0 = time.perf_counter()
     cold = jslug.sweep(sc, P=Ps)
