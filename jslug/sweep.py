@@ -32,9 +32,9 @@ merges the parts in member order into one :class:`SweepResult`. Members are chec
 the parent first, so a bad member fails before any work is sent. A member that fails
 on a worker is marked failed with its diagnosis, as in a local sweep; a task that raises
 (a worker that dies, a lost connection) marks its members failed with the error, and
-the other tasks' members finish. Each task sizes its capacities on its own, where a
-local sweep carries grown capacities from one batch to the next; the numbers are the
-same (extra capacity is padding).
+the other tasks' members finish. Every task gets the particle slots of the sweep's longest
+member (an L0 sweep), as a local batch does; each sizes its neighbour and ghost capacities
+on its own, where a local sweep carries grown capacities from one batch to the next.
 
 Not in sweeps: particle snapshots (only diagnostics and summaries are kept).
 """
@@ -190,17 +190,7 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
             bs = int(math.ceil(B / _worker_count(executor, B)))
         diags, monitors, status, faults, timing, reallocs = _farm_out(executor, scene, ax, t_end, bs, progress)
     else:
-        run = _SweepRun(scene, ax, t_end, progress)
-        bs_dev = int(math.ceil(bs / run.n_dev)) * run.n_dev
-        try:
-            parts = [run.batch(list(range(m0, min(m0 + bs, B))), bs_dev) for m0 in range(0, B, bs)]
-        finally:
-            run.bar.close()  # the last status line, also when a batch raises
-        diags = {name: np.concatenate([d[name] for d, _ in parts], axis=1) for name in parts[0][0]}
-        mons = [m for _, m in parts if m is not None]
-        monitors = {"t": np.concatenate([m[0] for m in mons]), "p": np.concatenate([m[1] for m in mons])} if mons else {}
-        run.timing["total_s"] = time.perf_counter() - run.t0
-        status, faults, timing, reallocs = run.status, run.faults, run.timing, run.reallocs
+        diags, monitors, status, faults, timing, reallocs = _run_local(scene, ax, t_end, bs, progress)
     summary = _summary(scene, ax, diags, travel, monitors)
     if fit_beta:
         summary.update(_fit_beta(scene, ax, diags, status))
@@ -209,6 +199,25 @@ def sweep(scene: Scene, *, t_end: float | None = None, batch_size: int | None = 
     if out is not None:
         res.save(out)
     return res
+
+
+def _run_local(scene, ax, t_end, bs, progress, base=None):
+    """The batches of bs members one after another, here. base: the scene whose particle
+    slots and capacities every member gets (default: the longest member with an L0 axis,
+    else the scene; a farmed-out task is given the whole sweep's, so its shapes are the
+    local sweep's)."""
+    B = len(next(iter(ax.values())))
+    run = _SweepRun(scene, ax, t_end, progress, base)
+    bs_dev = int(math.ceil(bs / run.n_dev)) * run.n_dev
+    try:
+        parts = [run.batch(list(range(m0, min(m0 + bs, B))), bs_dev) for m0 in range(0, B, bs)]
+    finally:
+        run.bar.close()  # the last status line, also when a batch raises
+    diags = {name: np.concatenate([d[name] for d, _ in parts], axis=1) for name in parts[0][0]}
+    mons = [m for _, m in parts if m is not None]
+    monitors = {"t": np.concatenate([m[0] for m in mons]), "p": np.concatenate([m[1] for m in mons])} if mons else {}
+    run.timing["total_s"] = time.perf_counter() - run.t0
+    return diags, monitors, run.status, run.faults, run.timing, run.reallocs
 
 
 def _worker_count(executor, B):
@@ -223,12 +232,12 @@ def _worker_count(executor, B):
     return max(1, min(int(n), B)) if n else 1
 
 
-def _sweep_part(scene, ax_part, t_end):
-    """One task of a farmed-out sweep, run on a worker: a local sweep of the part's members
-    (checked by the parent), returned as plain arrays and lists."""
-    res = sweep(scene, t_end=t_end, validate_members=False, **ax_part)
-    return {"diagnostics": res.diagnostics, "monitors": res.monitors, "status": res.status, "faults": res.faults,
-            "timing": res.timing, "reallocations": res.reallocations}
+def _sweep_part(scene, ax_part, t_end, base):
+    """One task of a farmed-out sweep, run on a worker: the part's members (checked by the
+    parent) in one local batch, as plain arrays and lists."""
+    B = len(next(iter(ax_part.values())))
+    keys = ("diagnostics", "monitors", "status", "faults", "timing", "reallocations")
+    return dict(zip(keys, _run_local(scene, ax_part, t_end, B, False, base)))
 
 
 def _farm_out(executor, scene, ax, t_end, bs, progress):
@@ -236,7 +245,9 @@ def _farm_out(executor, scene, ax, t_end, bs, progress):
     B = len(next(iter(ax.values())))
     t0 = time.perf_counter()
     starts = list(range(0, B, bs))
-    futures = [executor.submit(_sweep_part, scene, {k: a[m0:m0 + bs] for k, a in ax.items()}, t_end)
+    # every task gets the local sweep's base (the longest member's slots with an L0 axis)
+    base = _member(scene, ax, int(np.argmax(ax["L0"]))) if "L0" in ax else scene
+    futures = [executor.submit(_sweep_part, scene, {k: a[m0:m0 + bs] for k, a in ax.items()}, t_end, base)
                for m0 in starts]
     n_out = int(math.ceil(t_end / scene.output_interval - 1e-9))
     bar = Progress(B * n_out, progress, head="{done:.0f}/{total:.0f} member-outputs", rate_unit="member-steps/s")
@@ -315,14 +326,16 @@ class _SweepRun:
     """What the batches of one sweep share: capacities (grown by earlier batches), the volume
     reference, member status, reallocations, timing and the progress bar."""
 
-    def __init__(self, scene, ax, t_end, progress):
+    def __init__(self, scene, ax, t_end, progress, base=None):
         self.scene, self.ax, self.t_end = scene, ax, t_end
         self.devices = jax.local_devices()
         self.n_dev = len(self.devices)
         self.t0 = time.perf_counter()
         B = len(next(iter(ax.values())))
         # slots, neighbour and wall capacities for the longest member (all members with an L0 axis)
-        self.base = _member(scene, ax, int(np.argmax(ax["L0"]))) if "L0" in ax else scene
+        if base is None:
+            base = _member(scene, ax, int(np.argmax(ax["L0"]))) if "L0" in ax else scene
+        self.base = base
         _, _, self.x0, self.v0, self.act = self.base.build(validate=False)
         self.n_out = int(math.ceil(t_end / scene.output_interval - 1e-9))
         self.done, self.total, self.steps = 0, B * self.n_out, 0  # steps: of the members of finished batches

@@ -208,3 +208,23 @@ def test_a_lost_task_fails_its_own_members_and_bad_executors_are_named(farm_loca
     _assert_same_members(res, ref, [0, 1, 2, 3])
     with pytest.raises(TypeError, match="executor must have a concurrent.futures-style submit"):
         jslug.sweep(sc, P=FARM_P, executor=object())
+
+
+def test_a_farmed_out_slug_length_sweep_keeps_the_longest_members_slots():
+    """Each task of an L0 sweep gets the whole sweep's particle slots (the longest member's),
+    as a local batch does, so the merged result equals the local sweep in batches of one bit
+    for bit. With its own longest member's slots, the short slug's task differed by up to
+    2.3e-9 relative in the front velocity (measured). The volume alone differs by round-off
+    (4.2e-16 measured): each task takes its volume reference (the median interior kernel sum)
+    from its own first member, a local sweep from the sweep's first."""
+    sc = _scene(solver=jslug.Solver(), output_interval=0.001)
+    L0s, Ps = [0.06, 0.1], [3e3, 2e3]
+    ref = jslug.sweep(sc, L0=L0s, P=Ps, batch_size=1)
+    with ThreadPoolExecutor(2) as pool:
+        res = jslug.sweep(sc, L0=L0s, P=Ps, executor=pool)
+    assert res.timing["tasks"] == 2 and res.status == ref.status == ["completed", "completed"]
+    for key in ref.diagnostics:
+        if key == "fluid_volume":
+            np.testing.assert_allclose(res.diagnostics[key], ref.diagnostics[key], rtol=1e-14, atol=0)
+        else:
+            np.testing.assert_array_equal(res.diagnostics[key], ref.diagnostics[key], err_msg=key)
