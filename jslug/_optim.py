@@ -42,8 +42,9 @@ def _jaxopt():
 
 
 def spd_solve(A, b):
-    """x with A x = b for a small symmetric positive definite (n, n) A (n static): a Cholesky
-    factorisation A = L L^T unrolled in jnp, then the two triangular solves. No LAPACK call
+    """x with A x = b for a small symmetric positive definite (n, n) A (n static) and b (n,) or
+    (n, k) (k right-hand sides at once): a Cholesky factorisation A = L L^T unrolled in jnp,
+    then the two triangular solves. No LAPACK call
     (under ``vmap`` on two cores LAPACK kernels can deadlock; see :mod:`jslug.pressure`). A
     pivot that round-off leaves at or below zero is floored at the dtype's tiny."""
     n = A.shape[0]

@@ -371,8 +371,8 @@ def _fit_core(x, u, t, w, nominal, consts, beta0, mask, *, use_ode, n_steps, max
     JTJ = J.T @ J + jnp.diag(jnp.where(mask, 0.0, 1.0))
     n_free = jnp.sum(mask)
     s2 = jnp.sum(w * r * r) / jnp.maximum(wsum - n_free, 1.0)
-    # the diagonal of JTJ^-1, column by column (no LAPACK call in a batched fit)
-    inv_diag = jnp.stack([spd_solve(JTJ, e)[i] for i, e in enumerate(jnp.eye(JTJ.shape[0], dtype=JTJ.dtype))])
+    # the diagonal of JTJ^-1, one factorisation for all columns (no LAPACK call in a batched fit)
+    inv_diag = jnp.diag(spd_solve(JTJ, jnp.eye(JTJ.shape[0], dtype=JTJ.dtype)))
     se = jnp.where(mask, jnp.sqrt(jnp.maximum(s2 * inv_diag, 0.0)), 0.0)
     final_loss = loss(phi)
     return {"beta": nat[0], "P": nat[1], "f": nat[2], "beta_stderr": se[0], "P_stderr": se[1], "f_stderr": se[2],
