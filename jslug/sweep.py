@@ -130,6 +130,12 @@ def _axes(scene, axes):
     return out
 
 
+def _base(scene, ax):
+    """The scene whose particle slots and capacities every member gets: the longest member
+    with an L0 axis, else the scene itself."""
+    return _member(scene, ax, int(np.argmax(ax["L0"]))) if "L0" in ax else scene
+
+
 def _member(scene, ax, b):
     """Member b of a sweep as a scene of its own."""
     kw = {k: float(a[b]) for k, a in ax.items() if k in SCALAR_AXES}
@@ -245,8 +251,7 @@ def _farm_out(executor, scene, ax, t_end, bs, progress):
     B = len(next(iter(ax.values())))
     t0 = time.perf_counter()
     starts = list(range(0, B, bs))
-    # every task gets the local sweep's base (the longest member's slots with an L0 axis)
-    base = _member(scene, ax, int(np.argmax(ax["L0"]))) if "L0" in ax else scene
+    base = _base(scene, ax)  # every task gets the local sweep's slots and capacities
     futures = [executor.submit(_sweep_part, scene, {k: a[m0:m0 + bs] for k, a in ax.items()}, t_end, base)
                for m0 in starts]
     n_out = int(math.ceil(t_end / scene.output_interval - 1e-9))
@@ -333,9 +338,7 @@ class _SweepRun:
         self.t0 = time.perf_counter()
         B = len(next(iter(ax.values())))
         # slots, neighbour and wall capacities for the longest member (all members with an L0 axis)
-        if base is None:
-            base = _member(scene, ax, int(np.argmax(ax["L0"]))) if "L0" in ax else scene
-        self.base = base
+        self.base = _base(scene, ax) if base is None else base
         _, _, self.x0, self.v0, self.act = self.base.build(validate=False)
         self.n_out = int(math.ceil(t_end / scene.output_interval - 1e-9))
         self.done, self.total, self.steps = 0, B * self.n_out, 0  # steps: of the members of finished batches
