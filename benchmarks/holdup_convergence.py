@@ -17,9 +17,11 @@ For each run it estimates beta three ways, each with its standard error:
   depth divides the same volume by the film's length, so it carries the start-up's extra
   shedding and converges only over long travel (the paper reads it from 4 m to 22 m); the
   growth rate measures the shedding in the window alone;
-then, per estimate and P, the spread over the resolutions, the observed order and a
-Richardson-extrapolated value with a band (the difference between the extrapolation and
-the finest run, or the finest run's standard error, whichever is larger).
+then, per estimate and P, the spread over the resolutions, the observed order from the
+finest three (:func:`observed_order`, for any refinement ratios) and a
+Richardson-extrapolated value with a band (the largest of: the distance between the
+extrapolation and the finest run, the finest run's standard error, and, with a measured
+order, the distance to the extrapolation from the coarser pair).
 
     python benchmarks/holdup_convergence.py --write           # the scene files
     jslug run benchmarks/holdup/<name>.toml --out benchmarks/holdup/out/<name>   # each run
@@ -43,7 +45,7 @@ HERE = Path(__file__).parent
 SCENES = HERE / "holdup"
 OUT = HERE / "results"
 D, L0, F, RHO = 0.01, 1.0, 0.02, 1000.0
-RESOLUTIONS = (10, 14, 20)
+RESOLUTIONS = (7, 10, 14, 20)
 TRAVEL = {1e5: 3.0, 1e6: 6.0}
 REACHED = 0.9    # share of the target travel a run must reach to enter the extrapolation
 #: the paper's values: the velocity fits of Fig. 4 at both pressures; the length slope (Fig. 6a)
@@ -97,8 +99,9 @@ def write():
         print(f"{path}: {len(sc.particles()[0])} particles, dt = {sc.dt:.3g} s, t_end = {sc.t_end:.3g} s")
 
 
-def estimates(result_path, P):
-    """beta three ways (with standard errors) and the travel reached, from one result file."""
+def estimates(result_path, P, end=None):
+    """beta four ways (with standard errors) and the travel reached, from one result file, over
+    the travel from L0 / 2 to ``end`` (default: the target travel of P), or as far as the run got."""
     res = jslug.load(result_path)
     dg = res.diagnostics
     t = np.asarray(dg["time"])
@@ -111,7 +114,7 @@ def estimates(result_path, P):
            "wall_s": float(res.timing.get("run_s", float("nan")))}
     # one window for every resolution: from L0 / 2 to the target travel (a run that went further
     # is cut there; one that stopped short is fitted as far as it got and is not compared)
-    late = (L0 / 2, min(TRAVEL[P], float(np.nanmax(travel))))
+    late = (L0 / 2, min(TRAVEL[P] if end is None else end, float(np.nanmax(travel))))
     if late[1] <= late[0]:
         why = f"stopped at {late[1]:.2f} m of travel, before the window starts (L0 / 2 = {late[0]:.2f} m)"
         for k in ("velocity fit", "length slope", "tail depth", "film growth"):
@@ -205,8 +208,42 @@ def summarise():
                 print(f"{n + suffix}: skipped, {path} cannot be read now ({e})")
                 continue
             print(n + suffix, summary[n + suffix])
+    common_windows(summary)
     OUT.mkdir(exist_ok=True)
     (OUT / "holdup_convergence.json").write_text(json.dumps(summary, indent=1))
+
+
+KEYS = ("velocity fit", "length slope", "tail depth", "film growth")
+
+
+def series(summary, P, viscous):
+    """The current runs of one P and viscosity that reached REACHED of their travel, coarse to fine."""
+    rows = [r for r in summary.values() if r["P"] == P and r["viscous"] == viscous and not r["earlier"] and reached(r)]
+    return sorted(rows, key=lambda r: r["D_over_d"])
+
+
+def common_windows(summary):
+    """Each series' estimates over one window for all its resolutions: from L0 / 2 to the
+    shortest travel among them (the target where all got there), stored under "common" (a run
+    whose result file is not here keeps its stored common estimates if their window matches,
+    else it has none and leaves the extrapolation)."""
+    for P in TRAVEL:
+        for viscous in (False, True):
+            rows = series(summary, P, viscous)
+            if not rows:
+                continue
+            end = round(min([TRAVEL[P]] + [r["travel"] for r in rows]), 2)
+            for r in rows:
+                n = name(P, r["D_over_d"], viscous)
+                path = SCENES / "out" / n / "result.h5"
+                if path.exists():
+                    est = estimates(path, P, end=end)
+                    r["common"] = {"end": end, **{k: est[k] for k in KEYS}}
+                elif r["travel"] >= TRAVEL[P] and end >= TRAVEL[P]:
+                    r["common"] = {"end": end, **{k: r[k] for k in KEYS}}
+                elif r.get("common", {}).get("end") != end:
+                    r.pop("common", None)
+                    print(f"{n}: no result file here to refit over 0.5-{end} m; left out of the extrapolation")
 
 
 def reached(r):
@@ -214,23 +251,60 @@ def reached(r):
     return r["travel"] >= REACHED * TRAVEL[r["P"]]
 
 
+def observed_order(hs, b):
+    """The order p of b(h) = b* + C h^p through three points (h coarse to fine, any ratios):
+    the root of (h1^p - h2^p) / (h2^p - h3^p) = (b1 - b2) / (b2 - b3), by bisection over
+    0.05 <= p <= 8; NaN where the differences change sign or do not shrink (no asymptotic
+    range: no order can be claimed)."""
+    (h1, h2, h3), (b1, b2, b3) = hs, b
+    e1, e2 = b1 - b2, b2 - b3
+    if not (e1 * e2 > 0 and abs(e2) < abs(e1)):
+        return float("nan")
+    target = e1 / e2
+
+    def g(p):
+        return (h1 ** p - h2 ** p) / (h2 ** p - h3 ** p) - target
+    lo, hi = 0.05, 8.0
+    if g(lo) * g(hi) > 0:
+        return float("nan")
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if g(lo) * g(mid) <= 0:
+            hi = mid
+        else:
+            lo = mid
+    return 0.5 * (lo + hi)
+
+
 def extrapolate(hs, betas, errs):
-    """(observed order, extrapolated value, band) from up to three resolutions (coarse to fine)."""
+    """(observed order, estimate, band) from the finest three resolutions (coarse to fine).
+
+    With a measured order (:func:`observed_order`): the Richardson extrapolation, with a band
+    that is the largest of the distance from the finest run to it, the finest run's standard
+    error, and the distance to the extrapolation from the coarser pair. With three or more
+    resolutions but no asymptotic range (the differences change sign or grow): no order is
+    claimed (NaN); the estimate is the finest run and the band the spread of the three finest
+    (with the finest's standard error), as nothing supports extrapolating. With two: order 1
+    assumed, as above without the coarser pair (and reported as NaN)."""
     hs, betas, errs = (np.asarray(a, float) for a in (hs, betas, errs))
     ok = np.isfinite(betas)
     hs, betas, errs = hs[ok], betas[ok], errs[ok]
     if len(betas) < 2:
         return float("nan"), float("nan"), float("nan")
-    order = float("nan")
-    if len(betas) >= 3:
-        e1, e2 = betas[-3] - betas[-2], betas[-2] - betas[-1]
-        r = hs[-3] / hs[-2]
-        if e1 * e2 > 0 and abs(e2) < abs(e1):
-            order = math.log(abs(e1 / e2)) / math.log(r)
+    err = float(errs[-1]) if math.isfinite(errs[-1]) else 0.0
+    order = observed_order(hs[-3:], betas[-3:]) if len(betas) >= 3 else float("nan")
+    if len(betas) >= 3 and not math.isfinite(order):
+        spread = float(np.max(betas[-3:]) - np.min(betas[-3:]))
+        return order, float(betas[-1]), max(spread, err)
     p = order if math.isfinite(order) else 1.0
-    r = hs[-2] / hs[-1]
-    ext = betas[-1] + (betas[-1] - betas[-2]) / (r ** p - 1.0)
-    band = max(abs(ext - betas[-1]), float(errs[-1]) if math.isfinite(errs[-1]) else 0.0)
+
+    def richardson(i, j):
+        r = hs[i] / hs[j]
+        return betas[j] + (betas[j] - betas[i]) / (r ** p - 1.0)
+    ext = richardson(-2, -1)
+    band = max(abs(ext - betas[-1]), err)
+    if math.isfinite(order):
+        band = max(band, abs(ext - richardson(-3, -2)))
     return order, float(ext), float(band)
 
 
@@ -252,26 +326,29 @@ def report():
     used = sorted({r["earlier"] for r in summary.values()} - {""})
     for suffix in used:
         lines += ["", f"Runs named `{suffix}` were made {EARLIER[suffix]}: listed for comparison, not used below."]
-    lines += ["", "Extrapolation in d (observed order from three resolutions, else order 1 assumed), from the runs "
-              f"that reached at least {REACHED:.0%} of their travel (a shorter run's fit window is shorter, and its "
-              "beta is not comparable):", "",
-              "| P (Pa) | viscosity | estimate | values coarse to fine | order | extrapolated | band | paper |",
-              "|---|---|---|---|---|---|---|---|"]
+    lines += ["", f"Convergence in d, from the runs that reached at least {REACHED:.0%} of their travel, each "
+              "series refitted over one window for all its resolutions (from L0 / 2 to the shortest travel among "
+              "them). The order is observed on the finest three resolutions. Where their differences change sign "
+              "or grow, no order is claimed (nan): the estimate is the finest run and the band the spread of the "
+              "three. With two resolutions order 1 is assumed (nan) and the estimate extrapolated.", "",
+              "| P (Pa) | viscosity | window (m of travel) | estimate | D/d: value, coarse to fine | order | "
+              "estimate (extrapolated where an order is measured) | band | paper |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for P in (1e5, 1e6):
         for viscous in (False, True):
-            rows = [r for r in summary.values() if r["P"] == P and r["viscous"] == viscous
-                    and not r["earlier"] and reached(r)]
-            rows.sort(key=lambda r: r["D_over_d"])
+            rows = [r for r in series(summary, P, viscous) if "common" in r]
             if len(rows) < 2:
                 continue
-            for key in ("velocity fit", "length slope", "tail depth", "film growth"):
+            end = rows[0]["common"]["end"]
+            for key in KEYS:
                 hs = [D / r["D_over_d"] for r in rows]
-                b = [r[key][0] for r in rows]
-                e = [r[key][1] for r in rows]
+                b = [r["common"][key][0] for r in rows]
+                e = [r["common"][key][1] for r in rows]
                 order, ext, band = extrapolate(hs, b, e)
                 paper = PAPER.get(key, {}).get(P, float("nan"))
-                lines.append(f"| {P:.0e} | {'preset' if viscous else 'none'} | {key} | "
-                             + ", ".join(f"{v:.4f}" for v in b) + f" | {order:.2f} | {ext:.4f} | {band:.4f} | "
+                lines.append(f"| {P:.0e} | {'preset' if viscous else 'none'} | 0.5-{end:.2f} | {key} | "
+                             + ", ".join(f"{r['D_over_d']}: {v:.4f}" for r, v in zip(rows, b))
+                             + f" | {order:.2f} | {ext:.4f} | {band:.4f} | "
                              + (f"{paper:.4f}" if math.isfinite(paper) else "-") + " |")
     if lines[-1].startswith("|---"):
         lines += ["", "(None yet: no P and viscosity has two resolutions that reached their travel.)"]

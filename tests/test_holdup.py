@@ -240,3 +240,31 @@ def test_levenberg_marquardt_solves_rosenbrock_batched_without_lapack():
     s = least_squares(residual, jnp.array([-1.2, 1.0]), maxiter=200, tol=1e-30, gtol=1e-30, xtol=1e-2)
     # measured: 18 iterations, gradient norm 0.070 left
     assert 0 < int(s.iterations) <= 54 and float(s.error) > 0.02
+
+
+def test_convergence_study_measures_the_order_with_unequal_refinement_ratios():
+    """benchmarks/holdup_convergence.py's order and extrapolation, on b = b* + C h^p at the
+    study's spacings D/d = 7, 10, 14 (ratios 1.43 and 1.4): the order and b* come back; a
+    non-monotone sequence claims no order and is not extrapolated."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).parent.parent / "benchmarks"))
+    try:
+        import holdup_convergence as hc
+    finally:
+        sys.path.pop(0)
+    hs = 0.01 / np.array([7.0, 10.0, 14.0])
+    for p in (0.6, 1.0, 2.3):
+        b = 0.04 + 3.0 * hs ** p
+        order, ext, band = hc.extrapolate(hs, b, [1e-4, 1e-4, 1e-6])
+        assert order == pytest.approx(p, rel=1e-9) and ext == pytest.approx(0.04, abs=1e-12)
+        # the band: the finest run's distance to b*, or its standard error where that is larger
+        assert band == pytest.approx(max(b[-1] - 0.04, 1e-6), rel=1e-9)
+    # equal ratios assumed (the old formula) read 2.3 as 2.41
+    # differences that change sign: no order, no extrapolation; the finest run with the
+    # three's spread as its band
+    order, ext, band = hc.extrapolate(hs, [0.05, 0.04, 0.045], [1e-4, 1e-4, 2e-4])
+    assert np.isnan(order) and ext == 0.045 and band == pytest.approx(0.01)
+    # two resolutions: order 1 assumed, extrapolated
+    order, ext, band = hc.extrapolate(hs[1:], [0.04, 0.045], [1e-4, 2e-4])
+    assert np.isnan(order) and ext == pytest.approx(0.045 + 0.005 / 0.4) and band == pytest.approx(0.005 / 0.4)
