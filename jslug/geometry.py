@@ -36,6 +36,11 @@ def unit_vector(vec, name: str) -> tuple:
     return tuple(float(c) for c in a / norm)
 
 
+def free_slip(v, n):
+    """A vector ``v`` (..., 2) mirrored in a wall with unit normal ``n`` (..., 2): v - 2 (v.n) n."""
+    return v - 2.0 * jnp.sum(v * n, axis=-1, keepdims=True) * n
+
+
 @dataclass(frozen=True)
 class LineWall:
     """An infinite straight wall through ``point`` with unit ``normal`` into the fluid.
@@ -76,8 +81,7 @@ class LineWall:
 
     def mirror_vector(self, x, v):
         """Mirror a vector attached at x: v - 2 (v.n) n (free slip)."""
-        n = self.normal_at(x)
-        return v - 2.0 * jnp.sum(v * n, axis=-1, keepdims=True) * n
+        return free_slip(v, self.normal_at(x))
 
     def reflection(self, x):
         """(signed distance (...,), inward normal (..., 2), curvature (...,)) at points x: the
@@ -416,8 +420,8 @@ class PipeWall:
         return x - 2.0 * d[..., None] * n
 
     def mirror_vector(self, x, v):
-        n = self.normal_at(x)
-        return v - 2.0 * jnp.sum(v * n, axis=-1, keepdims=True) * n
+        """Mirror a vector attached at x: v - 2 (v.n) n (free slip)."""
+        return free_slip(v, self.normal_at(x))
 
     def outline(self, n_per_piece: int = 64, extend: float = 0.0):
         """Host-side polyline (M, 2) of the wall for drawing, extended ``extend`` m at both ends."""
