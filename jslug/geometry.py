@@ -19,12 +19,39 @@ last pieces extend without end (the pipe has no closed ends).
 """
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import jax.numpy as jnp
 import numpy as np
 
 from .errors import SceneError, check_keys
+
+try:  # the current trace tells results of inner traces (cond branches, loop bodies) apart
+    from jax._src.core import trace_ctx as _trace_ctx
+except ImportError:  # pragma: no cover - another jax: no memo, every call computes
+    _trace_ctx = None
+
+#: while a step is traced (:func:`located_once`): (centreline, points, trace) -> locate's result
+_LOCATE_MEMO = None
+
+
+@contextlib.contextmanager
+def located_once():
+    """Within this context :meth:`Centreline.locate` computes each (centreline, point array)
+    once per trace: a bent step locates its start positions about ten times (the axial
+    coordinate, friction's tangent, the rebuild test's mirrors and distances, the
+    diagnostics) and each call is a few dozen traced operations. Results are kept per
+    trace, so one computed inside a cond branch or loop body is not used outside it; the
+    memo holds its keys alive and is dropped when the context ends."""
+    global _LOCATE_MEMO
+    outer = _LOCATE_MEMO
+    if outer is None and _trace_ctx is not None:
+        _LOCATE_MEMO = {}
+    try:
+        yield
+    finally:
+        _LOCATE_MEMO = outer
 
 
 def unit_vector(vec, name: str) -> tuple:
@@ -284,6 +311,19 @@ class Centreline:
         (:meth:`_piece_arrays`), so the traced program does not grow with the number of
         pieces: a Bozkuş layout's step compiles as fast as a straight pipe's.
         """
+        memo = _LOCATE_MEMO
+        if memo is not None:
+            trace = _trace_ctx.trace
+            key = (id(self), id(x), id(trace))
+            hit = memo.get(key)
+            if hit is not None and hit[0] is self and hit[1] is x and hit[2] is trace:
+                return hit[3]
+            out = self._locate(x)
+            memo[key] = (self, x, trace, out)
+            return out
+        return self._locate(x)
+
+    def _locate(self, x):
         P = self._piece_arrays()
         dt = x.dtype
         xe = x[..., None, :]                                        # (..., 1, 2)

@@ -25,7 +25,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .. import neighbors
+from .. import geometry, neighbors
 from ..effects import registry as effect_registry
 from ..effects import scope
 from . import stages
@@ -158,6 +158,10 @@ def make_step(cfg: StepConfig, *, scheme=None, linear_solver=None, model=None):
 
     def step(state: State, prm: Params, t_stop=None):
         TRACES["step"] += 1  # runs only while tracing: counts compilations in tests
+        with geometry.located_once():
+            return _step(state, prm, t_stop)
+
+    def _step(state: State, prm: Params, t_stop=None):
         b = model.begin(state, prm)                                        # (A1) with the hybrid model
         nl, rebuilt = stages.neighbours(cfg, state.nbr, b.x, b.active, b.force_rebuild)
         pd = scheme.pair_data(cfg, nl, b.x)                                # kernel data, Gamma (9)
