@@ -289,15 +289,23 @@ def coupling_rows(spec: HybridSpec, conduit, x, bt, bf, probes, x_t, x_f, H, V, 
         sk = jnp.full((w.shape[0], k_max + 1), n, jnp.int32).at[rows_i, slot].set(pr.src[cand], mode="drop")[:, :k_max]
         return sk, wk, rhs, jnp.max(hi - lo), jnp.max(jnp.sum(keep, axis=1))
 
-    rows, srcs, ws, rhss, counts, support, kernel = [], [], [], [], [], [], []
-    for mask, sign, own, other in ((bt, 1.0, tail, front), (bf, -1.0, front, tail)):
+    # the probes of both layers: near (own part) and far (the other part) points
+    layers = []
+    for mask, sign in ((bt, 1.0), (bf, -1.0)):
         (idx,) = jnp.nonzero(mask, size=cap, fill_value=n)
-        valid = idx < n
         xb = x[jnp.minimum(idx, n - 1)]
-        near = xb - sign * 4.0 * db * a
-        far = xb + sign * (delta_s + 5.0 * db) * a
-        s_n, w_n, o_n, k_n, c_n = average(near, own)
-        s_f, w_f, o_f, k_f, c_f = average(far, other)
+        layers.append((mask, idx, xb - sign * 4.0 * db * a, xb + sign * (delta_s + 5.0 * db) * a))
+    # one search per strip: the tail strip holds the tail layer's near and the front
+    # layer's far probes, the front strip the others (each strip sorted once)
+    (_, _, near_t, far_t), (_, _, near_f, far_f) = layers
+    avg_tail = average(jnp.concatenate([near_t, far_f]), tail)
+    avg_front = average(jnp.concatenate([far_t, near_f]), front)
+    first = lambda r: tuple(v[:cap] for v in r[:3]) + r[3:]
+    second = lambda r: tuple(v[cap:] for v in r[:3]) + r[3:]
+    rows, srcs, ws, rhss, counts, support, kernel = [], [], [], [], [], [], []
+    for (mask, idx, _, _), (s_n, w_n, o_n, k_n, c_n), (s_f, w_f, o_f, k_f, c_f) in (
+            (layers[0], first(avg_tail), first(avg_front)), (layers[1], second(avg_front), second(avg_tail))):
+        valid = idx < n
         rows.append(jnp.where(valid, idx, n))
         srcs.append(jnp.concatenate([s_n, s_f], axis=1))
         ws.append(jnp.where(valid[:, None], jnp.concatenate([(1 - theta) * w_n, theta * w_f], axis=1), 0.0))
