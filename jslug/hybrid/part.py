@@ -166,32 +166,35 @@ class HybridModel:
         c_rows, c_src, c_w, c_rhs, layer_n, band_n, support_n = hm.coupling_rows(
             spec, cfg.conduit, fr.x, ctx.bt, ctx.bf, probes, ctx.x_t, ctx.x_f, cfg.H, cfg.V,
             cfg.neighbors.max_neighbors)
-        engaged = ctx.engaged
-        # one system and one trace of the passes for both states: while not engaged the cut
-        # is empty, so the system is the plain one, and only the Krylov solve is chosen
-        # (coupled rows of Eq. (A6) or plain PCG); the passes' gradients, right-hand sides and
-        # coarse spaces are compiled once (they were traced in both branches of a cond)
-        cut = (ctx.bt | ctx.bf) & engaged
-        sys0, parts, pc = self.linear.system(cfg, self.scheme.poisson(cfg, fr, nb_off, unknown & ~cut, cut), s_ax)
-        _, _, plain_solve = self.linear.solver(cfg, prm, (sys0, parts, pc))
-        scale = jnp.sum(jnp.where(sys0.unknown, sys0.diag, 0.0)) / jnp.maximum(jnp.sum(sys0.unknown), 1)
-        cpl = pressure.CouplingRows(c_rows, c_src, c_w, c_rhs, scale)
+        cut = ctx.bt | ctx.bf
 
-        def solve(system, b, x0, rhs_norm=None, p_known=None):
-            def coupled():
+        def coupled_solver():
+            sys0, parts, pc = self.linear.system(cfg, self.scheme.poisson(cfg, fr, nb_off, unknown & ~cut, cut), s_ax)
+            scale = jnp.sum(jnp.where(sys0.unknown, sys0.diag, 0.0)) / jnp.maximum(jnp.sum(sys0.unknown), 1)
+            cpl = pressure.CouplingRows(c_rows, c_src, c_w, c_rhs, scale)
+
+            def solve(system, b, x0, rhs_norm=None, p_known=None):
                 return pressure.solve_coupled(system, pressure.coupling_in_unknowns(system, cpl, p_known), b, x0,
                                               prm.cg_tol, cfg.pressure.max_cg_iter, precond=pick(pc, system),
                                               rhs_norm=rhs_norm)
-            return jax.lax.cond(engaged, coupled, lambda: plain_solve(system, b, x0, rhs_norm, p_known))
+            return sys0, parts, solve
+
+        def plain_solver():
+            # no cut faces, given as an empty mask: both branches of the cond below return
+            # the same structure (the compatible scheme's solution carries the cut)
+            no_cut = jnp.zeros_like(unknown)
+            return self.linear.solver(cfg, prm, self.linear.system(cfg, self.scheme.poisson(cfg, fr, nb_off, unknown,
+                                                                                            no_cut), s_ax))
 
         over_b = ((layer_n > spec.b_capacity) | (strip_n > spec.strip_capacity) | (band_n > spec.band_capacity))
         # a probe support wider than a neighbour list: grow the lists (as for a particle's)
+        engaged = ctx.engaged
         nl = nl._replace(overflow=nl.overflow | jnp.where(engaged & (support_n > cfg.neighbors.max_neighbors),
                                                            Status.NEIGHBORS, 0).astype(jnp.int32),
                          needed=nl.needed._replace(neighbors=jnp.maximum(nl.needed.neighbors,
                                                                          jnp.where(engaged, support_n, 0).astype(jnp.int32))))
         status = jnp.where(engaged & over_b, Status.HYBRID_OVERFLOW, 0)
-        sol = passes((sys0, parts, solve))
+        sol = jax.lax.cond(engaged, lambda: passes(coupled_solver()), lambda: passes(plain_solver()))
         return sol, nl, status, ctx._replace(counts=(layer_n, strip_n, band_n))
 
     def frozen(self, ctx: Split):
