@@ -17,11 +17,10 @@ For each run it estimates beta three ways, each with its standard error:
   depth divides the same volume by the film's length, so it carries the start-up's extra
   shedding and converges only over long travel (the paper reads it from 4 m to 22 m); the
   growth rate measures the shedding in the window alone;
-then, per estimate and P, the spread over the resolutions, the observed order from the
-finest three (:func:`observed_order`, for any refinement ratios) and a
-Richardson-extrapolated value with a band (the largest of: the distance between the
-extrapolation and the finest run, the finest run's standard error, and, with a measured
-order, the distance to the extrapolation from the coarser pair).
+then, per estimate and P, each series refitted over one window for all its resolutions
+(:func:`common_windows`), the observed order from the finest three (:func:`observed_order`,
+for any refinement ratios) and an estimate with a band (:func:`extrapolate`: Richardson
+extrapolation where an order is measured, else the finest run with the three's spread).
 
     python benchmarks/holdup_convergence.py --write           # the scene files
     jslug run benchmarks/holdup/<name>.toml --out benchmarks/holdup/out/<name>   # each run
@@ -236,11 +235,11 @@ def common_windows(summary):
             for r in rows:
                 n = name(P, r["D_over_d"], viscous)
                 path = SCENES / "out" / n / "result.h5"
-                if path.exists():
+                if end >= TRAVEL[P]:  # every run got there: its own window is the common one
+                    r["common"] = {"end": end, **{k: r[k] for k in KEYS}}
+                elif path.exists():
                     est = estimates(path, P, end=end)
                     r["common"] = {"end": end, **{k: est[k] for k in KEYS}}
-                elif r["travel"] >= TRAVEL[P] and end >= TRAVEL[P]:
-                    r["common"] = {"end": end, **{k: r[k] for k in KEYS}}
                 elif r.get("common", {}).get("end") != end:
                     r.pop("common", None)
                     print(f"{n}: no result file here to refit over 0.5-{end} m; left out of the extrapolation")

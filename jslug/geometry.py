@@ -20,6 +20,7 @@ last pieces extend without end (the pipe has no closed ends).
 from __future__ import annotations
 
 import contextlib
+import threading
 from dataclasses import dataclass
 
 import jax.numpy as jnp
@@ -32,8 +33,10 @@ try:  # the current trace tells results of inner traces (cond branches, loop bod
 except ImportError:  # pragma: no cover - another jax: no memo, every call computes
     _trace_ctx = None
 
-#: while a step is traced (:func:`located_once`): (centreline, points, trace) -> locate's result
-_LOCATE_MEMO = None
+#: per thread, while a step is traced (:func:`located_once`): ``memo``, a dict
+#: (centreline, points, trace) -> locate's result (threads trace steps side by side when a
+#: sweep is farmed out to a thread pool)
+_LOCATE = threading.local()
 
 
 @contextlib.contextmanager
@@ -44,14 +47,13 @@ def located_once():
     diagnostics) and each call is a few dozen traced operations. Results are kept per
     trace, so one computed inside a cond branch or loop body is not used outside it; the
     memo holds its keys alive and is dropped when the context ends."""
-    global _LOCATE_MEMO
-    outer = _LOCATE_MEMO
+    outer = getattr(_LOCATE, "memo", None)
     if outer is None and _trace_ctx is not None:
-        _LOCATE_MEMO = {}
+        _LOCATE.memo = {}
     try:
         yield
     finally:
-        _LOCATE_MEMO = outer
+        _LOCATE.memo = outer
 
 
 def unit_vector(vec, name: str) -> tuple:
@@ -311,7 +313,7 @@ class Centreline:
         (:meth:`_piece_arrays`), so the traced program does not grow with the number of
         pieces: a Bozkuş layout's step compiles as fast as a straight pipe's.
         """
-        memo = _LOCATE_MEMO
+        memo = getattr(_LOCATE, "memo", None)
         if memo is not None:
             trace = _trace_ctx.trace
             key = (id(self), id(x), id(trace))

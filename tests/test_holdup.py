@@ -254,13 +254,12 @@ def test_convergence_study_measures_the_order_with_unequal_refinement_ratios():
     finally:
         sys.path.pop(0)
     hs = 0.01 / np.array([7.0, 10.0, 14.0])
-    for p in (0.6, 1.0, 2.3):
+    for p in (0.6, 1.0, 2.3):  # equal ratios assumed (the old formula) read 2.3 as 2.41
         b = 0.04 + 3.0 * hs ** p
         order, ext, band = hc.extrapolate(hs, b, [1e-4, 1e-4, 1e-6])
         assert order == pytest.approx(p, rel=1e-9) and ext == pytest.approx(0.04, abs=1e-12)
         # the band: the finest run's distance to b*, or its standard error where that is larger
         assert band == pytest.approx(max(b[-1] - 0.04, 1e-6), rel=1e-9)
-    # equal ratios assumed (the old formula) read 2.3 as 2.41
     # differences that change sign: no order, no extrapolation; the finest run with the
     # three's spread as its band
     order, ext, band = hc.extrapolate(hs, [0.05, 0.04, 0.045], [1e-4, 1e-4, 2e-4])
