@@ -108,6 +108,11 @@ class Solver:
     hybrid_margin: inner length beyond 2 (Dw + Db), in units of h, before the model engages.
     hybrid_capacity: active-buffer slots (0: the front and tail parts plus 15%); it grows
         on overflow. hybrid_velocity_fit: 'extremes' (paper, A7) or 'least_squares'.
+    hybrid_cut_faces: how the boundary layers B_t, B_f move: 'block' (default: with the
+        parked block's velocity, Eq. A8, after their 2D velocities made the fits, so the 2D
+        solve sees the cut faces as moving boundaries and no parked particle meets an
+        active one) or 'solved' (the paper: with their 2D velocities, while the parked
+        particles beside them move with the fit).
     monitor_window: length of the moving time average of the monitor pressure (Eq. 15), s.
     """
 
@@ -136,6 +141,7 @@ class Solver:
     hybrid_margin: float = 4.0
     hybrid_capacity: int = 0
     hybrid_velocity_fit: str = "extremes"
+    hybrid_cut_faces: str = "block"
     monitor_window: float = 5e-3
 
     @property
@@ -543,7 +549,7 @@ class Scene:
         na = grow.get("hybrid_capacity", s.hybrid_capacity or auto)
         return HybridSpec(total=n_total, delta_omega=dw, delta_b=db, b_capacity=b_cap, strip_capacity=strip_cap,
                           band_capacity=band_cap,
-                          velocity_fit=s.hybrid_velocity_fit), int(na)
+                          velocity_fit=s.hybrid_velocity_fit, cut_faces=s.hybrid_cut_faces), int(na)
 
     # ------------------------------------------------------------------- build
     def build(self, n_capacity: int | None = None, grow: dict | None = None, validate: bool = True):

@@ -153,6 +153,8 @@ def test_hybrid_settings_are_validated():
         sc.replace(solver=dict(hybrid_velocity_fit="median")).validate()
     with pytest.raises(SceneError, match="hybrid_capacity"):
         sc.replace(solver=dict(hybrid_capacity=-3)).validate()
+    with pytest.raises(SceneError, match="hybrid_cut_faces"):
+        sc.replace(solver=dict(hybrid_cut_faces="rigid")).validate()
     with pytest.raises(SceneError, match="'drive'"):
         sc.replace(P=0.0, nu=0.0, effects=("gravity", "free_surface", "hybrid")).validate()
 
@@ -184,6 +186,45 @@ def test_step_compiles_once_whether_hybrid_is_on_off_or_switching():
     (a1, p1), (a2, p2), (a3, p3) = counts
     assert p1 > 0 and p2 == 0 and a2 == total and p3 > 0        # on, off, on again
     assert a1 + p1 == a3 + p3 == total
+
+
+def _on_parked_profile(state, tol=1e-12):
+    """Active particles whose velocity lies on the parked block's profile u = eta y + zeta, v = 0."""
+    hs = state.hyb
+    park = np.asarray(hs.parked)
+    yp, up = np.asarray(hs.xp)[park, 1], np.asarray(hs.vp)[park, 0]
+    eta, zeta = np.polyfit(yp, up, 1)
+    assert np.max(np.abs(up - (eta * yp + zeta))) < tol       # the block is one linear profile
+    act = np.asarray(state.active)
+    x, v = np.asarray(state.x), np.asarray(state.v)
+    on = act & (np.abs(v[:, 0] - (eta * x[:, 1] + zeta)) < tol) & (v[:, 1] == 0.0)
+    return on, x
+
+
+@pytest.mark.parametrize("cut_faces", ["solved", "block"])
+def test_block_cut_faces_move_with_the_parked_block(cut_faces):
+    """``hybrid_cut_faces = 'block'``: the boundary layers B_t and B_f move on with the parked
+    block's velocity (A8), so the active particles beside the gap meet a moving boundary the
+    2D solve sees, and no parked particle drifts into them. 'solved' (the paper's) moves the
+    layers with their own 2D velocities, which lie off the block's profile."""
+    sc = _compile_once_scene().replace(solver=dict(hybrid_cut_faces=cut_faces))
+    cfg, prm, x, v, act = sc.build()
+    runner = runner_for(cfg)
+    state, _ = runner.fixed(4)(runner.init(x, v, act, prm), prm)
+    assert int(state.status) == 0, step_mod.describe_fault(state.fault)
+    assert bool(state.hyb.engaged)
+    on, xa = _on_parked_profile(state)
+    s, spec = xa[:, 0], cfg.hybrid
+    x_t, x_f = float(state.hyb.x_t), float(state.hyb.x_f)
+    near_t = (s > x_t + spec.delta_omega - cfg.d) & (s < x_t + spec.delta_omega + spec.delta_b + cfg.d)
+    near_f = (s > x_f - spec.delta_omega - spec.delta_b - cfg.d) & (s < x_f - spec.delta_omega + cfg.d)
+    if cut_faces == "solved":
+        assert np.sum(on) == 0
+        return
+    # each layer spans the pipe: at least one particle per lattice row of the section
+    rows = int(sc.D / (cfg.d * np.sqrt(3) / 2))
+    assert np.sum(on & near_t) >= rows and np.sum(on & near_f) >= rows
+    assert np.all((near_t | near_f)[on])                        # and nothing else rides with the block
 
 
 def _hausdorff(a, b):

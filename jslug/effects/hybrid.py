@@ -33,6 +33,9 @@ def validate(scene, declared):
     if s.hybrid_velocity_fit not in ("extremes", "least_squares"):
         raise SceneError(f"solver.hybrid_velocity_fit must be 'extremes' or 'least_squares', "
                          f"got {s.hybrid_velocity_fit!r}")
+    if s.hybrid_cut_faces not in ("solved", "block"):
+        raise SceneError(f"solver.hybrid_cut_faces must be 'solved' (the paper's) or 'block' (the boundary "
+                         f"layers move with the parked block), got {s.hybrid_cut_faces!r}")
     if not (isinstance(s.hybrid_capacity, int) and s.hybrid_capacity >= 0):
         raise SceneError(f"solver.hybrid_capacity must be a non-negative integer (0: automatic), "
                          f"got {s.hybrid_capacity!r}")

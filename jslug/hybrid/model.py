@@ -25,6 +25,13 @@ that is linear along the axis. Here:
   (eta, zeta) the mean of the fits through B_t and B_f (``velocity_fit``:
   'extremes', the paper's two particles with the smallest and largest y, or
   'least_squares' over the whole layer), v = 0 across, positions by Eq. (8).
+  With ``cut_faces = 'block'`` (the default) the layers then move with the same
+  profile: the gap between them is rigid, no parked particle drifts into an
+  active one, and the tail and front push against moving boundaries their own
+  rows of the 2D solve see. With 'solved' (the paper's) the layers keep their 2D
+  velocities, and an inviscid tail can run into the parked particles beside its
+  cut, out of sight of the 2D solve, until both are released a fraction of d
+  apart.
 - **Friction** (Eqs. 10-11): with the model engaged every particle is
   decelerated along the axis by (f / 2D) u_avg^2, u_avg the mean speed of the
   parked particles. A particle slower than u_avg gets the share u/u_avg of it
@@ -43,9 +50,11 @@ raise ``HYBRID_OVERFLOW`` and freeze the step like a neighbour overflow; the
 host grows the buffer and redoes the chunk. Each particle keeps its scene
 index (``pid``), so outputs are in scene order.
 
-Volume of the inner part. The parked particles move as one quasi-1D block,
-while the two cut faces move with their layers' mean velocities; the gap
-between the cuts then changes at D (u_Bf - u_Bt). ``HybridState.volume_error``
+Volume of the inner part. The parked particles move as one quasi-1D block;
+with 'solved' cut faces the faces move with their layers' mean velocities and
+the gap between the cuts changes at D (u_Bf - u_Bt) (with 'block' the gap is
+rigid, and the same quantity is what the layers' 2D velocities would have made
+of it). ``HybridState.volume_error``
 accumulates D int (u_Bf - u_Bt) dt (m^2): positive means the gap the inner
 block must fill grew (the parked volume fell short), negative that front and
 tail crowd into it, the crowding the paper notes at the front interface.
@@ -77,6 +86,9 @@ class HybridSpec:
         b_capacity: slots for the particles of one boundary layer.
         strip_capacity: slots for the particles of one probe strip.
         velocity_fit: 'extremes' (paper) or 'least_squares'.
+        cut_faces: 'block' (the boundary layers move with the parked block's velocity, A8,
+            after their 2D velocities made the fits) or 'solved' (paper: with their 2D
+            velocities).
         band_capacity: strip entries within H (across the axis) of one probe.
         full_ghost_capacity: mirror slots of the one neighbour search over all particles
             that finds the first split.
@@ -88,6 +100,7 @@ class HybridSpec:
     b_capacity: int
     strip_capacity: int
     velocity_fit: str = "extremes"
+    cut_faces: str = "block"
     full_ghost_capacity: int = 16
     band_capacity: int = 64
 

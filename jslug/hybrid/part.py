@@ -203,9 +203,11 @@ class HybridModel:
 
     # ------------------------------------------------------------ (A7)-(A9)
     @scoped("hybrid")
-    def _advance_parked(self, ctx: Split, x_new, v_new, p, s_ax, prm, dt):
-        """(A7)-(A9) and Eq. (8) for the parked particles; output pressure; volume bookkeeping."""
-        cfg, spec, hs = self.cfg, self.spec, ctx.hs
+    def _advance_parked(self, ctx: Split, fr, x_new, v_new, p, s_ax, prm):
+        """(A7)-(A9) and Eq. (8) for the parked particles (and, with ``cut_faces = 'block'``,
+        for the boundary layers); output pressure; volume bookkeeping. Returns
+        (HybridState, x_new, v_new)."""
+        cfg, spec, hs, dt = self.cfg, self.spec, ctx.hs, fr.dt
         bt, bf, engaged = ctx.bt, ctx.bf, ctx.engaged
         axis = jnp.asarray(cfg.conduit.axis, x_new.dtype)
         y_new = hm.transverse(cfg.conduit, x_new)
@@ -218,6 +220,14 @@ class HybridModel:
         yp = hm.transverse(cfg.conduit, hs.xp)
         vp_new = jnp.where(hs.parked[:, None], (eta * yp + zeta)[:, None] * axis, 0.0)
         xp_new = jnp.where(hs.parked[:, None], hs.xp + 0.5 * (hs.vp + vp_new) * dt, hs.xp)
+        if spec.cut_faces == "block":
+            # the cut faces move on with the block they bound (their 2D velocities went
+            # into the fits): the parked particles beside them keep their distance, and
+            # the 2D solve sees B_t and B_f as moving boundaries of the tail and front
+            cut = ((bt | bf) & engaged & (ok_t | ok_f))[:, None]
+            vb = (eta * y_new + zeta)[:, None] * axis
+            v_new = jnp.where(cut, vb, v_new)
+            x_new = jnp.where(cut, fr.x + 0.5 * (fr.v + vb) * dt, x_new)
         mean = lambda f, m: jnp.sum(jnp.where(m, f, 0.0)) / jnp.maximum(jnp.sum(m), 1)
         pt, pf = mean(p, bt), mean(p, bf)
         st, sf = mean(s_ax, bt), mean(s_ax, bf)
@@ -225,21 +235,22 @@ class HybridModel:
         lam_s = jnp.clip((sp - st) / jnp.where(sf > st, sf - st, 1.0), 0.0, 1.0)
         pp = jnp.where(hs.parked, pt + (pf - pt) * lam_s, 0.0)
         dvol = jnp.where(engaged & both, prm.D * dt * (mean(u_new, bf) - mean(u_new, bt)), 0.0)
-        return hs._replace(xp=xp_new, vp=vp_new, pp=pp, x_t=ctx.x_t, x_f=ctx.x_f, engaged=engaged,
-                           delta_s=jnp.where(engaged, ctx.hi - ctx.lo, 0.0), volume_error=hs.volume_error + dvol)
+        hs = hs._replace(xp=xp_new, vp=vp_new, pp=pp, x_t=ctx.x_t, x_f=ctx.x_f, engaged=engaged,
+                         delta_s=jnp.where(engaged, ctx.hi - ctx.lo, 0.0), volume_error=hs.volume_error + dvol)
+        return hs, x_new, v_new
 
     @scoped("hybrid")
     def end(self, ctx: Split, state, fr, x_new, v_new, p, prm, s_ax):
-        """The parked update; returns (HybridState, status bits, non-finite parked value,
-        parked (x, p, mask) for the monitors, HybridState for the records)."""
+        """The parked update; returns (x_new, v_new, HybridState, status bits, non-finite parked
+        value, parked (x, p, mask) for the monitors, HybridState for the records)."""
         xp_before = ctx.hs.xp
-        hs = self._advance_parked(ctx, x_new, v_new, p, s_ax, prm, fr.dt)
+        hs, x_new, v_new = self._advance_parked(ctx, fr, x_new, v_new, p, s_ax, prm)
         bad = jnp.any(hs.parked & ~jnp.all(jnp.isfinite(hs.xp) & jnp.isfinite(hs.vp), axis=-1))
         layer_n, strip_n, band_n = ctx.counts
         counts = hm.HybridNeeded(*(jnp.asarray(c).astype(jnp.int32) for c in (ctx.need_active, layer_n, strip_n, band_n)))
         hs = hs._replace(needed=state.hyb.needed.max(counts))
         status = jnp.where(ctx.need_active > self.cfg.neighbors.capacity, Status.HYBRID_OVERFLOW, 0)
-        return hs, status, bad, (xp_before, hs.pp, hs.parked), hs
+        return x_new, v_new, hs, status, bad, (xp_before, hs.pp, hs.parked), hs
 
     def finish(self, out: State, new: State) -> State:
         # what the buffers needed survives the freeze, so the host can size the reallocation

@@ -91,8 +91,9 @@ class FullModel:
         return None
 
     def end(self, ctx, state, fr, x_new, v_new, p, prm, s_ax):
-        """(model state, status bits, non-finite outside the buffer, monitor extras, model state for records)."""
-        return None, jnp.int32(0), jnp.array(False), None, None
+        """(x_new, v_new, model state, status bits, non-finite outside the buffer, monitor extras,
+        model state for records)."""
+        return x_new, v_new, None, jnp.int32(0), jnp.array(False), None, None
 
     def finish(self, out: State, new: State) -> State:
         return out
@@ -186,7 +187,8 @@ def make_step(cfg: StepConfig, *, scheme=None, linear_solver=None, model=None):
                 x_new, v_new, r = post(cfg, scheme, fr, x_new, v_new, prm, model.frozen(ctx))
             rec.update(r)
         x_new, v_new, collisions = stages.walls(cfg, x_new, v_new, b.active)
-        hs, end_status, bad_outside, parked, hs_rec = model.end(ctx, state, fr, x_new, v_new, sol.p, prm, s_ax)
+        x_new, v_new, hs, end_status, bad_outside, parked, hs_rec = model.end(
+            ctx, state, fr, x_new, v_new, sol.p, prm, s_ax)
         for name, record in recorders:                                     # Eq. (14)
             with scope(name):
                 rec.update(record(cfg, fr, sol.p, v_new, parked, hs_rec, prm))
