@@ -183,7 +183,10 @@ def film_growth(res, travel, window):
 EARLIER = {".pre-fix": "before the cut faces took the corrected gradient (commit 02774e2; the D/d = 14 run "
                        "then stopped at t = 25 ms)",
            ".full-carry": "before shifting's velocity carry was weighted to zero at the surface (commit 75971b9; "
-                          "the inviscid D/d = 10 run then stopped at t = 0.247 s on a film particle)"}
+                          "the inviscid D/d = 10 run then stopped at t = 0.247 s on a film particle)",
+           ".solved-faces": "with the hybrid model's boundary layers moving with their own 2D velocities "
+                            "(solver.hybrid_cut_faces = 'solved', the paper's; the default until commit aa3de47; "
+                            "the inviscid D/d = 7 run then stopped at t = 0.335 s at the tail cut)"}
 
 
 def summarise():
@@ -215,9 +218,15 @@ def summarise():
 KEYS = ("velocity fit", "length slope", "tail depth", "film growth")
 
 
-def series(summary, P, viscous):
-    """The current runs of one P and viscosity that reached REACHED of their travel, coarse to fine."""
-    rows = [r for r in summary.values() if r["P"] == P and r["viscous"] == viscous and not r["earlier"] and reached(r)]
+#: series compared in d: the current runs, and the earlier ones that made a whole series
+SERIES = ("", ".solved-faces")
+
+
+def series(summary, P, viscous, tag=""):
+    """The runs of one P, viscosity and series tag (SERIES; "" the current runs) that reached
+    REACHED of their travel, coarse to fine."""
+    rows = [r for r in summary.values() if r["P"] == P and r["viscous"] == viscous and r["earlier"] == tag
+            and reached(r)]
     return sorted(rows, key=lambda r: r["D_over_d"])
 
 
@@ -226,14 +235,14 @@ def common_windows(summary):
     shortest travel among them (the target where all got there), stored under "common" (a run
     whose result file is not here keeps its stored common estimates if their window matches,
     else it has none and leaves the extrapolation)."""
-    for P in TRAVEL:
+    for P, tag in ((P, tag) for P in TRAVEL for tag in SERIES):
         for viscous in (False, True):
-            rows = series(summary, P, viscous)
+            rows = series(summary, P, viscous, tag)
             if not rows:
                 continue
             end = round(min([TRAVEL[P]] + [r["travel"] for r in rows]), 2)
             for r in rows:
-                n = name(P, r["D_over_d"], viscous)
+                n = name(P, r["D_over_d"], viscous) + tag
                 path = SCENES / "out" / n / "result.h5"
                 if end >= TRAVEL[P]:  # every run got there: its own window is the common one
                     r["common"] = {"end": end, **{k: r[k] for k in KEYS}}
@@ -324,18 +333,19 @@ def report():
                      f"{r['status']} ({r['t_last']:.3f}) | {r['travel']:.2f} | " + " | ".join(cells) + f" | {r['wall_s']:.0f} |")
     used = sorted({r["earlier"] for r in summary.values()} - {""})
     for suffix in used:
-        lines += ["", f"Runs named `{suffix}` were made {EARLIER[suffix]}: listed for comparison, not used below."]
+        use = "compared in d as a series of its own below" if suffix in SERIES else "listed for comparison, not used below"
+        lines += ["", f"Runs named `{suffix}` were made {EARLIER[suffix]}: {use}."]
     lines += ["", f"Convergence in d, from the runs that reached at least {REACHED:.0%} of their travel, each "
               "series refitted over one window for all its resolutions (from L0 / 2 to the shortest travel among "
               "them). The order is observed on the finest three resolutions. Where their differences change sign "
               "or grow, no order is claimed (nan): the estimate is the finest run and the band the spread of the "
               "three. With two resolutions order 1 is assumed (nan) and the estimate extrapolated.", "",
-              "| P (Pa) | viscosity | window (m of travel) | estimate | D/d: value, coarse to fine | order | "
+              "| series | P (Pa) | viscosity | window (m of travel) | estimate | D/d: value, coarse to fine | order | "
               "estimate (extrapolated where an order is measured) | band | paper |",
-              "|---|---|---|---|---|---|---|---|---|"]
-    for P in (1e5, 1e6):
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for tag, P in ((tag, P) for tag in SERIES for P in (1e5, 1e6)):
         for viscous in (False, True):
-            rows = [r for r in series(summary, P, viscous) if "common" in r]
+            rows = [r for r in series(summary, P, viscous, tag) if "common" in r]
             if len(rows) < 2:
                 continue
             end = rows[0]["common"]["end"]
@@ -345,7 +355,7 @@ def report():
                 e = [r["common"][key][1] for r in rows]
                 order, ext, band = extrapolate(hs, b, e)
                 paper = PAPER.get(key, {}).get(P, float("nan"))
-                lines.append(f"| {P:.0e} | {'preset' if viscous else 'none'} | 0.5-{end:.2f} | {key} | "
+                lines.append(f"| {tag or 'current'} | {P:.0e} | {'preset' if viscous else 'none'} | 0.5-{end:.2f} | {key} | "
                              + ", ".join(f"{r['D_over_d']}: {v:.4f}" for r, v in zip(rows, b))
                              + f" | {order:.2f} | {ext:.4f} | {band:.4f} | "
                              + (f"{paper:.4f}" if math.isfinite(paper) else "-") + " |")

@@ -201,6 +201,9 @@ def _on_parked_profile(state, tol=1e-12):
     return on, x
 
 
+# 'block' builds the step of test_active_buffer_overflow_grows_never_drops (default buffers,
+# 3-step chunk): in one worker it reuses that compiled chunk
+@pytest.mark.xdist_group("hybrid_total")
 @pytest.mark.parametrize("cut_faces", ["solved", "block"])
 def test_block_cut_faces_move_with_the_parked_block(cut_faces):
     """``hybrid_cut_faces = 'block'``: the boundary layers B_t and B_f move on with the parked
@@ -210,7 +213,7 @@ def test_block_cut_faces_move_with_the_parked_block(cut_faces):
     sc = _compile_once_scene().replace(solver=dict(hybrid_cut_faces=cut_faces))
     cfg, prm, x, v, act = sc.build()
     runner = runner_for(cfg)
-    state, _ = runner.fixed(4)(runner.init(x, v, act, prm), prm)
+    state, _ = runner.fixed(3)(runner.init(x, v, act, prm), prm)
     assert int(state.status) == 0, step_mod.describe_fault(state.fault)
     assert bool(state.hyb.engaged)
     on, xa = _on_parked_profile(state)
