@@ -28,7 +28,9 @@ The cases:
   dt = 5e-5 s, to t = 0.25 s, full model (where the paper's scheme with its viscosity
   stopped at 0.06 s);
 - the coarse Bozkus runs, read from the files of
-  ``python benchmarks/bozkus.py --lengths 3,5 --scheme compatible --inviscid --tag _compatible_inviscid``.
+  ``python benchmarks/bozkus.py --lengths 3,5 --scheme compatible --inviscid --tag _compatible_inviscid``
+  (made with the hybrid model's cut faces 'solved', the default then) and ``--tag
+  _compatible_inviscid_block`` (the default 'block' cut faces).
 
     python benchmarks/inviscid_complete.py [--cases dam,sec32,bozkus] [--no-shift-off]
 
@@ -170,6 +172,9 @@ def main():
     ap.add_argument("--cases", default="dam,sec32,bozkus")
     ap.add_argument("--no-shift-off", action="store_true", help="skip the shifting-off rows")
     ap.add_argument("--report", action="store_true", help="rewrite the table from the stored rows, no runs")
+    ap.add_argument("--bozkus-tags", default="_compatible_inviscid,_compatible_inviscid_block",
+                    help="tags of the bozkus.py runs to read (the second: the hybrid model's default "
+                         "'block' cut faces; the first was run with 'solved')")
     args = ap.parse_args()
     cases = [] if args.report else args.cases.split(",")
     path = OUT / "inviscid_complete.json"
@@ -183,7 +188,8 @@ def main():
             rows.append(sec32(shifting))
             print(json.dumps(rows[-1]), flush=True)
     if "bozkus" in cases:
-        rows += bozkus()
+        for tag in args.bozkus_tags.split(","):
+            rows += bozkus(tag)
     fresh = {(r["case"], r["shifting"]) for r in rows}
     rows = [judge(r) for r in old if (r["case"], r["shifting"]) not in fresh and "volume_change_kernel_sum" in r] + rows
     rows.sort(key=lambda r: (r["case"], not r["shifting"]))
