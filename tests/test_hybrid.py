@@ -201,8 +201,9 @@ def _on_parked_profile(state, tol=1e-12):
     return on, x
 
 
-# 'block' builds the step of test_active_buffer_overflow_grows_never_drops (default buffers,
-# 3-step chunk): in one worker it reuses that compiled chunk
+# 'block' (the default) builds the step of test_active_buffer_overflow_grows_never_drops
+# (default buffers, 3-step chunk), so both run in one worker; 'solved' is the only test of
+# the paper's cut faces since the golden hybrid run moved to the default
 @pytest.mark.xdist_group("hybrid_total")
 @pytest.mark.parametrize("cut_faces", ["solved", "block"])
 def test_block_cut_faces_move_with_the_parked_block(cut_faces):
