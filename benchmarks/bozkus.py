@@ -48,7 +48,7 @@ def auto_t_end(L0, P=5e5, f=0.02, D=0.1, theta=0.08, beta=0.04, travel=12.0):
     return float(sol.t[j] + 1.5 * L0 / u[j])
 
 
-def run_one(L0, d, dt, out_dt, t_end, nu_alpha=None, tag="", scheme=None, inviscid=False):
+def run_one(L0, d, dt, out_dt, t_end, nu_alpha=None, tag="", scheme=None, inviscid=False, divergence_at=None):
     t_end = auto_t_end(L0) if t_end is None else t_end
     extra = {} if nu_alpha is None else {"nu": nu_alpha * 1.5 * d * math.sqrt(2 * 5e5 / 1000.0)}
     solver = {"adaptive_dt": True}
@@ -56,6 +56,8 @@ def run_one(L0, d, dt, out_dt, t_end, nu_alpha=None, tag="", scheme=None, invisc
         solver["scheme"] = scheme
         if scheme == "compatible":
             solver["projection_guard"] = False
+    if divergence_at is not None:
+        solver["divergence_at"] = divergence_at
     sc = jslug.scenes.bozkus_pipe(L0=L0, d=d, dt=dt, t_end=t_end, output_interval=out_dt,
                                   solver=solver, **extra)
     if inviscid:
@@ -143,6 +145,7 @@ def write(results, runs, args):
              f"{'' if args.nu_alpha is None else f' --nu-alpha {args.nu_alpha}'}"
              f"{'' if getattr(args, 'scheme', None) is None else f' --scheme {args.scheme}'}"
              f"{' --inviscid' if getattr(args, 'inviscid', False) else ''}"
+             f"{'' if getattr(args, 'divergence_at', None) is None else f' --divergence-at {args.divergence_at}'}"
              f"{f' --tag {args.tag}' if args.tag else ''}`, "
              f"{meta['machine']}; float64, adaptive dt (CFL 0.25, at most {args.dt} s), outputs every "
              f"{args.out_dt} s.", "",
@@ -209,6 +212,8 @@ def main():
     ap.add_argument("--scheme", choices=("paper", "compatible"), default=None,
                     help="solver.scheme (default: the preset's); 'compatible' also turns the projection guard off")
     ap.add_argument("--inviscid", action="store_true", help="drop the 'viscosity' effect (nu = 0)")
+    ap.add_argument("--divergence-at", choices=("start", "end"), default=None,
+                    help="solver.divergence_at (default: the solver's, 'start')")
     ap.add_argument("--tag", default="", help="suffix of the output files")
     ap.add_argument("--report", action="store_true",
                     help="rebuild the tables and figures from the stored bozkus_L0=*.h5 files, no runs; "
@@ -237,7 +242,7 @@ def main():
             res = summarize(r, L0, float(wf.read_text()) if wf.exists() else float("nan"), args.tag)
         else:
             res, r = run_one(L0, args.d, args.dt, args.out_dt, args.t_end, args.nu_alpha, args.tag,
-                             args.scheme, args.inviscid)
+                             args.scheme, args.inviscid, getattr(args, "divergence_at", None))
         results.append(res)
         runs[L0] = r
         write(results, runs, args)

@@ -91,6 +91,13 @@ class Solver:
         corrected divergence and gradient of Eqs. 5-6 with the compact Laplacian, as printed).
     stabilization: the compatible scheme's pressure stabilisation eps > 0 (the compact Laplacian
         added to D D^T; without it D D^T is singular on the wide stencil's checkerboard modes).
+    divergence_at: where the compatible projection's constraint D v = 0 holds: 'start'
+        (default: on the step's start configuration, as the paper's scheme) or 'end' (to
+        first order in dt on the end configuration: curved-wall images' velocities mirrored in
+        the wall normal where each particle ends the step, and in the interior
+        D v = dt tr(grad v grad v), the divergence on the start configuration of a field that
+        is divergence-free on the end one). 'end' carries the centripetal pressure of bends
+        (docs/theory.md, section 5); compatible scheme only.
     density_relaxation: share of a particle's kernel-sum error the PPE removes per step (0: off).
         Only for lattices that fit the walls (rows dy/2 from each wall): a mismatched
         wall row reads as a density error and is pushed violently into place. Validation
@@ -123,6 +130,7 @@ class Solver:
     projection_guard: bool | str = "auto"
     scheme: str = "compatible"
     stabilization: float = 0.1
+    divergence_at: str = "start"
     density_relaxation: float = 0.0
     adaptive_dt: bool = False
     cfl_max: float = 0.5
@@ -502,6 +510,13 @@ class Scene:
         from .step.stages import SCHEMES
         if s.scheme not in SCHEMES:
             raise SceneError(f"solver.scheme must be one of {', '.join(repr(k) for k in SCHEMES)}, got {s.scheme!r}")
+        if s.divergence_at not in ("start", "end"):
+            raise SceneError(f"solver.divergence_at must be 'start' (the projection's constraint on the step's "
+                             f"start configuration, the default) or 'end' (on its end configuration, to first "
+                             f"order in dt), got {s.divergence_at!r}")
+        if s.divergence_at == "end" and s.scheme != "compatible":
+            raise SceneError("solver.divergence_at = 'end' is a form of the compatible scheme's projection: "
+                             f"set solver.scheme = 'compatible' (got {s.scheme!r}) or divergence_at = 'start'")
         if not (isinstance(s.stabilization, (int, float)) and math.isfinite(s.stabilization)
                 and 0 < s.stabilization <= 10):
             raise SceneError(f"solver.stabilization must be a number in (0, 10] (the compatible scheme's "
@@ -600,6 +615,7 @@ class Scene:
                                                    pressure_corrections=s.pressure_corrections,
                                                    projection_guard=s.guard_on,
                                                    scheme=s.scheme, stabilization=float(s.stabilization),
+                                                   end_of_step=s.divergence_at == "end",
                                                    density_relaxation=float(s.density_relaxation),
                                                    sigma_ref=self.lattice_kernel_sum()),
                          time=TimeSettings(adaptive_dt=s.adaptive_dt, cfl_max=s.cfl_max, cfl_target=s.cfl_target,

@@ -32,16 +32,21 @@ import numpy as np
 
 from . import neighbors, pressure
 from .step import StepConfig, classify
+from .step.pairs import turned_weights
 from .step.stages import Frame, PressureSolution, scheme_for
 
 
-def projection_matrix(cfg: StepConfig, prm, x, active, projection_guard=None):
+def projection_matrix(cfg: StepConfig, prm, x, active, projection_guard=None, v=None, dt=None):
     """Dense projection matrix Pi (2n, 2n) over the n active particles, and the Dirichlet mask.
 
     Args:
         cfg, prm: a built scene's step configuration and parameters (``Scene.build``).
         x: (N, 2) positions, m; active: (N,) bool slots in use.
         projection_guard: overrides ``cfg.pressure.projection_guard`` (False: Marrone's classification alone).
+        v, dt: the velocities at the start of the step (N, 2), m/s, and the step, s: on curved
+            walls the compatible scheme mirrors the images' velocities in the wall normal where
+            each source ends the step (``solver.divergence_at = 'end'``), which these decide.
+            None (default): the normal at the start.
     Returns:
         (Pi as a numpy array, ordered (particle, component) over the active particles;
         (n,) bool Dirichlet rows of those particles).
@@ -57,16 +62,21 @@ def projection_matrix(cfg: StepConfig, prm, x, active, projection_guard=None):
     if int(nl.overflow):
         raise ValueError("the neighbour capacities of this configuration are too small for the state; "
                          "build the scene with larger solver.max_neighbors / column_capacity / ghost_capacity")
-    Pi, surface = _projection(cfg, prm, x, active, nl)
+    if (v is None) != (dt is None):
+        raise ValueError("give both v (the velocities at the start of the step) and dt, or neither")
+    turn = None if v is None else (jnp.asarray(v, x.dtype), jnp.asarray(dt, x.dtype))
+    Pi, surface = _projection(cfg, prm, x, active, nl, turn)
     keep = np.repeat(np.asarray(active), 2)
     return np.asarray(Pi)[np.ix_(keep, keep)], np.asarray(surface)[np.asarray(active)]
 
 
 @partial(jax.jit, static_argnums=0)
-def _projection(cfg: StepConfig, prm, x, active, nl):
+def _projection(cfg: StepConfig, prm, x, active, nl, turn=None):
     spec = cfg.neighbors
     scheme = scheme_for(cfg)
     geo = scheme.pair_data(cfg, nl, x)
+    if turn is not None:
+        geo = turned_weights(cfg, nl, x, geo, *turn)
     surface, _, _, _, _ = classify(cfg, geo, x, active, prm.P, nl=nl)
     unknown = active & ~surface
     coef = scheme.laplacian(cfg, geo)

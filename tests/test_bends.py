@@ -277,20 +277,21 @@ def test_u_bend_stays_hydrostatic():
     assert m["p"][-1] == pytest.approx(g * (y_s - mon[1]), rel=0.03)
 
 
-def test_slug_coasts_round_a_bend_with_free_vortex_pressure():
+@pytest.mark.parametrize("scheme, at", [("paper", "start"), ("compatible", "end")])
+def test_slug_coasts_round_a_bend_with_free_vortex_pressure(scheme, at):
     """A slug at 2 m/s coasting through a 90-degree bend (no gravity, no drive).
 
     Inviscid potential flow round the bend is a free vortex u = Gamma / r, so the
     pressure rises across the bend by rho Gamma^2 / 2 (1/r_in^2 - 1/r_out^2); the
     wall images carry it through the centripetal term 2 d rho k u_t^2 (without it this
     run stops with a CFL failure as particles pile onto the outer wall). Checked with
-    the circulation Gamma measured from the particles' velocities, within 5 %.
+    the circulation Gamma measured from the particles' velocities, as the mean of the
+    fits at the six outputs from 0.2 s to 0.25 s.
 
-    With the paper's scheme (measured: pressure rise 0.993 of the vortex's at d = 12.5 mm,
-    0.998 at 8.3 mm). The compatible scheme, the default, gives 0.915 and 0.891 (not
-    converging with d) for the same flow (Gamma within 0.5 % of the paper scheme's): its
-    pressure, lift plus increment, is not the field whose corrected gradient drives the
-    flow next to curved walls (docs/limitations.md).
+    The paper's scheme: measured 0.974 of the vortex's rise, asserted within 5 %. The
+    compatible scheme with ``divergence_at = 'end'`` (the constraint on the end
+    configuration): measured 0.949, asserted above 0.935; with the default 'start' it is
+    0.923 (the increment undoes the wall's centripetal turn, docs/theory.md section 5).
     """
     R, U, Ls, d = 0.3, 2.0, 0.8, 0.0125
     cl = Centreline(start=(-1.0, 0.0), heading=0.0, pieces=(("line", 1.0), ("arc", R, math.pi / 2), ("line", 1.5)))
@@ -298,32 +299,38 @@ def test_slug_coasts_round_a_bend_with_free_vortex_pressure():
     pos = scenes.pipe_lattice(cl, D, 1.0 - Ls - 0.05, 1.0 - 0.05, d)
     _, _, tang, _ = cl.locate(jnp.asarray(pos))
     sc = Scene(name="coasting_bend", d=d, D=D, conduit=pc, positions=pos, velocities=U * np.asarray(tang),
-               dt=1e-3, t_end=0.25, output_interval=0.05, nu=0.002,
-               effects=("free_surface", "bends", "shifting", "viscosity"), solver=jslug.Solver(scheme="paper"))
+               dt=1e-3, t_end=0.25, output_interval=0.01, nu=0.002,
+               effects=("free_surface", "bends", "shifting", "viscosity"),
+               solver=jslug.Solver(scheme=scheme, divergence_at=at))
     r = jslug.simulate(sc)
     assert r.status == "completed"
     dg = r.diagnostics
     assert abs(dg["fluid_volume"][-1] / dg["fluid_volume"][0] - 1) < 0.01
     assert abs(dg["kinetic_energy"][-1] / dg["kinetic_energy"][0] - 1) < 0.02
-    x, p, v = (r.snapshots[k][-1] for k in ("x", "p", "v"))
-    act, surf = r.snapshots["active"][-1], r.snapshots["surface"][-1]
-    for w in pc.walls:
-        assert np.all(np.asarray(w.signed_distance(jnp.asarray(x[act]))) > 0)
     c = np.array([0.0, R])
-    rel = x - c
-    rr = np.hypot(*rel.T)
-    ang = np.degrees(np.arctan2(rel[:, 0], -rel[:, 1]))
-    m = act & ~surf & (np.abs(ang - 45) < 10)
-    assert m.sum() > 50, "the bend is not full at the end of the run"
     rin, rout = R - D / 2, R + D / 2
-    ut = np.abs(rel[m, 0] * v[m, 1] - rel[m, 1] * v[m, 0]) / rr[m]
-    gamma = np.sum(ut / rr[m]) / np.sum(1 / rr[m] ** 2)
-    A = np.stack([np.ones(m.sum()), -0.5 * 1000.0 / rr[m] ** 2], 1)
-    _, g2 = np.linalg.lstsq(A, p[m], rcond=None)[0]
-    dp_fit = 0.5 * 1000.0 * g2 * (1 / rin**2 - 1 / rout**2)
-    dp_vortex = 0.5 * 1000.0 * gamma**2 * (1 / rin**2 - 1 / rout**2)
-    assert dp_fit == pytest.approx(dp_vortex, rel=0.05)
-    assert gamma == pytest.approx(U * D / math.log(rout / rin), rel=0.1)
+    ratios = []
+    for k in np.nonzero(np.asarray(r.times) > 0.2 - 1e-9)[0]:
+        x, p, v = (r.snapshots[q][k] for q in ("x", "p", "v"))
+        act, surf = r.snapshots["active"][k], r.snapshots["surface"][k]
+        for w in pc.walls:
+            assert np.all(np.asarray(w.signed_distance(jnp.asarray(x[act]))) > 0)
+        rel = x - c
+        rr = np.hypot(*rel.T)
+        ang = np.degrees(np.arctan2(rel[:, 0], -rel[:, 1]))
+        m = act & ~surf & (np.abs(ang - 45) < 10)
+        assert m.sum() > 50, "the bend is not full"
+        ut = np.abs(rel[m, 0] * v[m, 1] - rel[m, 1] * v[m, 0]) / rr[m]
+        gamma = np.sum(ut / rr[m]) / np.sum(1 / rr[m] ** 2)
+        A = np.stack([np.ones(m.sum()), -0.5 * 1000.0 / rr[m] ** 2], 1)
+        _, g2 = np.linalg.lstsq(A, p[m], rcond=None)[0]
+        ratios.append(g2 / gamma**2)   # fitted rise over the vortex's
+        assert gamma == pytest.approx(U * D / math.log(rout / rin), rel=0.1)
+    assert len(ratios) == 6
+    if scheme == "paper":
+        assert np.mean(ratios) == pytest.approx(1.0, abs=0.05)
+    else:
+        assert 0.935 < np.mean(ratios) < 1.05, ratios
 
 
 @pytest.mark.xdist_group("bozkus")
@@ -387,3 +394,59 @@ def test_adaptive_run_that_runs_away_stops_with_a_diagnosis():
     np.testing.assert_array_equal(np.asarray(last.x)[: len(x)], x)
     with pytest.raises(jslug.SimulationError, match="time step collapsed"):
         jslug.simulate(sc)
+
+
+def test_compatible_mirror_turns_with_the_wall_and_keeps_the_projection_bound():
+    """``solver.divergence_at = 'end'`` (compatible scheme): the images' velocities are
+    mirrored in the curved wall's normal where each source ends the step.
+
+    On both walls of an arc that normal is the wall's exact inward normal at the source's
+    wall point advanced by u_t dt (to second order in k u_t dt); mirrored in it, D keeps its
+    linear form, so the projection v* -> v still has no eigenvalue above 1. The step is made
+    long (k u_t dt up to 0.11) so that the turn changes the projection visibly.
+    """
+    from jslug import stability
+    from jslug.effects import bends
+    from jslug.step import pair_data
+
+    R, U, d = 0.3, 2.0, 0.0125
+    cl = Centreline(start=(-1.0, 0.0), heading=0.0, pieces=(("line", 1.0), ("arc", R, math.pi / 2), ("line", 1.0)))
+    pc = PipeConduit(cl, D)
+    pos = scenes.pipe_lattice(cl, D, 1.15, 1.3, d)
+    _, _, tang, _ = cl.locate(jnp.asarray(pos))
+    v = U * np.asarray(tang)
+    sc = Scene(name="bend_cell", d=d, D=D, conduit=pc, positions=pos, velocities=v, dt=1e-3, t_end=1e-3,
+               effects=("free_surface", "bends"), solver=jslug.Solver(divergence_at="end"))
+    cfg, prm, x, v0, act = sc.build()
+    nl = neighbors.build(cfg.neighbors, x, act)
+    pd = pair_data(cfg, nl, x)
+    dt = 0.015                                   # k u_t dt = 2 * 0.015 / 0.25 = 0.12 on the inner wall
+    n_end = np.asarray(bends.mirror_turn(cfg, nl, pd.ghosts, v0, dt))
+    ok = np.asarray(nl.ghost_w1 >= 0) & np.asarray(nl.ghost_w2 < 0)
+    src = np.asarray(nl.ghost_src)[ok]
+    xs, vs = np.asarray(x)[src], np.asarray(v0)[src]
+    # the exact normal at the wall point advanced by u_t dt: the polar angle turns by u_t dt / r_wall
+    c = np.array([0.0, R])
+    rel = xs - c
+    phi = np.arctan2(rel[:, 1], rel[:, 0])
+    n0 = np.asarray(pd.ghosts.n1)[ok]
+    outer = np.sum(n0 * rel, axis=1) < 0            # the inward normal points to the centre
+    r_w = np.where(outer, R + D / 2, R - D / 2)
+    ut = np.abs(rel[:, 0] * vs[:, 1] - rel[:, 1] * vs[:, 0]) / np.hypot(*rel.T)
+    phi_end = phi + ut * dt / r_w                # the slug turns anticlockwise round c
+    radial = np.stack([np.cos(phi_end), np.sin(phi_end)], 1)
+    n_exact = np.where(outer[:, None], -radial, radial)
+    turn = ut * dt / r_w
+    assert outer.any() and (~outer).any() and turn.max() > 0.1
+    err = np.linalg.norm(n_end[ok] - n_exact, axis=1)
+    assert np.all(err < 0.1 * turn ** 2)        # second order: the first-order turn is right (measured 0.04)
+    assert np.all(np.linalg.norm(n0 - n_exact, axis=1) > 0.9 * turn)   # the start normal is off by the turn
+    # the projection with the turned mirror: no eigenvalue above 1, and it is not the start's
+    Pi_end, _ = stability.projection_matrix(cfg, prm, x, act, v=v0, dt=dt)
+    Pi_start, _ = stability.projection_matrix(cfg, prm, x, act)
+    assert stability.radius_of(Pi_end, act)[0] <= 1 + 1e-10
+    assert np.max(np.abs(Pi_end - Pi_start)) > 1e-3
+    with pytest.raises(SceneError, match="divergence_at"):
+        sc.replace(solver=dict(divergence_at="middle")).build()
+    with pytest.raises(SceneError, match="divergence_at = 'end'.*scheme = 'compatible'"):
+        sc.replace(solver=dict(divergence_at="end", scheme="paper")).build()

@@ -24,6 +24,9 @@ class Effect:
             is the step's :class:`jslug.neighbors.GhostMap` of x.
         image_velocity: ``part(cfg, frame, prm) -> (N, 2)`` m/s, the part of v* that the
             wall images carry unmirrored (its normal part is the Neumann offset's).
+        mirror_turn: ``turn(cfg, nl, ghosts, v, dt) -> (G, 2)``, the wall normal each image's
+            first reflection uses for velocities in the compatible scheme's divergence (the
+            wall's normal where the source ends the step, on a curved wall).
         after_correction: ``post(cfg, scheme, frame, x, v, prm, frozen) -> (x, v, records)``
             applied to the corrected positions and velocities (Eq. 8); ``records`` fills
             :class:`~jslug.step.StepInfo` fields.
@@ -38,5 +41,6 @@ class Effect:
     ghost_offset: Callable | None = None
     image_area: Callable | None = None
     image_velocity: Callable | None = None
+    mirror_turn: Callable | None = None
     after_correction: Callable | None = None
     record: Callable | None = None

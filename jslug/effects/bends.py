@@ -21,6 +21,26 @@ def ghost_offset(cfg, nl, x, pd, prm, v, src):
     return jnp.where(nl.ghost_w2 >= 0, 0.0, boundaries.centripetal_offset(d_w, k_w, ut2, prm.rho))
 
 
+def mirror_turn(cfg, nl, ghosts, v, dt):
+    """The inward wall normal at the end of the step, n - k dt v_t (normalised), for each image.
+
+    A particle that slides along a wall of curvature k (seen from the fluid) by u_t dt ends
+    the step where the wall's inward normal has turned by k u_t dt: dn/ds = -k t. Its velocity
+    must be tangent there, so the velocity images of the compatible scheme's divergence
+    mirror it in that normal. Mirrored in the normal at the start, the divergence reads the
+    turn that the wall's centripetal pressure (the Neumann offset) gives the velocity as a flux
+    through the wall, and the pressure increment undoes it.
+    """
+    from ..step.pairs import ghost_wall_data
+    d_w, k_w, n_w = ghost_wall_data(ghosts)
+    vs = v[jnp.minimum(nl.ghost_src, cfg.neighbors.capacity - 1)]
+    vt = vs - jnp.sum(vs * n_w, axis=-1, keepdims=True) * n_w
+    n_e = n_w - (k_w * dt)[:, None] * vt
+    norm = jnp.sqrt(jnp.sum(n_e * n_e, axis=-1, keepdims=True))
+    single = (nl.ghost_w2 < 0)[:, None]
+    return jnp.where(single & (norm > 0), n_e / jnp.where(norm > 0, norm, 1.0), n_w)
+
+
 def validate(scene, declared):
     conduit = scene.get_conduit()
     curved = bool(getattr(conduit, "curved", False))
@@ -48,4 +68,5 @@ def image_area(cfg, nl, x, ghosts):
 
 
 EFFECT = Effect("bends", "curved walls: image area factor and centripetal wall pressure", validate=validate,
-                ghost_offset=ghost_offset, image_area=image_area)
+                ghost_offset=ghost_offset, image_area=image_area,
+                mirror_turn=mirror_turn)

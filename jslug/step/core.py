@@ -30,6 +30,7 @@ from ..effects import registry as effect_registry
 from ..effects import scope
 from . import stages
 from .stages import PCG, Frame, scheme_for
+from .pairs import turned_weights
 from .surface import classify
 from .types import Params, State, StepConfig, StepInfo
 
@@ -170,6 +171,7 @@ def make_step(cfg: StepConfig, *, scheme=None, linear_solver=None, model=None):
         surface, upstream, p_known, lam, normal, extra = classify(         # free surface, P at the tail
             cfg, pd, b.x, b.active, prm.P, return_extra=True, nl=nl, coef=coef, **model.classify_kw(b.ctx))
         dt, dt_status = stages.time_step(cfg, prm, b.v, state.t, t_stop)
+        pd = turned_weights(cfg, nl, b.x, pd, b.v, dt)                     # curved walls (compatible)
         fr = Frame(b.x, b.v, b.active, nl, pd, coef, surface, upstream, p_known, lam, normal, extra, dt, b.ctx)
         v_star = stages.auxiliary_velocity(cfg, forces, fr, prm, model)   # (4) with the body forces
         source, nb_off = stages.pressure_source(cfg, scheme, fr, v_star, prm)

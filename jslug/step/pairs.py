@@ -77,6 +77,22 @@ def mirror_table(cfg, nl, x, ghosts=None):
     return jnp.concatenate([eye, jnp.stack([ex, ey], axis=-1), eye[:1]])
 
 
+def turned_weights(cfg, nl, x, pd: PairData, v, dt) -> PairData:
+    """``pd`` with the compatible divergence's image velocities mirrored in the wall normals
+    the declared effects turn to the end of the step (``mirror_turn``: curved walls), or
+    ``pd`` itself where no effect turns them."""
+    hooks = effect_registry.hooks(cfg, "mirror_turn")
+    if pd.weights is None or not hooks or not cfg.pressure.end_of_step:
+        return pd
+    gm = pd.ghosts
+    for name, turn in hooks:
+        with scope(name):
+            gm = gm._replace(n1=turn(cfg, nl, gm, v, dt))
+    table = mirror_table(cfg, nl, x, gm)
+    B, _, Bsum = pd.weights
+    return pd._replace(weights=(B, jnp.einsum("nkba,nkb->nka", table[pd.pairs.idx], B), Bsum))
+
+
 def ghost_wall_data(ghosts):
     """Per ghost (G,) of a :class:`jslug.neighbors.GhostMap`: its source's distance from the
     first reflecting wall, m, that wall's curvature seen from the fluid, 1/m, and the wall's

@@ -174,6 +174,13 @@ def pressure_source(cfg, scheme: Scheme, fr: Frame, v_star, prm):
     else:
         vg = neighbors.mirror_velocities(spec, nl, fr.pd.ghosts, v_star - unmirrored) + unmirrored
     div = scheme.divergence(cfg, fr.pd, v_star, jnp.concatenate([v_star, vg]))
+    if cfg.pressure.end_of_step:
+        # D v^{n+1} = dt tr(grad v grad v) on the start configuration is D v^{n+1} = 0 on the
+        # end one, to first order in dt (d/dt div v = div(dv/dt) - tr(grad v grad v) along
+        # the particles); grad v of v^n, its images mirrored at the start
+        vgn = neighbors.mirror_velocities(spec, nl, fr.pd.ghosts, fr.v)
+        gv = scheme.vector_gradient(cfg, fr.pd, fr.v, jnp.concatenate([fr.v, vgn]))
+        div = div - dt * jnp.einsum("nab,nba->n", gv, gv)
     nb_off = ghost_offsets(cfg, nl, x, fr.pd, prm, fr.v)
     source = -(prm.rho / dt) * div
     if cfg.pressure.density_relaxation:

@@ -38,6 +38,11 @@ class PressureSettings:
         stabilization: the compatible scheme's weight eps of the compact Laplacian added to
             D D^T (keeps checkerboard pressure modes out; > 0 for a run, 0 only for the dense
             projection matrix of :mod:`jslug.stability`).
+        end_of_step: the compatible projection's constraint on the step's end configuration,
+            to first order in dt: curved-wall images' velocities mirrored in the normal where
+            each source ends the step (the 'bends' effect's ``mirror_turn``) and the interior
+            source dt tr(grad v grad v) (:func:`jslug.step.stages.pressure_source`); False
+            (default): D v = 0 on the start configuration.
     """
 
     max_cg_iter: int = 1000
@@ -48,6 +53,7 @@ class PressureSettings:
     sigma_ref: float = 1.0
     scheme: str = "compatible"
     stabilization: float = 0.1
+    end_of_step: bool = False
 
 
 @dataclass(frozen=True)
