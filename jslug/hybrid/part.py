@@ -224,12 +224,8 @@ class HybridModel:
             # the cut faces move on with the block they bound (their 2D velocities went
             # into the fits): the parked particles beside them keep their distance, and
             # the 2D solve sees B_t and B_f as moving boundaries of the tail and front
-            # the profile is taken at the layer particle's new transverse position: the
-            # block's velocity is axial, so that is where its previous transverse velocity
-            # alone (half of it, Eq. 8) moves it
             cut = ((bt | bf) & engaged & (ok_t | ok_f))[:, None]
-            y_b = hm.transverse(cfg.conduit, fr.x + 0.5 * fr.v * dt)
-            vb = (eta * y_b + zeta)[:, None] * axis
+            vb = (eta * y_new + zeta)[:, None] * axis
             v_new = jnp.where(cut, vb, v_new)
             x_new = jnp.where(cut, fr.x + 0.5 * (fr.v + vb) * dt, x_new)
         mean = lambda f, m: jnp.sum(jnp.where(m, f, 0.0)) / jnp.maximum(jnp.sum(m), 1)
