@@ -175,9 +175,13 @@ def divergence_weights(pairs: Pairs, Ginv, V, mirror):
         gradient, grad f_i = sum_k B_ik (f_k - f_i).
     """
     B = V * jnp.einsum("nab,nkb->nka", Ginv, pairs.gw)
-    M = mirror[pairs.idx]
-    BM = jnp.einsum("nkba,nkb->nka", M, B)
-    return B, BM, jnp.sum(B, axis=1)
+    return B, mirrored_weights(B, mirror, pairs.idx), jnp.sum(B, axis=1)
+
+
+def mirrored_weights(B, mirror, idx):
+    """BM_ik = M_k^T B_ik (N, K, 2): the divergence weights on the entries' sources, for the
+    mirror table ``mirror`` (see :func:`divergence_weights`) and the list ``idx`` (N, K)."""
+    return jnp.einsum("nkba,nkb->nka", mirror[idx], B)
 
 
 def weighted_divergence(BM, Bsum, nb_src, v):

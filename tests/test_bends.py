@@ -403,7 +403,7 @@ def test_compatible_mirror_turns_with_the_wall_and_keeps_the_projection_bound():
     On both walls of an arc that normal is the wall's exact inward normal at the source's
     wall point advanced by u_t dt (to second order in k u_t dt); mirrored in it, D keeps its
     linear form, so the projection v* -> v still has no eigenvalue above 1. The step is made
-    long (k u_t dt up to 0.11) so that the turn changes the projection visibly.
+    long (k u_t dt up to 0.12) so that the turn changes the projection visibly.
     """
     from jslug import stability
     from jslug.effects import bends

@@ -90,7 +90,7 @@ def turned_weights(cfg, nl, x, pd: PairData, v, dt) -> PairData:
             gm = gm._replace(n1=turn(cfg, nl, gm, v, dt))
     table = mirror_table(cfg, nl, x, gm)
     B, _, Bsum = pd.weights
-    return pd._replace(weights=(B, jnp.einsum("nkba,nkb->nka", table[pd.pairs.idx], B), Bsum))
+    return pd._replace(weights=(B, operators.mirrored_weights(B, table, pd.pairs.idx), Bsum))
 
 
 def ghost_wall_data(ghosts):
