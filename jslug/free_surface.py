@@ -39,7 +39,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from .kernels import wendland_grad
-from .operators import Pairs, safe_norm
+from .operators import Pairs, dot2, safe_norm
 from .effects import scoped
 
 LAMBDA_SURFACE = 0.2
@@ -107,14 +107,14 @@ def projection_self_coupling(pairs: Pairs, nb_src, Ginv, V, coef, R_all, x, H, r
     a = R[..., 0, :] * c[..., 0:1] + R[..., 1, :] * c[..., 1:2]   # R^T c: D_i's coefficient of v_src
     Gk = Ginv[jnp.minimum(src, n - 1)]
     b = mv(R, gw)
-    term = jnp.sum(a * mv(Gk, b), axis=-1)
+    term = dot2(a, mv(Gk, b))
     # cross terms of an image entry with its source's own entry in the row
     img = other & (idx >= n)
     dxf = x[r_][:, None, :] - x[jnp.minimum(src, n - 1)]
-    rf = jnp.sqrt(jnp.maximum(jnp.sum(dxf * dxf, axis=-1), 1e-300))
+    rf = jnp.sqrt(jnp.maximum(dot2(dxf, dxf), 1e-300))
     gwf = jnp.where((img & (rf < H))[..., None], wendland_grad(dxf, rf, H), 0.0)
     af = mv(Gi[:, None], gwf)
-    term = term + jnp.where(img, jnp.sum(af * mv(Gk, b), axis=-1) + jnp.sum(a * mv(Gk, gwf), axis=-1), 0.0)
+    term = term + jnp.where(img, dot2(af, mv(Gk, b)) + dot2(a, mv(Gk, gwf)), 0.0)
     term_k = -V * V * jnp.sum(jnp.where(other, term, 0.0), axis=1)
     D_ii = V * (jnp.sum(jnp.where(self_e[..., None], a, 0.0), axis=1)
                 - jnp.sum(jnp.where(mask[..., None], c, 0.0), axis=1))
@@ -152,9 +152,8 @@ def detect(pairs: Pairs, G, Ginv, V, hs):
     dT = -pairs.dx - (hs * n)[:, None, :]
     tau = jnp.stack([-n[:, 1], n[:, 0]], axis=-1)
     far = pairs.r >= jnp.sqrt(2.0) * hs
-    in_disc = jnp.sum(dT * dT, axis=-1) < hs * hs
-    in_diamond = (jnp.abs(jnp.einsum("nka,na->nk", dT, n))
-                  + jnp.abs(jnp.einsum("nka,na->nk", dT, tau))) < hs
+    in_disc = dot2(dT, dT) < hs * hs
+    in_diamond = (jnp.abs(dot2(dT, n[:, None, :])) + jnp.abs(dot2(dT, tau[:, None, :]))) < hs
     covered = jnp.any(pairs.mask & jnp.where(far, in_disc, in_diamond), axis=1)
     surface = (lam <= LAMBDA_SURFACE) | ((lam <= LAMBDA_INTERIOR) & ~covered)
     return surface, lam, n

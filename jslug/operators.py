@@ -31,9 +31,29 @@ class Pairs(NamedTuple):
     gw: jax.Array
 
 
+def dot2(a, b):
+    """a . b over a last axis of length 2, written out as a_0 b_0 + a_1 b_1.
+
+    On the CPU, XLA's reduction over a minor axis of length 2, fused with a gather or a
+    broadcast, runs several times slower than the written-out sum (the neighbour build's
+    distance test: 23 ms against 3 ms at 10k particles and 177 candidates each).
+    """
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
+
+
+def matvec2(M, u):
+    """M u for 2 x 2 matrices M (..., 2, 2) and vectors u (..., 2), written out (see :func:`dot2`)."""
+    return M[..., 0] * u[..., 0:1] + M[..., 1] * u[..., 1:2]
+
+
+def rmatvec2(M, u):
+    """M^T u for 2 x 2 matrices M (..., 2, 2) and vectors u (..., 2), written out."""
+    return M[..., 0, :] * u[..., 0:1] + M[..., 1, :] * u[..., 1:2]
+
+
 def safe_norm(d):
-    """|d| along the last axis with a finite gradient at d = 0."""
-    s = jnp.sum(d * d, axis=-1)
+    """|d| along the last axis (of length 2) with a finite gradient at d = 0."""
+    s = dot2(d, d)
     pos = s > 0
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, s, 1.0)), 0.0)
 
@@ -147,7 +167,7 @@ def laplacian_coefficients(pairs: Pairs, V, h):
     Dirichlet rows are eliminated.
     """
     eta2 = 0.01 * h * h
-    xg = jnp.sum(pairs.dx * pairs.gw, axis=-1)
+    xg = dot2(pairs.dx, pairs.gw)
     return jnp.where(pairs.mask, -2.0 * V * xg / (pairs.r**2 + eta2), 0.0)
 
 
@@ -174,14 +194,14 @@ def divergence_weights(pairs: Pairs, Ginv, V, mirror):
         (B (N, K, 2), BM (N, K, 2), Bsum (N, 2)); B is also the weight of the corrected
         gradient, grad f_i = sum_k B_ik (f_k - f_i).
     """
-    B = V * jnp.einsum("nab,nkb->nka", Ginv, pairs.gw)
+    B = V * matvec2(Ginv[:, None], pairs.gw)
     return B, mirrored_weights(B, mirror, pairs.idx), jnp.sum(B, axis=1)
 
 
 def mirrored_weights(B, mirror, idx):
     """BM_ik = M_k^T B_ik (N, K, 2): the divergence weights on the entries' sources, for the
     mirror table ``mirror`` (see :func:`divergence_weights`) and the list ``idx`` (N, K)."""
-    return jnp.einsum("nkba,nkb->nka", mirror[idx], B)
+    return rmatvec2(mirror[idx], B)
 
 
 def weighted_divergence(BM, Bsum, nb_src, v):

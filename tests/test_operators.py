@@ -332,3 +332,18 @@ def test_shifting_carry_is_whole_inside_absent_at_a_lone_particle_and_smooth():
     weight_of = jax.grad(lambda g: jnp.sum(carry_weight(free_surface.smallest_eigenvalue(g))))
     for g in (jnp.zeros((1, 2, 2)), 0.5 * jnp.eye(2)[None], G):
         assert bool(jnp.all(jnp.isfinite(weight_of(g))))
+
+
+def test_written_out_2d_products_match_einsum(rng):
+    """dot2, matvec2 and rmatvec2 (the pair sums written out for XLA's CPU backend) are the
+    products they name, on the shapes the step uses: (N, K, 2) pairs and (N, 1, 2, 2) matrices."""
+    a, b = rng.standard_normal((2, 7, 5, 2))
+    M = rng.standard_normal((7, 5, 2, 2))
+    np.testing.assert_allclose(operators.dot2(a, b), np.einsum("nka,nka->nk", a, b), rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(operators.matvec2(M, b), np.einsum("nkab,nkb->nka", M, b), rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(operators.rmatvec2(M, b), np.einsum("nkba,nkb->nka", M, b), rtol=1e-14, atol=1e-15)
+    G = rng.standard_normal((7, 2, 2))   # a per-particle matrix broadcast over the entries
+    np.testing.assert_allclose(operators.matvec2(G[:, None], b), np.einsum("nab,nkb->nka", G, b), rtol=1e-14,
+                               atol=1e-15)
+    with pytest.raises(IndexError):
+        operators.dot2(a[..., :1], b[..., :1])   # a last axis of length 1 is not a 2-vector

@@ -98,6 +98,6 @@ def surface_depth(pd: PairData, x, surface, normal):
     n = x.shape[0]
     fluid_nb = pd.pairs.idx < n
     src_surface = jnp.concatenate([surface, jnp.zeros((1,), bool)])[jnp.minimum(pd.nb_src, n)] & fluid_nb
-    out = jnp.einsum("nka,na->nk", -pd.pairs.dx, normal)
+    out = -operators.dot2(pd.pairs.dx, normal[:, None, :])
     depth = jnp.max(jnp.where(pd.pairs.mask & src_surface, jnp.maximum(out, 0.0), 0.0), axis=1)
     return jnp.where(surface, depth, 0.0)
