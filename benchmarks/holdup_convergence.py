@@ -147,7 +147,31 @@ def estimates(result_path, P, end=None):
         out["tail depth"] = (float("nan"), float("nan"))
         out["tail depth error"] = str(e)
     out["film growth"], out["film speed"] = film_growth(res, travel, late)
+    # the film's structure at the window's last output: how many particle rows carry the volume
+    # that beta measures
+    k = int(np.flatnonzero(travel <= late[1])[-1])
+    k = min(k, len(res.snapshots["x"]) - 1)
+    out["film thickness (d)"], out["film first-row share"] = film_rows(
+        np.asarray(res.snapshots["x"][k]), np.asarray(res.snapshots["active"][k]).astype(bool),
+        float(dg["x_t"][k]), float(dg["tail_position"][k]), res.scene.d, res.scene.volume_per_particle)
     return out
+
+
+def film_rows(x, active, x_t, x_end, d, V):
+    """(mean thickness / d, share of its particles in the first row) of the holdup film: the
+    active particles from the rear end ``x_end`` of the liquid to D behind the tail's separation
+    point ``x_t`` (m) in a horizontal pipe of diameter D (walls at y = 0 and y = D). The mean
+    thickness is the film's volume over its length (n V / L, for particle volume V); the first
+    row holds the particles within one row spacing (d sqrt(3) / 2) of a wall. NaN for no film.
+
+    A film thinner than one spacing is a sparse chain of particles on the wall: its volume, and
+    so beta, is set by how many particles the tail drops, not by a resolved film."""
+    L = (x_t - D) - x_end
+    film = active & (x[:, 0] < x_t - D)
+    if not (math.isfinite(L) and L > 0 and film.any()):
+        return float("nan"), float("nan")
+    wall = np.minimum(x[film, 1], D - x[film, 1])
+    return float(film.sum() * V / L / d), float(np.mean(wall < d * math.sqrt(3) / 2))
 
 
 def film_growth(res, travel, window):
@@ -322,13 +346,20 @@ def report():
              "D = 0.01 m, L0 = 1 m, f = 0.02, gravity, hybrid model, compatible scheme. Travel: 3 m at "
              "P = 1e5 Pa, 6 m at 1e6 Pa (runs that stopped early say how far they got). beta +- its "
              "standard error; estimates over the travel from L0 / 2 to the target (the same window at every d), "
-             "or as far as a shorter run got.", "",
-             "| run | P (Pa) | D/d | viscosity | status (t reached, s) | travel (m) | velocity fit | length slope | tail depth | film growth | film speed / front speed | run (s) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "or as far as a shorter run got. Film thickness: the holdup film's volume over its length (from the "
+             "liquid's rear end to D behind the tail's separation point), in d, at the window's last output, and the "
+             "share of its particles within one row spacing (0.87 d) of the wall. A film thinner than one spacing "
+             "is a sparse chain of particles on the wall: its volume, which beta measures, is then set by how many "
+             "particles the tail drops, not by a resolved film (beta = 0.05 is a film 0.05 D thick: three rows "
+             "need D/d >= 3 x 0.87 / 0.05 = 52).", "",
+             "| run | P (Pa) | D/d | viscosity | status (t reached, s) | travel (m) | velocity fit | length slope | tail depth | film growth | film speed / front speed | film thickness (d) | film in the first row | run (s) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for n, r in sorted(summary.items(), key=lambda kv: (kv[1]["P"], kv[1]["viscous"], kv[1]["D_over_d"])):
         cells = [f"{r[k][0]:.4f} +- {r[k][1]:.4f}" if math.isfinite(r.get(k, (math.nan,))[0]) else "-" for k in
                  ("velocity fit", "length slope", "tail depth", "film growth")]
         cells.append(f"{r['film speed']:.2f}" if math.isfinite(r.get("film speed", math.nan)) else "-")
+        cells.append(f"{r['film thickness (d)']:.2f}" if math.isfinite(r.get("film thickness (d)", math.nan)) else "-")
+        cells.append(f"{r['film first-row share']:.0%}" if math.isfinite(r.get("film first-row share", math.nan)) else "-")
         lines.append(f"| {n} | {r['P']:.0e} | {r['D_over_d']} | {'preset' if r['viscous'] else 'none'} | "
                      f"{r['status']} ({r['t_last']:.3f}) | {r['travel']:.2f} | " + " | ".join(cells) + f" | {r['wall_s']:.0f} |")
     used = sorted({r["earlier"] for r in summary.values()} - {""})

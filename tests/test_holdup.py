@@ -268,3 +268,35 @@ def test_convergence_study_measures_the_order_with_unequal_refinement_ratios():
     # two resolutions: order 1 assumed, extrapolated
     order, ext, band = hc.extrapolate(hs[1:], [0.04, 0.045], [1e-4, 2e-4])
     assert np.isnan(order) and ext == pytest.approx(0.045 + 0.005 / 0.4) and band == pytest.approx(0.005 / 0.4)
+
+
+def test_film_rows_measures_the_holdup_film_in_particle_rows():
+    """benchmarks/holdup_convergence.py's film structure: mean thickness n V / L in d and the
+    share of the film's particles in the first row, on synthetic films behind a tail."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+    try:
+        import holdup_convergence as hc
+    finally:
+        sys.path.pop(0)
+    d, D = 0.001, 0.01
+    V, dy = d * d * np.sqrt(3) / 2, d * np.sqrt(3) / 2
+    x_end, x_t = 0.0, 1.0 + D                     # the film spans 1 m behind the tail
+    xs = np.arange(0.0, 1.0, d)
+    slug = np.stack([np.full(50, x_t + 0.01), np.linspace(0.0, D, 50)], 1)   # ahead of the cut: not film
+    two = np.concatenate([np.stack([xs, np.full_like(xs, 0.25 * d)], 1),
+                          np.stack([xs + d / 2, np.full_like(xs, 0.25 * d + dy)], 1), slug])
+    th, share = hc.film_rows(two, np.ones(len(two), bool), x_t, x_end, d, V)
+    assert th == pytest.approx(2 * V / d / d, rel=1e-9) and share == pytest.approx(0.5)   # 1.73 d, half in row 1
+    sparse = np.concatenate([np.stack([xs[::2], np.full_like(xs[::2], 0.25 * d)], 1), slug])
+    th, share = hc.film_rows(sparse, np.ones(len(sparse), bool), x_t, x_end, d, V)
+    assert th == pytest.approx(V / (2 * d) / d, rel=1e-9) and share == 1.0                 # 0.43 d, one chain
+    # a film on the top wall counts as in its first row too; inactive slots are not film
+    top = sparse.copy()
+    top[:-50, 1] = D - 0.25 * d
+    act = np.ones(len(top), bool)
+    act[::2] = False
+    th, share = hc.film_rows(top, act, x_t, x_end, d, V)
+    assert share == 1.0 and th == pytest.approx(np.sum(act[:-50]) * V / 1.0 / d, rel=1e-9)
+    assert all(np.isnan(hc.film_rows(slug, np.ones(50, bool), x_t, x_end, d, V)))         # no film
