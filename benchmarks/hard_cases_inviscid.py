@@ -16,8 +16,10 @@ the first failed assertion), but the criteria here are the issue's "complete":
 
     python benchmarks/hard_cases_inviscid.py    # about 10 minutes on 2 cores
     python benchmarks/hard_cases_inviscid.py --only twenty   # rerun matching tests, merge the rest
+    python benchmarks/hard_cases_inviscid.py --divergence-at end   # the projection on the end configuration
 
-Writes benchmarks/results/hard_cases_inviscid.{json,md}.
+Writes benchmarks/results/hard_cases_inviscid.{json,md} (with ``--divergence-at end``:
+hard_cases_inviscid_end.{json,md}).
 """
 from __future__ import annotations
 
@@ -43,11 +45,15 @@ import test_hard_cases as hc  # noqa: E402
 
 RECORDS: list = []
 _simulate = jslug.simulate
+#: solver.divergence_at of every run ("start", the default, or "end": --divergence-at)
+DIVERGENCE_AT = sys.argv[sys.argv.index("--divergence-at") + 1] if "--divergence-at" in sys.argv else "start"
+STEM = "hard_cases_inviscid" + ("" if DIVERGENCE_AT == "start" else "_" + DIVERGENCE_AT)
 
 
 def inviscid(sc):
     return sc.replace(nu=0.0, effects=tuple(e for e in sc.effects if e != "viscosity"),
-                      solver=dataclasses.replace(sc.solver, scheme="compatible", projection_guard=False))
+                      solver=dataclasses.replace(sc.solver, scheme="compatible", projection_guard=False,
+                                                 divergence_at=DIVERGENCE_AT))
 
 
 def simulate(sc, *a, **kw):
@@ -81,7 +87,7 @@ def main():
     kept = {}
     if only is not None:
         tests = [(n, f) for n, f in tests if only in n]
-        old = OUT / "hard_cases_inviscid.json"
+        old = OUT / f"{STEM}.json"
         kept = {r["test"]: r for r in json.loads(old.read_text())["rows"]} if old.exists() else {}
     rows = []
     for name, fn in tests:
@@ -105,10 +111,11 @@ def main():
     rows = sorted(rows + [r for n, r in kept.items() if n not in fresh], key=lambda r: r["test"])
     meta = {"machine": platform.platform(), "jax": jax.__version__}
     OUT.mkdir(exist_ok=True)
-    (OUT / "hard_cases_inviscid.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1, default=str))
-    L = ["# The hard cases inviscid with the compatible scheme (benchmarks/hard_cases_inviscid.py)", "",
+    (OUT / f"{STEM}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1, default=str))
+    L = ["# The hard cases inviscid with the compatible scheme (benchmarks/hard_cases_inviscid.py"
+         + ("" if DIVERGENCE_AT == "start" else f" --divergence-at {DIVERGENCE_AT}") + ")", "",
          "Every scene of tests/test_hard_cases.py without the 'viscosity' effect (nu = 0), "
-         "`solver.scheme = 'compatible'`, projection guard off. 'complete': every run of the test completed, no "
+         f"`solver.scheme = 'compatible'`, `solver.divergence_at = '{DIVERGENCE_AT}'`, projection guard off. 'complete': every run of the test completed, no "
          "particle above 3 times the 1D slug speed (the larger of the scene's velocity scale, sqrt(2 P / rho) or "
          "sqrt(2 g extent) without a drive, and the run's largest bulk speed |mean v|), the particle count exact, the kernel-sum volume within 1 % where density relaxation is off. "
          "'test's assertions': the test's own checks, measured on the paper's scheme with the presets' "
@@ -121,8 +128,8 @@ def main():
         L.append(f"| {r['test']} | {'yes' if r['complete'] else 'no'} | {runs} | {r['outcome'].replace('|', '/')} | "
                  f"{r['wall_s']:.0f} |")
     L += ["", f"Machine: {meta['machine']}, jax {meta['jax']}."]
-    (OUT / "hard_cases_inviscid.md").write_text("\n".join(L) + "\n")
-    print(f"wrote {OUT / 'hard_cases_inviscid.md'}")
+    (OUT / f"{STEM}.md").write_text("\n".join(L) + "\n")
+    print(f"wrote {OUT / (STEM + '.md')}")
 
 
 if __name__ == "__main__":
