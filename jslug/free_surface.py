@@ -39,7 +39,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from .kernels import wendland_grad
-from .operators import Pairs, dot2, safe_norm
+from .operators import Pairs, dot2, matvec2, rmatvec2, safe_norm
 from .effects import scoped
 
 LAMBDA_SURFACE = 0.2
@@ -102,9 +102,9 @@ def projection_self_coupling(pairs: Pairs, nb_src, Ginv, V, coef, R_all, x, H, r
     R = R_all[jnp.minimum(idx, R_all.shape[0] - 1)]
     self_e = mask & (src == r_[:, None])
     other = mask & ~self_e
-    mv = lambda M, u: M[..., 0] * u[..., 0:1] + M[..., 1] * u[..., 1:2]   # M u over the last axes
+    mv = matvec2                                              # M u over the last axes
     c = mv(Gi[:, None], gw)                                   # corrected kernel gradient
-    a = R[..., 0, :] * c[..., 0:1] + R[..., 1, :] * c[..., 1:2]   # R^T c: D_i's coefficient of v_src
+    a = rmatvec2(R, c)                                        # R^T c: D_i's coefficient of v_src
     Gk = Ginv[jnp.minimum(src, n - 1)]
     b = mv(R, gw)
     term = dot2(a, mv(Gk, b))

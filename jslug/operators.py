@@ -35,8 +35,8 @@ def dot2(a, b):
     """a . b over a last axis of length 2, written out as a_0 b_0 + a_1 b_1.
 
     On the CPU, XLA's reduction over a minor axis of length 2, fused with a gather or a
-    broadcast, runs several times slower than the written-out sum (the neighbour build's
-    distance test: 23 ms against 3 ms at 10k particles and 177 candidates each).
+    broadcast, runs several times slower than the written-out sum (r^2 of 177 gathered
+    candidates a particle at 10k particles: 23 ms against 3 ms).
     """
     return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
 
