@@ -172,7 +172,8 @@ def test_fit_beta_prints_beta_and_draws_figs_4_and_6(p1e6_run, tmp_path, capsys)
     line = next(ln for ln in out.splitlines() if ln.startswith("beta = "))
     beta, err = float(line.split()[2]), float(line.split()[4])
     # beta with P free over 9 runs that differ only by round-off: 0.0225-0.0298 (median 0.0288,
-    # this code 0.0268, 0.0241 before the round-off change of jslug.operators.dot2, stderr 6e-4;
+    # this code 0.0268 (0.0247-0.0301 over 5 runs at cg_tol 0.8-1.2e-6), 0.0241 before the
+    # round-off change of jslug.operators.dot2, stderr 6e-4;
     # tests/test_holdup.py says why it scatters; the paper's scheme gave 0.0204);
     # asserted within 25 % of the median (as there) and 0 < err < 1e-3
     assert beta == pytest.approx(0.0288, rel=0.25) and 0 < err < 1e-3, (beta, err)

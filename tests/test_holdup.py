@@ -180,9 +180,10 @@ def test_beta_from_a_real_sph_run(p1e6_run):
     # 0.0336-0.0406 (median 0.0390, stderr 0.0016) and beta with P 0.0225-0.0298 (median
     # 0.0288); seven cluster within 4 %, two (LAPACK's 0.0336 / 0.0225, this code's sweep
     # inverse 0.0346 / 0.0241) took another path for the film. With the pair sums written out
-    # (jslug.operators.dot2, a round-off change) this code gives 0.0346 / 0.0268. Asserted
-    # within 20 % and 25 % of the medians, which holds all 9 and this one (the old range 0.005
-    # to 0.2 spanned a factor 40; the paper's scheme gave 0.0320 and 0.0204)
+    # (jslug.operators.dot2, a round-off change) this code gives 0.0346 / 0.0268, and over 5 runs
+    # at cg_tol 0.8-1.2e-6 0.0329-0.0410 / 0.0247-0.0301 (two clusters again). Asserted within
+    # 20 % and 25 % of the medians, which holds all 14 (the old range 0.005 to 0.2 spanned a
+    # factor 40; the paper's scheme gave 0.0320 and 0.0204)
     for fit, median, rel in ((one, 0.0390, 0.20), (two, 0.0288, 0.25)):
         assert fit.converged
         assert fit.beta == pytest.approx(median, rel=rel), fit.beta
@@ -198,16 +199,17 @@ def test_beta_from_a_real_sph_run(p1e6_run):
     assert arr.beta == pytest.approx(one.beta, rel=1e-9)
     # Eq. (13): the inner length shrinks at a slope of the same order
     length = holdup.beta_from_length(r, window=window)
-    # over the same 9 runs 0.0296-0.0356 (median 0.0352, stderr 3e-4; this code 0.0353, 0.0314
-    # before dot2; the paper's scheme 0.0243)
+    # over the same 9 runs 0.0296-0.0356 (median 0.0352, stderr 3e-4; this code 0.0353, over its
+    # 5 cg_tol runs 0.0335-0.0360, 0.0314 before dot2; the paper's scheme 0.0243)
     assert length.beta == pytest.approx(0.0352, rel=0.2), length.beta
     assert abs(length.beta - one.beta) < 0.01
     # Sec. 4.3: the tail-depth estimate settles once a tail has formed
     tail = holdup.beta_from_tail(r)
     late = tail.beta[tail.x > 1.2]
     assert late.size >= 3 and np.all(np.isfinite(late))
-    # 5 outputs, falling; over the same 9 runs 0.0434 to 0.0547 (this code 0.0477-0.0517,
-    # 0.0448-0.0476 before dot2; the paper's scheme 0.0389 to 0.0439); asserted within 20 % of 0.050
+    # 5 outputs, falling; over the same 9 runs 0.0434 to 0.0547 (this code 0.0477-0.0517, over its
+    # 5 cg_tol runs 0.0461-0.0579, 0.0448-0.0476 before dot2; the paper's scheme 0.0389 to
+    # 0.0439); asserted within 20 % of 0.050
     assert np.all(np.abs(late / 0.050 - 1) < 0.2), late
     assert np.ptp(late) < 0.01
     assert np.all(np.diff(tail.tail_length[tail.x > 0.5]) > 0)  # the tail lengthens as holdup is laid down
