@@ -102,23 +102,22 @@ def projection_self_coupling(pairs: Pairs, nb_src, Ginv, V, coef, R_all, x, H, r
     R = R_all[jnp.minimum(idx, R_all.shape[0] - 1)]
     self_e = mask & (src == r_[:, None])
     other = mask & ~self_e
-    mv = matvec2                                              # M u over the last axes
-    c = mv(Gi[:, None], gw)                                   # corrected kernel gradient
+    c = matvec2(Gi[:, None], gw)                              # corrected kernel gradient
     a = rmatvec2(R, c)                                        # R^T c: D_i's coefficient of v_src
     Gk = Ginv[jnp.minimum(src, n - 1)]
-    b = mv(R, gw)
-    term = dot2(a, mv(Gk, b))
+    b = matvec2(R, gw)
+    term = dot2(a, matvec2(Gk, b))
     # cross terms of an image entry with its source's own entry in the row
     img = other & (idx >= n)
     dxf = x[r_][:, None, :] - x[jnp.minimum(src, n - 1)]
     rf = jnp.sqrt(jnp.maximum(dot2(dxf, dxf), 1e-300))
     gwf = jnp.where((img & (rf < H))[..., None], wendland_grad(dxf, rf, H), 0.0)
-    af = mv(Gi[:, None], gwf)
-    term = term + jnp.where(img, dot2(af, mv(Gk, b)) + dot2(a, mv(Gk, gwf)), 0.0)
+    af = matvec2(Gi[:, None], gwf)
+    term = term + jnp.where(img, dot2(af, matvec2(Gk, b)) + dot2(a, matvec2(Gk, gwf)), 0.0)
     term_k = -V * V * jnp.sum(jnp.where(other, term, 0.0), axis=1)
     D_ii = V * (jnp.sum(jnp.where(self_e[..., None], a, 0.0), axis=1)
                 - jnp.sum(jnp.where(mask[..., None], c, 0.0), axis=1))
-    G_ii = -V * mv(Gi, jnp.sum(jnp.where(other[..., None], gw, 0.0), axis=1))
+    G_ii = -V * matvec2(Gi, jnp.sum(jnp.where(other[..., None], gw, 0.0), axis=1))
     diag_dg = term_k + jnp.sum(D_ii * G_ii, axis=-1)
     a_ii = jnp.sum(jnp.where(other, cf, 0.0), axis=1)
     return jnp.where(a_ii > 0, -diag_dg / jnp.where(a_ii > 0, a_ii, 1.0), 1.0)

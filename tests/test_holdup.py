@@ -245,17 +245,23 @@ def test_levenberg_marquardt_solves_rosenbrock_batched_without_lapack():
     assert 0 < int(s.iterations) <= 54 and float(s.error) > 0.02
 
 
+def _convergence_study():
+    """The module benchmarks/holdup_convergence.py (not a package: imported from its folder)."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+    try:
+        import holdup_convergence
+    finally:
+        sys.path.pop(0)
+    return holdup_convergence
+
+
 def test_convergence_study_measures_the_order_with_unequal_refinement_ratios():
     """benchmarks/holdup_convergence.py's order and extrapolation, on b = b* + C h^p at the
     study's spacings D/d = 7, 10, 14 (ratios 1.43 and 1.4): the order and b* come back; a
     non-monotone sequence claims no order and is not extrapolated."""
-    import sys
-    from pathlib import Path
-    sys.path.insert(0, str(Path(__file__).parent.parent / "benchmarks"))
-    try:
-        import holdup_convergence as hc
-    finally:
-        sys.path.pop(0)
+    hc = _convergence_study()
     hs = 0.01 / np.array([7.0, 10.0, 14.0])
     for p in (0.6, 1.0, 2.3):  # equal ratios assumed (the old formula) read 2.3 as 2.41
         b = 0.04 + 3.0 * hs ** p
@@ -275,13 +281,7 @@ def test_convergence_study_measures_the_order_with_unequal_refinement_ratios():
 def test_film_rows_measures_the_holdup_film_in_particle_rows():
     """benchmarks/holdup_convergence.py's film structure: mean thickness n V / L in d and the
     share of the film's particles in the first row, on synthetic films behind a tail."""
-    import sys
-    from pathlib import Path
-    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
-    try:
-        import holdup_convergence as hc
-    finally:
-        sys.path.pop(0)
+    hc = _convergence_study()
     d, D = 0.001, 0.01
     V, dy = d * d * np.sqrt(3) / 2, d * np.sqrt(3) / 2
     x_end, x_t = 0.0, 1.0 + D                     # the film spans 1 m behind the tail
