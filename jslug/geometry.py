@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import jax.numpy as jnp
 import numpy as np
 
+from ._eager import compiled_when_eager
 from .errors import SceneError, check_keys
 
 try:  # the current trace tells results of inner traces (cond branches, loop bodies) apart
@@ -301,6 +302,7 @@ class Centreline:
         """List of (kind, s_start, s_end) per piece ('line' or 'arc'), m."""
         return [("line" if r[0] == 0 else "arc", r[4], r[4] + r[3]) for r in self.table()]
 
+    @compiled_when_eager(0)  # a plain call (validation, plots): one program per shape
     def locate(self, x):
         """Pipe coordinates of points x (..., 2): (s, q, tangent, curvature).
 

@@ -32,6 +32,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from ._eager import compiled_when_eager
+
 OVERFLOW_NEIGHBORS = 1
 OVERFLOW_CELL = 2
 OVERFLOW_GHOSTS = 4
@@ -160,6 +162,7 @@ def mirror_velocities(spec: NeighborSpec, nl: NeighborList, gm: GhostMap, v):
     return jnp.where((nl.ghost_w2 >= 0)[:, None], v1 - 2.0 * jnp.sum(v1 * gm.n2, axis=-1, keepdims=True) * gm.n2, v1)
 
 
+@compiled_when_eager(0)
 def ghost_positions(spec: NeighborSpec, nl: NeighborList, x, v=None):
     """Positions (and free-slip velocities) of the ghost particles.
 
@@ -204,6 +207,7 @@ def _select_ghosts(spec: NeighborSpec, x, active):
     return src, w1, w2, jnp.sum(ok).astype(jnp.int32)
 
 
+@compiled_when_eager(0)
 def build(spec: NeighborSpec, x, active) -> NeighborList:
     """Build ghosts and the neighbour list of every fluid particle (jit-able).
 

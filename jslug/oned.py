@@ -28,10 +28,13 @@ beyond that point (never a clipped or extrapolated value); :func:`integrate`
 returns NaN from the first step that would reach it and reports the time in
 ``OneDSolution.t_used_up``. Negative x gives NaN too.
 
-Every function is pure JAX: jit, vmap and grad work in all physical arguments.
+Every function is pure JAX: jit, vmap and grad work in all physical arguments. The closed
+forms, and :func:`integrate` for P a number or a table, are compiled (``jax.jit``), so a
+call from plain Python compiles once per shape and runs as one program, not op by op.
 """
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -46,6 +49,7 @@ _Z_CF = 2.0
 _TERMS = 60
 
 
+@jax.jit
 def tanh_velocity(t, *, P, L0, f, D, rho=1000.0):
     """Slug velocity without holdup, Eq. (B1): u = u_inf tanh(sqrt(C1 C2) t), m/s.
 
@@ -65,6 +69,7 @@ def tanh_velocity(t, *, P, L0, f, D, rho=1000.0):
     return jnp.where(safe, u_inf * jnp.tanh(k * t), C1 * t)
 
 
+@jax.jit
 def tanh_position(t, *, P, L0, f, D, rho=1000.0):
     """Front travel of (B1): x = (u_inf / k) ln cosh(k t), m (C1 t^2 / 2 for f = 0)."""
     t = jnp.asarray(t)
@@ -78,6 +83,7 @@ def tanh_position(t, *, P, L0, f, D, rho=1000.0):
     return jnp.where(safe, lncosh / jnp.where(safe, C2, 1.0), 0.5 * C1 * t * t)
 
 
+@jax.jit
 def tanh_velocity_at(x_front, *, P, L0, f, D, rho=1000.0):
     """(B1) as a function of the front travel: u^2 = (C1 / C2) (1 - exp(-2 C2 x)), m/s."""
     x = jnp.asarray(x_front)
@@ -198,6 +204,7 @@ def holdup_velocity_squared_ratio(x_front, *, L0, f, D, beta):
     return jnp.where(ok, jnp.exp(pre) * one_minus_r, jnp.nan), L
 
 
+@jax.jit
 def holdup_velocity(x_front, *, P, L0, f, D, beta, rho=1000.0):
     """Front velocity with holdup, the corrected Eq. (B2), as a function of the travel x, m/s.
 
@@ -232,6 +239,7 @@ def holdup_velocity(x_front, *, P, L0, f, D, beta, rho=1000.0):
     return jnp.where(pos, u_h, tanh_velocity_at(x_front, P=P, L0=L0, f=f, D=D, rho=rho))
 
 
+@jax.jit
 def holdup_velocity_asymptotic(x_front, *, P, L0, f, D, beta, rho=1000.0):
     """The corrected Eq. (B4), the leading asymptotic term of (B2) for large 2 L f*, m/s.
 
@@ -303,10 +311,29 @@ def integrate(*, P, L0, f, D, beta=0.0, theta=0.0, rho=1000.0, t_end, n_steps=40
     Returns:
         :class:`OneDSolution`; NaN after the slug is used up (module docstring).
     """
-    Pfun = pressure_history(P)
     n_steps = int(n_steps)
     if n_steps < 1:
         raise ValueError(f"n_steps must be a positive integer, got {n_steps}")
+    args = (L0, f, D, beta, theta, rho, t_end, g)
+    if callable(P):  # a Python function: traced with the rest where the caller traces
+        return _rk4(P, *args, n_steps=n_steps, min_length=min_length)
+    pressure_history(P)  # a malformed table raises here, outside the compiled program
+    if isinstance(P, list):
+        P = tuple(P)
+    clamp = min_length is not None
+    return _rk4_compiled(P, *args, 0.0 if min_length is None else min_length, n_steps=n_steps, clamp=clamp)
+
+
+@partial(jax.jit, static_argnames=("n_steps", "clamp"))
+def _rk4_compiled(P, L0, f, D, beta, theta, rho, t_end, g, min_length, *, n_steps, clamp):
+    """:func:`_rk4` for P a number or a table, compiled once per n_steps (every physical
+    argument traced: another P, beta or t_end reuses the program)."""
+    return _rk4(pressure_history(P), L0, f, D, beta, theta, rho, t_end, g, n_steps=n_steps,
+                min_length=min_length if clamp else None)
+
+
+def _rk4(Pfun, L0, f, D, beta, theta, rho, t_end, g, *, n_steps, min_length):
+    """The RK4 integration of :func:`integrate` for P(t) = ``Pfun(t)``."""
     dt = jnp.asarray(t_end, dtype=float) / n_steps
     ratio = beta / (1.0 - beta)
     c_fric = f / (2.0 * D) * (1.0 - beta + beta * beta / 3.0) / (1.0 - beta)

@@ -149,3 +149,29 @@ if _COMPILE_LOG:
         os.makedirs(_COMPILE_LOG, exist_ok=True)
         with open(os.path.join(_COMPILE_LOG, f"{os.environ.get('PYTEST_XDIST_WORKER', 'main')}.jsonl"), "a") as fh:
             fh.write(json.dumps(rec) + "\n")
+
+
+# ---------------------------------------------------------------- longest work first
+# xdist hands the three workers their work unit by unit: the groups first (those with more
+# tests first), then the single tests in collection order. A long single test taken near the
+# end keeps one worker busy after the others are done (in CI a 93 s test started last), so
+# the longest go first: the groups that carry a session fixture and the tests that took more
+# than about 50 s in CI (measured with JSLUG_TEST_COMPILE_LOG, tenth session), longest first.
+# Everything else keeps its order. It changes no test, only when each one runs.
+LONG_FIRST = ("p1e6", "run_gradients", "slug03", "bozkus", "sweep", "sec32",
+              "tests/test_slug.py::test_slug_p1e5_follows_b1_over_one_length",
+              "tests/test_hard_cases.py::test_slug_shorter_than_the_hybrid_margin_runs_as_the_full_model",
+              "precision", "tests/test_compatible.py::test_inviscid_slug_at_two_cfl_numbers",
+              "tests/test_hard_cases.py::test_time_step_at_the_stability_limit",
+              "tests/test_hard_cases.py::test_slug_at_46_m_per_s_enters_the_elbow")
+
+
+def pytest_collection_modifyitems(config, items):
+    def rank(item):
+        mark = item.get_closest_marker("xdist_group")
+        group = (mark.args[0] if mark.args else mark.kwargs.get("name")) if mark else None
+        for key in (group, item.nodeid.split("@")[0]):
+            if key in LONG_FIRST:
+                return LONG_FIRST.index(key)
+        return len(LONG_FIRST)
+    items.sort(key=rank)  # stable: the order within a rank is the collection's

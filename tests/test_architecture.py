@@ -111,3 +111,26 @@ def test_no_module_imports_a_private_name_of_another():
     bad = [f"{p.relative_to(ROOT)}:{ln} {txt}" for d in ("jslug", "tests", "benchmarks")
            for p in sorted((ROOT / d).rglob("*.py")) for ln, txt in _private_imports(p)]
     assert not bad, "\n".join(bad)
+
+
+def test_plain_calls_compile_once_and_traced_calls_are_inlined():
+    """jslug._eager.compiled_when_eager: a call from plain Python runs the jitted function (traced
+    once per shape, then served from jit's cache); inside a trace the function is inlined as
+    written, so a step's program holds no nested jit of it."""
+    from jslug._eager import compiled_when_eager
+    traces = []
+
+    @compiled_when_eager(0)
+    def scaled(k, x):
+        traces.append(k)
+        return k * jnp.sin(x)
+
+    x = jnp.linspace(0.0, 1.0, 5)
+    a, b = scaled(2.0, x), scaled(2.0, x + 1.0)
+    assert len(traces) == 1                                    # the second call reused the program
+    np.testing.assert_allclose(np.asarray(a), 2.0 * np.sin(np.asarray(x)), rtol=1e-15)
+    np.testing.assert_allclose(np.asarray(b), 2.0 * np.sin(np.asarray(x) + 1.0), rtol=1e-15)
+    scaled(3.0, x)                                             # another static value: another program
+    assert len(traces) == 2
+    jaxpr = jax.make_jaxpr(lambda y: scaled(2.0, y))(x)
+    assert [e.primitive.name for e in jaxpr.eqns] == ["sin", "mul"]  # inlined: no nested jit

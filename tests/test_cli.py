@@ -10,9 +10,12 @@ import jslug.plot
 
 @pytest.fixture(scope="module")
 def tiny_toml(tmp_path_factory):
-    """A short, small slug (0.2 m, 7 rows), 40 steps."""
+    """The embedded default scene (the coarse 1 m slug, 7 rows) for 80 steps (two outputs).
+
+    notebooks/01_quickstart.ipynb runs the same scene: it runs in this group's worker, after
+    these tests, and its kernel finds their programs in the session's compilation cache."""
     path = tmp_path_factory.mktemp("scene") / "tiny.toml"
-    path.write_text(jslug.scenes.horizontal_slug("coarse", t_end=0.002, L0=0.2).to_toml())
+    path.write_text(jslug.scenes.horizontal_slug("coarse", t_end=0.004).to_toml())
     return path
 
 
@@ -23,7 +26,7 @@ def tiny_run(tiny_toml, tmp_path_factory):
     return code, out
 
 
-# the two tests below run the same tiny scene: one worker, one compilation
+# the two tests below run the same scene: one worker, one compilation
 @pytest.mark.xdist_group("cli")
 def test_run_writes_result_and_picture(tiny_run, capsys):
     code, out = tiny_run
@@ -34,21 +37,22 @@ def test_run_writes_result_and_picture(tiny_run, capsys):
     r = jslug.load(out / "result.h5")
     assert r.status == "completed"
     assert r.snapshots["x"].shape[0] == len(r.diagnostics["time"]) >= 2
-    assert r.diagnostics["time"][-1] == pytest.approx(0.002)
-    assert r.scene.blocks[0].length == pytest.approx(0.2)
+    assert r.diagnostics["time"][-1] == pytest.approx(0.004)
+    assert r.scene.blocks[0].length == pytest.approx(1.0)
 
 
 @pytest.mark.xdist_group("cli")
 def test_run_summary(tiny_toml, tmp_path, capsys):
-    # t-end shorter than the scene's: a second run of the same scene reuses the compiled step
-    code = jslug.cli.main(["run", str(tiny_toml), "--out", str(tmp_path), "--t-end", "0.001", "--no-progress"])
+    # t-end shorter than the scene's (one output interval): a second run of the same scene
+    # reuses the compiled step (a t-end off the output grid would compile its last, shorter chunk)
+    code = jslug.cli.main(["run", str(tiny_toml), "--out", str(tmp_path), "--t-end", "0.002", "--no-progress"])
     assert code == 0
     text = capsys.readouterr().out
     n = len(jslug.load_scene(tiny_toml).particles()[0])
     for word in ("status:", "completed", "particles:", str(n), "steps:", "wall time:",
                  "front position:", "front velocity:"):
         assert word in text
-    assert jslug.load(tmp_path / "result.h5").diagnostics["time"][-1] == pytest.approx(0.001)
+    assert jslug.load(tmp_path / "result.h5").diagnostics["time"][-1] == pytest.approx(0.002)
 
 
 def test_scenes_lists_presets(capsys):

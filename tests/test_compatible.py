@@ -204,6 +204,7 @@ def test_projection_cannot_amplify_on_the_ragged_tail(ragged):
     assert ev.max() > 1 - 1e-10
 
 
+@pytest.mark.xdist_group("hydrostatic")  # tests/test_hydrostatic.py's tank: its compiled step
 def test_hydrostatic_tank_is_held_to_round_off():
     """The lift holds the hydrostatic field exactly: measured 3.2e-9 rho g H and 4.0e-11 m/s over
     500 steps (the paper's scheme: 5.0e-6 and 2.3e-6, tests/test_hydrostatic.py)."""

@@ -42,7 +42,13 @@ def _compare(name, new, gold):
     return worst
 
 
-@pytest.mark.parametrize("name", list(golden_runs.RUNS))
+# the bent run is the Bozkus fixture's scene (tests/conftest.py) over its first 10 ms: in that
+# fixture's worker it reuses the fixture's compiled steps
+_GROUPS = {"bent": "bozkus"}
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=[pytest.mark.xdist_group(_GROUPS[n])] if n in _GROUPS else [])
+                                  for n in golden_runs.RUNS])
 def test_golden_run_is_reproduced(name, golden):
     worst = _compare(name, golden_runs.RUNS[name](), golden)
     print(f"golden {name}: largest relative difference {worst:.3g}")

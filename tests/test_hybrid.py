@@ -83,8 +83,10 @@ def test_coupled_solve_matches_dense_and_its_gradient(rng):
         q, _, _ = pressure.solve_coupled(sys, cpl, rhs.at[3].add(src_vec[0]) * (1 + src_vec[1]), jnp.zeros(n),
                                          1e-12, 500)
         return jnp.sum(q * q * jnp.arange(n))
+    grad = jax.jit(jax.grad(loss))
+    loss = jax.jit(loss)  # one program for the four differences (op by op, each compiles)
     z = jnp.array([0.1, 0.05])
-    g = jax.grad(loss)(z)
+    g = grad(z)
     eps = 1e-6
     for a in range(2):
         e = jnp.zeros(2).at[a].set(eps)
@@ -111,7 +113,7 @@ def test_repartition_keeps_every_particle_and_flags_overflow():
     x, v, p, active, hs = _state_with(6, 5, cap_a=8, cap_p=10)
     to_park = active & (x[:, 0] >= 4)             # two leave the active buffer
     to_act = hs.parked & (hs.xp[:, 0] >= 103)     # two come back
-    x2, v2, p2, act2, hs2, moved, over = hybrid.repartition(x, v, p, active, hs, to_park, to_act)
+    x2, v2, p2, act2, hs2, moved, over = jax.jit(hybrid.repartition)(x, v, p, active, hs, to_park, to_act)
     assert x2.shape == x.shape and hs2.xp.shape == hs.xp.shape
     assert int(moved) == 4 and not bool(over)
     ids_before = set(np.asarray(hs.pid)[np.asarray(active)]) | set(np.asarray(hs.pidp)[np.asarray(hs.parked)])
@@ -123,7 +125,7 @@ def test_repartition_keeps_every_particle_and_flags_overflow():
     assert pos_p[4] == 4.0 and pos_p[5] == 5.0 and pos_a[1003] == 103.0 and pos_a[1004] == 104.0
     # four parked particles wanting back into an active buffer with two free slots: overflow
     to_act = hs.parked & (hs.xp[:, 0] >= 101)
-    *_, over = hybrid.repartition(x, v, p, active, hs, jnp.zeros_like(active), to_act)
+    *_, over = jax.jit(hybrid.repartition)(x, v, p, active, hs, jnp.zeros_like(active), to_act)
     assert bool(over)
 
 

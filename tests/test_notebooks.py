@@ -4,7 +4,8 @@ Each notebook's parameters cell (tagged 'parameters') takes the suite's own runs
 running them a second time: 02_holdup.ipynb the coarse P = 1e6 Pa run (conftest.p1e6_run)
 as RESULT_FILE, 03_hybrid.ipynb the full and hybrid Sec. 3.2 runs (conftest.sec32_pair) as
 RESULT_FILES, 04_inclined_pipe.ipynb the coarse Sec. 5 run (conftest.bozkus_coarse);
-01_quickstart.ipynb drives its slug for 5 ms instead of 20 (T_END).
+01_quickstart.ipynb drives its slug for 4 ms instead of 20 (T_END): the scene and chunks of
+tests/test_cli.py's run, whose compiled programs it finds in the session's cache.
 """
 from pathlib import Path
 
@@ -17,7 +18,9 @@ NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
 # with pytest-xdist, a notebook runs in the worker that holds its session fixture
 # (05_sweeps runs tests/test_sweep.py's sweep: in one worker, the second finds its programs in
 # the session's compilation cache)
-GROUPS = {"02_holdup": "p1e6", "03_hybrid": "sec32", "04_inclined": "bozkus", "05_sweeps": "sweep"}
+# (01_quickstart runs tests/test_cli.py's default scene)
+GROUPS = {"01_quickstart": "cli", "02_holdup": "p1e6", "03_hybrid": "sec32", "04_inclined": "bozkus",
+          "05_sweeps": "sweep"}
 
 
 def _param(path):
@@ -34,7 +37,7 @@ def _suite_runs(name, request) -> dict:
     if name.startswith("04_inclined"):
         return {"RESULT_FILE": str(request.getfixturevalue("bozkus_coarse")[1])}
     if name.startswith("01_quickstart"):
-        return {"T_END": 0.005}  # a quarter of the shipped run: the cells' code is the same
+        return {"T_END": 0.004}  # a fifth of the shipped run (two outputs): the cells' code is the same
     return {}
 
 

@@ -1,9 +1,15 @@
 """Another P or f (traced Params) reuses the compiled step: no retrace."""
+import jax
 import numpy as np
+import pytest
 
 import jslug
 from jslug import step as step_mod
 from jslug.scene import Solver
+
+
+# both tests in one worker: the second's first run reuses the first's compiled step
+pytestmark = pytest.mark.xdist_group("retrace")
 
 
 def _scene(P, f):
@@ -39,5 +45,8 @@ def test_structure_change_does_retrace():
     jslug.simulate(sc)
     n = step_mod.TRACES["step"]
     sc2 = sc.replace(effects=("gravity", "free_surface", "drive", "friction"))  # no shifting
-    jslug.simulate(sc2)
+    # traced, not compiled (what the counter counts is the trace)
+    cfg2, prm2, x2, v2, act2 = sc2.build()
+    init, step = step_mod.make_step(cfg2)
+    jax.eval_shape(step, jax.eval_shape(init, x2, v2, act2, prm2), prm2)
     assert step_mod.TRACES["step"] > n

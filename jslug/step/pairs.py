@@ -10,6 +10,7 @@ import jax.numpy as jnp
 from .. import neighbors, operators
 from ..effects import registry as effect_registry
 from ..effects import scope, scoped
+from .._eager import compiled_when_eager
 
 
 class PairData(NamedTuple):
@@ -25,6 +26,7 @@ class PairData(NamedTuple):
     ghosts: object = None   # neighbors.GhostMap of the step's positions: mirror fields with it
 
 
+@compiled_when_eager(0)
 def pair_data(cfg, nl, x) -> PairData:
     """Pairs, sources, Gamma (Eq. 9) and its regularised inverse for positions ``x`` (N, 2), m."""
     spec = cfg.neighbors
@@ -45,6 +47,7 @@ def pair_data(cfg, nl, x) -> PairData:
     return PairData(pairs, nb_src, src_all, x_all, G, Ginv, ghosts=gm)
 
 
+@compiled_when_eager(0)
 def compatible_pair_data(cfg, nl, x) -> PairData:
     """:func:`pair_data` with the weights of the corrected divergence and gradient as linear maps
     (:func:`jslug.operators.divergence_weights`), for the compatible scheme."""

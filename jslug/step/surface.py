@@ -7,6 +7,7 @@ import jax.numpy as jnp
 
 from .. import boundaries, free_surface, operators
 from .pairs import PairData, mirror_table, near_free_surface
+from .._eager import compiled_when_eager
 
 
 def guard_ratio(cfg, pd: PairData, nl, x, candidates, coef=None):
@@ -60,6 +61,7 @@ def _dirichlet_rows(cfg, pd: PairData, x, active, exclude, nl, coef):
     return surface, lam, normal, surface & ~marrone
 
 
+@compiled_when_eager(0, static_argnames=("return_extra",))
 def classify(cfg, pd: PairData, x, active, P, exclude=None, split=None, return_extra=False, nl=None, coef=None):
     """Free surface and Dirichlet values. Returns (surface, upstream, p_known, lam, normal).
 
