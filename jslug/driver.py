@@ -23,6 +23,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.extend import core as jax_core
 
 from . import diagnostics as diag_mod
 from .status import OVERFLOW, is_overflow
@@ -51,11 +52,39 @@ class FixedDt:
 
     adaptive = False
 
-    def chunk(self, step, n_steps: int):
-        """``run(state, prm) -> (state, StepInfo stacked over the steps)``."""
-        def run(state, prm):
-            return jax.lax.scan(lambda s, _: step(s, prm), state, None, length=n_steps)
-        return run
+    def chunk(self, step, n_steps: int, masked: bool = False):
+        """``run(state, prm) -> (state, StepInfo stacked over the steps)``.
+
+        ``masked``: ``run(state, prm, n_take)`` takes the first ``n_take`` (traced, at most
+        ``n_steps``) of its ``n_steps`` steps; the rest leave the state as it is (a
+        ``lax.cond``, so they cost nothing) and their StepInfo rows repeat its time with
+        ``dt = 0``, which the records drop like a frozen step's. A run's shorter last chunk
+        (``t_end`` off the output grid) then reuses the program of its full chunks instead
+        of compiling its own. The step is traced once (``jax.make_jaxpr``); its jaxpr is the
+        taken branch.
+        """
+        if not masked:
+            def run(state, prm):
+                return jax.lax.scan(lambda s, _: step(s, prm), state, None, length=n_steps)
+            return run
+
+        def run_masked(state, prm, n_take):
+            closed, (_, info_shape) = jax.make_jaxpr(step, return_shape=True)(state, prm)
+            taken = jax_core.jaxpr_as_fun(closed)
+            out_tree = jax.tree_util.tree_structure((state, info_shape))
+            prm_leaves = jax.tree_util.tree_leaves(prm)
+
+            def take(s):
+                return jax.tree_util.tree_unflatten(out_tree, taken(*jax.tree_util.tree_leaves(s), *prm_leaves))
+
+            def idle(s):
+                info = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), info_shape)
+                return s, info._replace(t=s.t)
+
+            def body(s, i):
+                return jax.lax.cond(i < n_take, take, idle, s)
+            return jax.lax.scan(body, state, jnp.arange(n_steps))
+        return run_masked
 
 
 class CflDt:
@@ -120,9 +149,10 @@ class Runner:
             self._compiled[key] = make()
         return self._compiled[key]
 
-    def fixed(self, n_steps: int):
-        """Jitted ``chunk(state, prm)`` of ``n_steps`` fixed steps."""
-        return self._cached(("fixed", n_steps), lambda: jax.jit(FixedDt().chunk(self.step, n_steps)))
+    def fixed(self, n_steps: int, masked: bool = False):
+        """Jitted ``chunk(state, prm)`` of ``n_steps`` fixed steps; ``masked``:
+        ``chunk(state, prm, n_take)`` that takes the first ``n_take`` of them (:class:`FixedDt`)."""
+        return self._cached(("fixed", n_steps, masked), lambda: jax.jit(FixedDt().chunk(self.step, n_steps, masked)))
 
     def adaptive(self):
         """Jitted ``chunk(state, prm, t_stop)`` of CFL steps."""
@@ -142,8 +172,8 @@ class Runner:
                 return jax.jit(jax.vmap(self.init))
             if kind == "diag":
                 return jax.jit(jax.vmap(diag_mod.make_diagnostics(self.cfg, arg)))
-            if kind == "fixed":
-                return jax.jit(jax.vmap(self.fixed(arg)))
+            if kind == "fixed":  # masked: chunk(state, prm, n_take), n_take shared by the members
+                return jax.jit(jax.vmap(FixedDt().chunk(self.step, arg, masked=True), in_axes=(0, 0, None)))
             if kind == "adaptive":
                 return jax.jit(jax.vmap(self.adaptive(), in_axes=(0, 0, None)))
             raise ValueError(f"unknown batched kind {kind!r}")
@@ -240,6 +270,11 @@ class Driver:
     def time_of(self, state) -> float:
         return float(state.t)
 
+    def steps_per_output(self) -> int:
+        """Fixed steps between outputs: the length of every fixed-dt chunk's program (a
+        shorter chunk, to a ``t_end`` off the output grid, takes only its first steps)."""
+        return max(int(round(self.scene.output_interval / self.scene.dt)), 1)
+
     def carry(self, old_cfg, state):
         return carry_over(self.runner, old_cfg, state, self.prm)
 
@@ -248,7 +283,9 @@ class Driver:
         if self.cfg.time.adaptive_dt:
             return self.runner.adaptive()(state, self.prm, t_target)
         n_steps = int(round((t_target - self.time_of(state)) / self.scene.dt))
-        return self.runner.fixed(n_steps)(state, self.prm)
+        n_chunk = max(n_steps, self.steps_per_output())
+        new, out = self.runner.fixed(n_chunk, masked=True)(state, self.prm, jnp.int32(n_steps))
+        return new, _first_steps(out, n_steps, n_chunk, axis=0)
 
     # the contract
     def _build(self, grow):
@@ -325,7 +362,16 @@ class BatchDriver(Driver):
         if self.cfg.time.adaptive_dt:
             return self.runner.batched("adaptive")(state, self.prm, jnp.asarray(t_target, state.t.dtype))
         n_steps = max(int(round((t_target - self.time_of(state)) / self.scene.dt)), 1)
-        return self.runner.batched("fixed", n_steps)(state, self.prm)
+        n_chunk = max(n_steps, self.steps_per_output())
+        new, out = self.runner.batched("fixed", n_chunk)(state, self.prm, jnp.int32(n_steps))
+        return new, _first_steps(out, n_steps, n_chunk, axis=1)
+
+
+def _first_steps(out, n_steps: int, n_chunk: int, axis: int):
+    """The StepInfo rows of the steps a masked chunk took (host arrays where it left some out)."""
+    if n_steps == n_chunk:
+        return out
+    return jax.tree_util.tree_map(lambda a: np.take(np.asarray(a), np.arange(n_steps), axis=axis), out)
 
 
 # ---------------------------------------------------------------- progress

@@ -50,3 +50,21 @@ def test_structure_change_does_retrace():
     init, step = step_mod.make_step(cfg2)
     jax.eval_shape(step, jax.eval_shape(init, x2, v2, act2, prm2), prm2)
     assert step_mod.TRACES["step"] > n
+
+
+def test_end_off_the_output_grid_reuses_the_compiled_chunk():
+    """t_end between two output times: the last, shorter chunk takes the first steps of the
+    full chunks' program (no new trace, no new compile) and stops exactly at t_end."""
+    full = jslug.simulate(_scene(2e4, 0.02))           # to 0.002 s: two chunks of 20 steps
+    n = step_mod.TRACES["step"]
+    part = jslug.simulate(_scene(2e4, 0.02).replace(t_end=0.0015))  # 20 steps, then 10
+    assert step_mod.TRACES["step"] == n
+    assert part.status == "completed", part.fault
+    assert part.diagnostics["time"][-1] == pytest.approx(0.0015, abs=1e-12)
+    # the 30 steps taken, and only those (the untaken rows of the last chunk are dropped),
+    # are the full run's first 30, step for step
+    assert len(part.steps["t"]) == 30
+    for k in ("t", "dt", "cg_iters", "cg_residual"):
+        np.testing.assert_array_equal(part.steps[k], full.steps[k][:30])
+    np.testing.assert_array_equal(part.snapshots["x"][1], full.snapshots["x"][1])
+    assert not np.array_equal(part.snapshots["x"][2], full.snapshots["x"][1])  # it moved on
