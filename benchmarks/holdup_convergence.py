@@ -316,8 +316,10 @@ def extrapolate(hs, betas, errs):
     error, and the distance to the extrapolation from the coarser pair. With three or more
     resolutions but no asymptotic range (the differences change sign or grow): no order is
     claimed (NaN); the estimate is the finest run and the band the spread of the three finest
-    (with the finest's standard error), as nothing supports extrapolating. With two: order 1
-    assumed, as above without the coarser pair (and reported as NaN)."""
+    (with the finest's standard error), as nothing supports extrapolating. With two: no order
+    can be observed either, so likewise the finest run, with the two's difference as its band
+    (assuming an order would extrapolate a difference of unknown sign of convergence: at
+    P = 1e6 Pa, 0.046 at D/d = 7 and 0.023 at 10 extrapolate to -0.03 with order 1)."""
     hs, betas, errs = (np.asarray(a, float) for a in (hs, betas, errs))
     ok = np.isfinite(betas)
     hs, betas, errs = hs[ok], betas[ok], errs[ok]
@@ -325,18 +327,16 @@ def extrapolate(hs, betas, errs):
         return float("nan"), float("nan"), float("nan")
     err = float(errs[-1]) if math.isfinite(errs[-1]) else 0.0
     order = observed_order(hs[-3:], betas[-3:]) if len(betas) >= 3 else float("nan")
-    if len(betas) >= 3 and not math.isfinite(order):
+    if not math.isfinite(order):
         spread = float(np.max(betas[-3:]) - np.min(betas[-3:]))
         return order, float(betas[-1]), max(spread, err)
-    p = order if math.isfinite(order) else 1.0
+    p = order
 
     def richardson(i, j):
         r = hs[i] / hs[j]
         return betas[j] + (betas[j] - betas[i]) / (r ** p - 1.0)
     ext = richardson(-2, -1)
-    band = max(abs(ext - betas[-1]), err)
-    if math.isfinite(order):
-        band = max(band, abs(ext - richardson(-3, -2)))
+    band = max(abs(ext - betas[-1]), err, abs(ext - richardson(-3, -2)))
     return order, float(ext), float(band)
 
 
@@ -370,7 +370,7 @@ def report():
               "series refitted over one window for all its resolutions (from L0 / 2 to the shortest travel among "
               "them). The order is observed on the finest three resolutions. Where their differences change sign "
               "or grow, no order is claimed (nan): the estimate is the finest run and the band the spread of the "
-              "three. With two resolutions order 1 is assumed (nan) and the estimate extrapolated.", "",
+              "three. With two resolutions no order can be observed either (nan): the finest run, with the two's difference as its band.", "",
               "| series | P (Pa) | viscosity | window (m of travel) | estimate | D/d: value, coarse to fine | order | "
               "estimate (extrapolated where an order is measured) | band | paper |",
               "|---|---|---|---|---|---|---|---|---|---|"]

@@ -273,9 +273,12 @@ def test_convergence_study_measures_the_order_with_unequal_refinement_ratios():
     # three's spread as its band
     order, ext, band = hc.extrapolate(hs, [0.05, 0.04, 0.045], [1e-4, 1e-4, 2e-4])
     assert np.isnan(order) and ext == 0.045 and band == pytest.approx(0.01)
-    # two resolutions: order 1 assumed, extrapolated
+    # two resolutions: no order can be observed, so no extrapolation either (order 1 would
+    # take 0.046 and 0.023 at D/d = 7 and 10 to -0.03): the finer run, the difference as band
     order, ext, band = hc.extrapolate(hs[1:], [0.04, 0.045], [1e-4, 2e-4])
-    assert np.isnan(order) and ext == pytest.approx(0.045 + 0.005 / 0.4) and band == pytest.approx(0.005 / 0.4)
+    assert np.isnan(order) and ext == 0.045 and band == pytest.approx(0.005)
+    order, ext, band = hc.extrapolate(hs[:2], [0.0457, 0.0231], [2e-4, 2e-4])
+    assert np.isnan(order) and ext == 0.0231 and band == pytest.approx(0.0226) and ext > 0
 
 
 def test_film_rows_measures_the_holdup_film_in_particle_rows():
