@@ -44,7 +44,7 @@ def test_run_writes_result_and_picture(tiny_run, capsys):
 @pytest.mark.xdist_group("cli")
 def test_run_summary(tiny_toml, tmp_path, capsys):
     # t-end shorter than the scene's (one output interval): a second run of the same scene
-    # reuses the compiled step (a t-end off the output grid would compile its last, shorter chunk)
+    # reuses the compiled step
     code = jslug.cli.main(["run", str(tiny_toml), "--out", str(tmp_path), "--t-end", "0.002", "--no-progress"])
     assert code == 0
     text = capsys.readouterr().out
