@@ -36,7 +36,7 @@ _MESSAGES = {
     4: "mirror-particle overflow (ghost_capacity)",
     8: "cell grid index overflow (particles spread too far)",
     16: "non-finite value",
-    32: "pressure CG did not converge",
+    32: "the pressure solve did not converge (CG; BiCGStab for the hybrid model's coupled system)",
     64: "particle crossed a wall",
     128: "time step past the CFL limit",
     256: "hybrid buffer overflow (hybrid_capacity)",
@@ -137,7 +137,7 @@ def fault_fix(bit: int, scene, cfl=None) -> str:
     if bit == Status.CG_NOT_CONVERGED:
         fix = (f"raise solver.max_cg_iter (now {s.max_cg_iter}) or loosen solver.cg_tol (now {s.cg_tol:g})"
                + ("; set solver.coarse_nodes = 64 (the coarse-space preconditioner)" if s.coarse_nodes == 0 else ""))
-        return fix + "; a CG that fails after a particle ran away points at the run-away instead"
+        return fix + "; a solve that fails after a particle ran away points at the run-away instead"
     if bit == Status.WALL_CROSSED:
         return (f"a particle moved through a wall in one step: {smaller}; raise solver.wall_gap (now "
                 f"{s.wall_gap}: particles closer than wall_gap d moving towards a wall collide)")

@@ -323,3 +323,20 @@ def test_step_calls_no_lapack_kernel_and_the_coarse_inverse_is_exact(short_slug)
     semi = np.diag([1.0, 1.0, -1e-15])  # indefinite by round-off
     Si = np.asarray(pressure._sweep_inverse(jnp.asarray(semi), 1e-12))
     assert np.all(np.isfinite(Si)) and Si[2, 2] == pytest.approx(1e12)
+
+
+def test_bicgstab_restarts_after_a_lanczos_breakdown():
+    # b = e1 and A12 A21 + A13 A31 = 0 make the second residual orthogonal to the shadow
+    # residual r0: rho = (r0, r1) is exactly 0 and BiCGStab breaks down after one iteration
+    # (the hybrid model's coupled PPE broke down this way in an inviscid holdup run)
+    A = jnp.array([[2.0, 1.0, 1.0], [1.0, 3.0, 0.0], [-1.0, 0.0, 4.0]])
+    b = jnp.array([1.0, 0.0, 0.0])
+    op, ident = (lambda q: A @ q), (lambda r: r)
+    x0, k0 = pressure.bicgstab(op, b, jnp.zeros(3), ident, 1e-12, 50, restarts=0)
+    assert float(jnp.linalg.norm(b - A @ x0)) > 1e-2 and int(k0) == 2  # the breakdown, unrestarted
+    x, k = pressure.bicgstab(op, b, jnp.zeros(3), ident, 1e-12, 50)
+    np.testing.assert_allclose(np.asarray(x), np.linalg.solve(np.asarray(A), np.asarray(b)), rtol=0, atol=1e-12)
+    assert int(k) <= 6
+    # the restarts stay within max_iter: a cap of 3 iterations in all is not exceeded
+    _, k3 = pressure.bicgstab(op, b, jnp.zeros(3), ident, 1e-30, 3)
+    assert int(k3) == 3
