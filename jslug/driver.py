@@ -206,6 +206,8 @@ def grow_capacities(cfg: StepConfig, state) -> dict:
     out = {"max_neighbors": _grown(spec.max_neighbors, int(need.neighbors)),
            "column_capacity": _grown(spec.column_capacity, int(need.column)),
            "ghost_capacity": _grown(spec.ghost_capacity, int(need.ghosts))}
+    if spec.two_level:
+        out["candidate_capacity"] = _grown(spec.candidates, int(need.candidates))
     extra = default_model(cfg).grow(state, _grown)
     if "ghost_capacity" in extra:
         extra["ghost_capacity"] = max(out["ghost_capacity"], extra["ghost_capacity"])

@@ -23,6 +23,14 @@ displacement since the build, ``c`` the mean displacement and ``R_w`` the
 reflection of wall w. Subtracting ``c`` makes the test blind to a uniform
 translation, which is what a slug mostly does. A curved wall has no single
 reflection: there the images' own displacements (less ``c``) enter instead.
+
+Two-level lists (``NeighborSpec.candidates`` > 0): the Verlet list with its skin becomes a
+*candidate* list (``NeighborList.cand``, ``candidates`` entries a particle), rebuilt as
+above; every step :func:`compact` keeps the candidates within the kernel support
+(``NeighborSpec.support``) at the step's positions, in their order, in ``idx``
+(``max_neighbors`` entries), the list every operator reads. A larger skin then costs a
+wider candidate list, read once a step, instead of a wider list read by every operator
+and every PPE iteration, and the list is rebuilt less often.
 """
 from __future__ import annotations
 
@@ -33,11 +41,13 @@ import jax
 import jax.numpy as jnp
 
 from ._eager import compiled_when_eager
+from .operators import safe_norm
 
 OVERFLOW_NEIGHBORS = 1
 OVERFLOW_CELL = 2
 OVERFLOW_GHOSTS = 4
 OVERFLOW_GRID = 8
+OVERFLOW_CANDIDATES = 1024   # the two-level list's candidate list (jslug.status.Status.CANDIDATES)
 
 
 @dataclass(frozen=True)
@@ -52,6 +62,9 @@ class NeighborSpec:
         radius: search radius (kernel support + skin), m.
         skin: Verlet skin, m.
         walls: tuple of walls (see :mod:`jslug.geometry`).
+        candidates: entries per particle of a two-level list's candidate list (within
+            ``radius``); 0 (default): one level, ``idx`` holds every entry within ``radius``.
+        support: a two-level list's compaction radius (the kernel support), m.
     """
 
     capacity: int
@@ -61,6 +74,17 @@ class NeighborSpec:
     radius: float
     skin: float
     walls: tuple = ()
+    candidates: int = 0
+    support: float = 0.0
+
+    def __post_init__(self):
+        if self.candidates and not (0.0 < self.support <= self.radius):
+            raise ValueError(f"NeighborSpec: a two-level list (candidates = {self.candidates}) needs "
+                             f"0 < support <= radius, got support = {self.support}, radius = {self.radius}")
+
+    @property
+    def two_level(self) -> bool:
+        return self.candidates > 0
 
     @property
     def wall_pairs(self):
@@ -79,6 +103,7 @@ class Needed(NamedTuple):
     neighbors: jax.Array   # neighbours of one particle (max_neighbors)
     column: jax.Array      # particles in one cell column (column_capacity)
     ghosts: jax.Array      # mirror images (ghost_capacity)
+    candidates: jax.Array  # a two-level list's candidates of one particle (candidates; 0: one level)
 
     def max(self, other: "Needed") -> "Needed":
         """The element-wise largest of two records."""
@@ -94,7 +119,9 @@ class NeighborList(NamedTuple):
     ghost_w1, ghost_w2: (G,) int32 walls of the first and second reflection (-1: none).
     x_ref: (N, 2) positions at the build, m.
     overflow: int32 bitmask of OVERFLOW_* bits.
-    needed: :class:`Needed`, the largest neighbour count, column count and ghost count seen.
+    needed: :class:`Needed`, the largest neighbour, column, ghost and candidate counts seen.
+    cand: (N, C) int32 a two-level list's candidates (entries within the search radius at the
+        build, same convention as ``idx``), None for a one-level list.
     """
 
     idx: jax.Array
@@ -104,6 +131,7 @@ class NeighborList(NamedTuple):
     x_ref: jax.Array
     overflow: jax.Array
     needed: Needed
+    cand: object = None
 
     @property
     def mask(self):
@@ -207,22 +235,26 @@ def _select_ghosts(spec: NeighborSpec, x, active):
     return src, w1, w2, jnp.sum(ok).astype(jnp.int32)
 
 
-@compiled_when_eager(0)
-def build(spec: NeighborSpec, x, active) -> NeighborList:
-    """Build ghosts and the neighbour list of every fluid particle (jit-able).
+def _ranked(keep, cand, k_max, fill):
+    """(N, k_max) the kept entries of ``cand`` (N, M) in their order, ``fill`` after them, and
+    each row's count of kept entries."""
+    n = cand.shape[0]
+    rank = jnp.cumsum(keep, axis=1, dtype=jnp.int32) - 1
+    target = jnp.where(keep & (rank < k_max), rank, k_max)
+    rows = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], target.shape)
+    idx = jnp.full((n, k_max + 1), fill, jnp.int32).at[rows, target].set(cand, mode="drop")[:, :k_max]
+    return idx, rank[:, -1] + 1
 
-    Args:
-        spec: static capacities.
-        x: (N, 2) fluid positions, m.
-        active: (N,) bool, which slots hold particles.
-    Returns:
-        A :class:`NeighborList`; check ``overflow`` before trusting it.
-    """
+
+def _search(spec: NeighborSpec, x, active) -> NeighborList:
+    """Ghosts and the entries within the search radius: ``idx`` of a one-level list, ``cand``
+    of a two-level one (then ``idx`` is left empty for :func:`compact`)."""
     x = jax.lax.stop_gradient(x)
-    n, k_max, c_max = spec.capacity, spec.max_neighbors, spec.column_capacity
+    n, c_max = spec.capacity, spec.column_capacity
+    k_list = spec.candidates if spec.two_level else spec.max_neighbors
     g_src, g_w1, g_w2, n_ghost = _select_ghosts(spec, x, active)
     proto = NeighborList(jnp.zeros((0, 0), jnp.int32), g_src, g_w1, g_w2, x, jnp.int32(0),
-                         jnp.zeros(3, jnp.int32))
+                         jnp.zeros(4, jnp.int32))
     xg, _ = ghost_positions(spec, proto, x)
     g_ok = g_w1 >= 0
     pts = jnp.concatenate([x, xg])
@@ -259,21 +291,69 @@ def build(spec: NeighborSpec, x, active) -> NeighborList:
     r2 = jnp.sum(d * d, axis=-1)
     self_id = jnp.arange(n, dtype=jnp.int32)[:, None]
     keep = in_col & (r2 < cell * cell) & (cand != self_id) & active[:, None]
-
-    rank = jnp.cumsum(keep, axis=1, dtype=jnp.int32) - 1
-    n_nb = rank[:, -1] + 1
-    target = jnp.where(keep & (rank < k_max), rank, k_max)
-    rows = jnp.broadcast_to(self_id, target.shape)
-    idx = jnp.full((n, k_max + 1), m, jnp.int32).at[rows, target].set(cand, mode="drop")[:, :k_max]
+    found, n_nb = _ranked(keep, cand, k_list, m)
 
     max_nb = jnp.max(jnp.where(active, n_nb, 0))
     max_col = jnp.max(jnp.where(active[:, None], count, 0))
-    overflow = (jnp.where(max_nb > k_max, OVERFLOW_NEIGHBORS, 0)
+    list_bit = OVERFLOW_CANDIDATES if spec.two_level else OVERFLOW_NEIGHBORS
+    overflow = (jnp.where(max_nb > k_list, list_bit, 0)
                 | jnp.where(max_col > c_max, OVERFLOW_CELL, 0)
                 | jnp.where(n_ghost > spec.ghost_capacity, OVERFLOW_GHOSTS, 0)
                 | jnp.where(grid_overflow, OVERFLOW_GRID, 0)).astype(jnp.int32)
-    needed = Needed(*(jnp.asarray(c).astype(jnp.int32) for c in (max_nb, max_col, n_ghost)))
-    return NeighborList(idx, g_src, g_w1, g_w2, x, overflow, needed)
+    z = jnp.int32(0)
+    as32 = lambda c: jnp.asarray(c).astype(jnp.int32)
+    if spec.two_level:
+        needed = Needed(z, as32(max_col), as32(n_ghost), as32(max_nb))
+        idx = jnp.full((n, spec.max_neighbors), m, jnp.int32)
+        return NeighborList(idx, g_src, g_w1, g_w2, x, overflow, needed, found)
+    needed = Needed(as32(max_nb), as32(max_col), as32(n_ghost), z)
+    return NeighborList(found, g_src, g_w1, g_w2, x, overflow, needed)
+
+
+@compiled_when_eager(0)
+def compact(spec: NeighborSpec, nl: NeighborList, x, active) -> NeighborList:
+    """A two-level list's ``idx`` at positions x (N, 2), m: its candidates within the kernel
+    support (``spec.support``), in their order (jit-able). The count a particle needed enters
+    ``needed.neighbors``; more than ``max_neighbors`` raises OVERFLOW_NEIGHBORS. A one-level
+    list is returned as it is."""
+    if not spec.two_level:
+        return nl
+    x = jax.lax.stop_gradient(x)
+    m = spec.n_all
+    xg = ghost_map(spec, nl, x).x
+    xa = jnp.concatenate([x, xg, jnp.zeros((1, 2), x.dtype)])
+    dx = x[:, None, :] - xa[nl.cand]
+    # the same distance as the kernel's (jslug.operators.pair_geometry), so an entry kept here
+    # is one the kernel sees inside its support
+    r = safe_norm(dx)
+    keep = (nl.cand < m) & (r < spec.support) & active[:, None]
+    idx, n_in = _ranked(keep, nl.cand, spec.max_neighbors, m)
+    max_in = jnp.max(jnp.where(active, n_in, 0)).astype(jnp.int32)
+    overflow = (nl.overflow | jnp.where(max_in > spec.max_neighbors, OVERFLOW_NEIGHBORS, 0)).astype(jnp.int32)
+    return nl._replace(idx=idx, overflow=overflow,
+                       needed=nl.needed._replace(neighbors=jnp.maximum(nl.needed.neighbors, max_in)))
+
+
+@compiled_when_eager(0)
+def build(spec: NeighborSpec, x, active) -> NeighborList:
+    """Build ghosts and the neighbour list of every fluid particle (jit-able).
+
+    Args:
+        spec: static capacities.
+        x: (N, 2) fluid positions, m.
+        active: (N,) bool, which slots hold particles.
+    Returns:
+        A :class:`NeighborList` (a two-level one compacted at x); check ``overflow`` before
+        trusting it.
+    """
+    return compact(spec, _search(spec, x, active), x, active)
+
+
+def rebuilt_if(spec: NeighborSpec, rebuild, nl_prev: NeighborList, x, active) -> NeighborList:
+    """The step's list: searched again where ``rebuild`` (a traced bool), else ``nl_prev``;
+    a two-level list then compacted at x (every step)."""
+    nl = jax.lax.cond(rebuild, lambda: _search(spec, x, active), lambda: nl_prev)
+    return compact(spec, nl, x, active)
 
 
 def needs_rebuild(spec: NeighborSpec, nl: NeighborList, x, active):

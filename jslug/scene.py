@@ -108,7 +108,13 @@ class Solver:
     wall_gap: a particle closer to a wall than wall_gap d while moving towards it collides
         (loses its normal velocity and is put back at wall_gap d).
     cfl_max: fixed-dt runs stop above this CFL number dt max|v| / h.
-    skin: Verlet skin in units of d.  shift_A: shifting coefficient A.
+    skin: Verlet skin in units of d (default 0.8).  shift_A: shifting coefficient A.
+    neighbor_list: 'two_level' (default: the Verlet list holds candidates, ``candidate_capacity``
+        a particle, and every step they are compacted to the entries within the kernel
+        support, ``max_neighbors`` a particle, which the operators read; a wider skin then
+        costs one pass a step; jslug/neighbors.py) or 'one_level' (one Verlet list, entries
+        within the kernel support plus the skin, read by every operator; skin 0.4 suits it).
+    candidate_capacity: a two-level list's candidates per particle (0: sized automatically).
     dtype: 'float64' (default) or 'float32'.
     hybrid_delta_omega, hybrid_delta_b: the hybrid model's Dw and Db (Appendix A) in units
         of h (paper: 20 and 2). Db must cover the kernel support (>= sqrt(18/5)).
@@ -137,11 +143,13 @@ class Solver:
     cfl_target: float = 0.25
     dt_floor: float = 1e-3
     wall_gap: float = 0.25
-    skin: float = 0.4
+    skin: float = 0.8
     shift_A: float = 1.0
     shift_max_fraction: float = 0.1
     dtype: str = "float64"
     max_neighbors: int = 0
+    neighbor_list: str = "two_level"
+    candidate_capacity: int = 0
     column_capacity: int = 0
     ghost_capacity: int = 0
     hybrid_delta_omega: float = 20.0
@@ -501,6 +509,18 @@ class Scene:
         if not (isinstance(s.dt_floor, (int, float)) and 0 <= s.dt_floor < 1):
             raise SceneError(f"solver.dt_floor must be in [0, 1) (a fraction of dt), got {s.dt_floor!r}")
         finite_pos("solver.skin (in units of d)", s.skin)
+        if s.neighbor_list not in ("one_level", "two_level"):
+            raise SceneError(f"solver.neighbor_list must be 'one_level' (one Verlet list, the default) or "
+                             f"'two_level' (a Verlet list of candidates compacted to the kernel support every "
+                             f"step), got {s.neighbor_list!r}")
+        for name in ("max_neighbors", "candidate_capacity", "column_capacity", "ghost_capacity"):
+            val = getattr(s, name)
+            if not (isinstance(val, int) and not isinstance(val, bool) and val >= 0):
+                raise SceneError(f"solver.{name} must be a whole number >= 0 (0: sized automatically), got {val!r}")
+        if s.candidate_capacity and s.neighbor_list != "two_level":
+            raise SceneError(f"solver.candidate_capacity = {s.candidate_capacity} sizes a two-level list's "
+                             f"candidates: set solver.neighbor_list = 'two_level', or leave candidate_capacity "
+                             f"at 0")
         finite_pos("solver.shift_A", s.shift_A, allow_zero=True)
         finite_pos("solver.density_relaxation", s.density_relaxation, allow_zero=True)
         if not (isinstance(s.projection_guard, bool) or s.projection_guard == "auto"):
@@ -589,8 +609,12 @@ class Scene:
         V = self.volume_per_particle
         radius = self.H + s.skin * self.d
         per_area = 1.0 / V
+        two_level = s.neighbor_list == "two_level"
         # 15 % above the area estimate: a denser spot overflows, and simulate() grows the lists
         k_auto = int(math.ceil(1.15 * math.pi * radius**2 * per_area)) + 4
+        cand_auto = k_auto
+        if two_level:  # the list the operators read holds the kernel support only
+            k_auto = int(math.ceil(1.15 * math.pi * self.H**2 * per_area)) + 4
         col_auto = int(math.ceil(1.5 * 3 * radius**2 * per_area)) + 4
         conduit = self.get_conduit()
         n_near = 0
@@ -608,7 +632,9 @@ class Scene:
             max_neighbors=grow.get("max_neighbors", s.max_neighbors or k_auto),
             column_capacity=grow.get("column_capacity", s.column_capacity or col_auto),
             ghost_capacity=grow.get("ghost_capacity", s.ghost_capacity or g_auto),
-            radius=radius, skin=s.skin * self.d, walls=conduit.walls)
+            radius=radius, skin=s.skin * self.d, walls=conduit.walls,
+            candidates=grow.get("candidate_capacity", s.candidate_capacity or cand_auto) if two_level else 0,
+            support=self.H if two_level else 0.0)
         cfg = StepConfig(neighbors=spec, conduit=conduit, d=self.d, h=self.h, H=self.H, V=V,
                          effects=frozenset(self.effects),
                          pressure=PressureSettings(max_cg_iter=s.max_cg_iter, coarse_nodes=s.coarse_nodes,

@@ -24,6 +24,7 @@ class Status(enum.IntFlag):
     CFL_EXCEEDED = 128
     HYBRID_OVERFLOW = 256
     DT_COLLAPSED = 512
+    CANDIDATES = 1024   # two-level neighbour list: candidate list overflow
 
     @property
     def message(self) -> str:
@@ -41,10 +42,11 @@ _MESSAGES = {
     128: "time step past the CFL limit",
     256: "hybrid buffer overflow (hybrid_capacity)",
     512: "adaptive time step collapsed below solver.dt_floor x dt (a particle runs away)",
+    1024: "neighbour candidate list overflow (candidate_capacity)",
 }
 
 #: the bits of the neighbour search (its ``NeighborList.overflow``)
-NEIGHBOR_OVERFLOW = int(Status.NEIGHBORS | Status.CELL | Status.GHOSTS | Status.GRID)
+NEIGHBOR_OVERFLOW = int(Status.NEIGHBORS | Status.CELL | Status.GHOSTS | Status.GRID | Status.CANDIDATES)
 #: bits that mean "reallocate and redo the chunk"
 OVERFLOW = NEIGHBOR_OVERFLOW | int(Status.HYBRID_OVERFLOW)
 

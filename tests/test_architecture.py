@@ -68,7 +68,7 @@ def test_scheme_and_linear_solver_are_parts_the_step_uses():
 def test_every_status_bit_has_a_message_and_faults_read_as_text():
     for bit in status.Status:
         assert bit.message and not bit.message.startswith("status bit")
-    assert status.OVERFLOW == 15 | int(status.Status.HYBRID_OVERFLOW)
+    assert status.OVERFLOW == 15 | int(status.Status.HYBRID_OVERFLOW) | int(status.Status.CANDIDATES)
     assert status.is_overflow(int(status.Status.GHOSTS)) and not status.is_overflow(int(status.Status.NAN))
     assert status.names(int(status.Status.NAN | status.Status.CFL_EXCEEDED)) == ["NAN", "CFL_EXCEEDED"]
     text = status.describe_fault(np.array([12, 7, int(status.Status.NAN) | (2 << 16)]))

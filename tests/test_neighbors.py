@@ -34,10 +34,11 @@ def _random_particles(rng, n, lo, hi, n_inactive=0):
     return x, active
 
 
-def _spec(n, walls, k=None, col=None, ghosts=None, radius=RADIUS, skin=SKIN):
+def _spec(n, walls, k=None, col=None, ghosts=None, radius=RADIUS, skin=SKIN, cand=0):
     return neighbors.NeighborSpec(capacity=n, max_neighbors=k or n, column_capacity=col or n,
                                   ghost_capacity=ghosts or 3 * n, radius=radius, skin=skin,
-                                  walls=tuple(walls))
+                                  walls=tuple(walls), candidates=cand,
+                                  support=radius - skin if cand else 0.0)
 
 
 def _np_mirror(wall, x):
@@ -256,19 +257,93 @@ def test_verlet_list_valid_within_skin(rng):
     del xa, idx
 
 
+_rebuilt_if = jax.jit(neighbors.rebuilt_if, static_argnums=0)
+
+
+def _cand_keys(spec, nl):
+    return _build_keys(spec, nl._replace(idx=nl.cand))
+
+
+@pytest.mark.parametrize("walls_kind", ["channel", "corner"])
+def test_two_level_list_is_the_support_at_every_position_within_the_skin(rng, walls_kind):
+    """The compacted list holds exactly the pairs within the kernel support, at the build and
+    after moves the skin criterion allows (no rebuild): nothing missing, nothing beyond."""
+    skin = 1.2 * D_SPACING
+    radius = RADIUS - SKIN + skin
+    H = radius - skin
+    if walls_kind == "channel":
+        walls = _channel(0.01)
+        x, active = _random_particles(rng, 250, (0.0, 1e-3), (0.02, 0.01 - 1e-3), n_inactive=5)
+    else:
+        walls = _corner()  # (the moves below stay inside the walls)
+        x, active = _random_particles(rng, 250, (1e-3, 1e-3), (0.012, 0.012), n_inactive=5)
+    n = len(x)
+    spec = _spec(n, walls, radius=radius, skin=skin, cand=n)
+    nl = _build(spec, jnp.asarray(x), jnp.asarray(active))
+    assert int(nl.overflow) == 0 and nl.cand.shape == (n, n)
+    assert _cand_keys(spec, nl) == _reference_keys(x, active, walls, radius)
+    want = _reference_keys(x, active, walls, H)
+    assert sum(len(s) for s in want) > 10 * n
+    assert _build_keys(spec, nl) == want
+    assert int(nl.needed.neighbors) == max(len(s) for s in want)
+    assert int(nl.needed.candidates) == max(len(s) for s in _reference_keys(x, active, walls, radius))
+    # moves within the criterion: compacted at the new positions, the list is the support there
+    y = x + rng.normal(size=x.shape) * 0.12 * skin
+    aj = jnp.asarray(active)
+    assert not bool(neighbors.needs_rebuild(spec, nl, jnp.asarray(y), aj))
+    nl_y = _rebuilt_if(spec, jnp.array(False), nl, jnp.asarray(y), aj)
+    assert np.array_equal(np.asarray(nl_y.cand), np.asarray(nl.cand))  # not searched again
+    got, fresh = _build_keys(spec, nl_y), _reference_keys(y, active, walls, H)
+    assert sum(len(a ^ b) for a, b in zip(_build_keys(spec, nl), fresh)) > 0  # the support changed
+    for i in range(n):
+        assert got[i] == fresh[i], f"particle {i}: missing {fresh[i] - got[i]}, extra {got[i] - fresh[i]}"
+    # with rebuild=True the candidates are searched at y
+    nl_r = _rebuilt_if(spec, jnp.array(True), nl, jnp.asarray(y), aj)
+    assert _cand_keys(spec, nl_r) == _reference_keys(y, active, walls, radius)
+    assert _build_keys(spec, nl_r) == fresh
+
+
+def test_two_level_overflow_bits_and_counts(rng):
+    walls = _channel(0.01)
+    x, active = _random_particles(rng, 200, (0.0, 1e-3), (0.02, 0.01 - 1e-3))
+    xj, aj = jnp.asarray(x), jnp.asarray(active)
+    skin = 1.0 * D_SPACING
+    radius = RADIUS - SKIN + skin
+    spec_ample = _spec(len(x), walls, radius=radius, skin=skin, cand=len(x))
+    ample = _build(spec_ample, xj, aj)
+    k_in, k_out = int(ample.needed.neighbors), int(ample.needed.candidates)
+    assert 0 < k_in < k_out
+    # exactly enough room: no overflow, and the same list
+    spec_exact = _spec(len(x), walls, k=k_in, radius=radius, skin=skin, cand=k_out)
+    exact = _build(spec_exact, xj, aj)
+    assert int(exact.overflow) == 0
+    assert _build_keys(spec_exact, exact) == _build_keys(spec_ample, ample)
+    short_c = _build(_spec(len(x), walls, k=k_in, radius=radius, skin=skin, cand=k_out - 1), xj, aj)
+    assert int(short_c.overflow) == neighbors.OVERFLOW_CANDIDATES
+    assert int(short_c.needed.candidates) == k_out
+    short_k = _build(_spec(len(x), walls, k=k_in - 1, radius=radius, skin=skin, cand=k_out), xj, aj)
+    assert int(short_k.overflow) == neighbors.OVERFLOW_NEIGHBORS
+    assert int(short_k.needed.neighbors) == k_in
+    with pytest.raises(ValueError, match="support"):
+        neighbors.NeighborSpec(capacity=4, max_neighbors=4, column_capacity=4, ghost_capacity=4,
+                               radius=radius, skin=skin, candidates=8)
+
+
 def _small_slug(**solver):
     return jslug.scenes.horizontal_slug("coarse", L0=0.03, P=2e4, f=0.02, dt=5e-5, t_end=0.002,
                                         output_interval=0.001, solver=Solver(**solver))
 
 
 def test_simulate_reallocates_neighbors():
-    small = jslug.simulate(_small_slug(max_neighbors=8))
+    small = jslug.simulate(_small_slug(max_neighbors=8, candidate_capacity=8))
     # room from the start: the capacities the small run grew to (the same compiled step)
-    grown = {k: small.reallocations[-1][k] for k in ("max_neighbors", "column_capacity", "ghost_capacity")}
+    grown = {k: small.reallocations[-1][k] for k in ("max_neighbors", "candidate_capacity", "column_capacity",
+                                                     "ghost_capacity")}
     ample = jslug.simulate(_small_slug(**grown))
     assert small.status == "completed" and ample.status == "completed"
     assert len(small.reallocations) >= 1
-    assert small.reallocations[0]["max_neighbors"] > 8
+    assert small.reallocations[0]["candidate_capacity"] > 8
+    assert small.reallocations[-1]["max_neighbors"] > 8
     assert not ample.reallocations
     xs, xa = small.snapshots["x"][-1], ample.snapshots["x"][-1]
     assert np.max(np.abs(xs - ample.snapshots["x"][0])) > 1e-5  # the slug moved
@@ -276,3 +351,16 @@ def test_simulate_reallocates_neighbors():
     np.testing.assert_allclose(small.snapshots["p"][-1], ample.snapshots["p"][-1],
                                rtol=0, atol=1e-8 * np.max(np.abs(ample.snapshots["p"][-1])))
     assert int(small.timing["steps"]) == int(ample.timing["steps"]) == 40
+
+
+def test_one_and_two_level_lists_give_the_same_run():
+    # the two-level list drops only entries beyond the kernel support (zero weight): the run
+    # is the one-level run's to round-off (sums over fewer entries)
+    one = jslug.simulate(_small_slug(neighbor_list="one_level", skin=0.4))
+    two = jslug.simulate(_small_slug())
+    assert one.status == two.status == "completed"
+    assert two.scene.solver.neighbor_list == "two_level"
+    assert np.max(np.abs(two.snapshots["x"][-1] - two.snapshots["x"][0])) > 1e-5  # the slug moved
+    np.testing.assert_allclose(two.snapshots["x"][-1], one.snapshots["x"][-1], rtol=0, atol=1e-12)
+    p1 = one.snapshots["p"][-1]
+    np.testing.assert_allclose(two.snapshots["p"][-1], p1, rtol=0, atol=1e-9 * np.max(np.abs(p1)))

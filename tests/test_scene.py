@@ -26,6 +26,11 @@ def base(**kw):
     (dict(effects=("gravity", "drive")), ["free_surface"]),
     (dict(effects=("gravity", "free_surface")), ["'drive' is not in effects"]),
     (dict(solver=jslug.Solver(dtype="float32")), ["solver.cg_tol = 1e-08 cannot be met in float32", "1e-5"]),
+    (dict(solver=jslug.Solver(neighbor_list="verlet")), ["solver.neighbor_list", "'two_level'", "'one_level'"]),
+    (dict(solver=jslug.Solver(neighbor_list="one_level", candidate_capacity=60)),
+     ["solver.candidate_capacity = 60", "neighbor_list = 'two_level'"]),
+    (dict(solver=jslug.Solver(max_neighbors=-4)), ["solver.max_neighbors", ">= 0"]),
+    (dict(solver=jslug.Solver(ghost_capacity=2.5)), ["solver.ghost_capacity", "whole number"]),
 ])
 def test_invalid_parameters_raise_named_errors(kw, words):
     with pytest.raises(SceneError) as e:

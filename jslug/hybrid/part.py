@@ -87,7 +87,7 @@ class HybridModel:
             engaged, lo, hi = hm.inner_window(spec, x_t, x_f, prm.hybrid_margin, cfg.conduit)
             engaged = engaged | jnp.any(inner)
             inner = inner & active
-            full_status, full_needed = jnp.int32(0), neighbors.Needed(z, z, z)
+            full_status, full_needed = jnp.int32(0), neighbors.Needed(z, z, z, z)
         outer = active & ~inner
         (ia,) = jnp.nonzero(outer, size=n, fill_value=total)
         (ip,) = jnp.nonzero(inner, size=total, fill_value=total)
@@ -314,6 +314,7 @@ class HybridModel:
             return None
         n_ghost = int(jnp.sum(state.nbr.ghost_valid))
         return {"max_neighbors": nspec.max_neighbors, "column_capacity": nspec.column_capacity,
+                "candidate_capacity": nspec.candidates,
                 "ghost_capacity": max(16, int(math.ceil((2.0 * n_ghost + 64) / 64.0)) * 64),
                 "hybrid_capacity": want, "hybrid_b_capacity": spec.b_capacity,
                 "hybrid_strip_capacity": spec.strip_capacity, "hybrid_band_capacity": spec.band_capacity}

@@ -119,11 +119,11 @@ class PressureSolution(NamedTuple):
 # ---------------------------------------------------------------- 0. neighbours, dt
 
 def neighbours(cfg, nl_prev, x, active, force):
-    """The neighbour list, rebuilt only when the Verlet skin is used up (or ``force``)."""
+    """The neighbour list, rebuilt only when the Verlet skin is used up (or ``force``); a
+    two-level list is compacted to the kernel support every step."""
     spec = cfg.neighbors
     rebuild = neighbors.needs_rebuild(spec, nl_prev, x, active) | force
-    nl = jax.lax.cond(rebuild, lambda: neighbors.build(spec, x, active), lambda: nl_prev)
-    return nl, rebuild
+    return neighbors.rebuilt_if(spec, rebuild, nl_prev, x, active), rebuild
 
 
 def time_step(cfg, prm, v, t, t_stop):
