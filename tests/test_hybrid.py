@@ -305,7 +305,10 @@ def test_hybrid_sweep_members_park_and_regrow_like_single_runs(slug03_pair):
     neighbour overflow mid-run (max_neighbors at the initial need) repacks every member's
     active and parked buffers, and the member at the fixture's P equals its single run."""
     _, single = slug03_pair
-    sc = _slug03(True, max_neighbors=37)
+    # the one-level list (support plus skin) at its initial need overflows mid-run; the
+    # default two-level list's support count stays within its initial need over these steps.
+    # The single run has the two-level list: the two agree to round-off
+    sc = _slug03(True, max_neighbors=37, neighbor_list="one_level", skin=0.4)
     Ps = [1e5, 1.6e5]
     res = jslug.sweep(sc, P=Ps, t_end=0.01)
     assert res.status == ["completed", "completed"], res.faults
