@@ -351,16 +351,11 @@ def test_simulate_reallocates_neighbors():
     np.testing.assert_allclose(small.snapshots["p"][-1], ample.snapshots["p"][-1],
                                rtol=0, atol=1e-8 * np.max(np.abs(ample.snapshots["p"][-1])))
     assert int(small.timing["steps"]) == int(ample.timing["steps"]) == 40
-
-
-def test_one_and_two_level_lists_give_the_same_run():
-    # the two-level list drops only entries beyond the kernel support (zero weight): the run
-    # is the one-level run's to round-off (sums over fewer entries)
+    # the two-level list (the default) drops only entries beyond the kernel support (zero
+    # weight): the run is the one-level list's to round-off (sums over fewer entries)
     one = jslug.simulate(_small_slug(neighbor_list="one_level", skin=0.4))
-    two = jslug.simulate(_small_slug())
-    assert one.status == two.status == "completed"
-    assert two.scene.solver.neighbor_list == "two_level"
-    assert np.max(np.abs(two.snapshots["x"][-1] - two.snapshots["x"][0])) > 1e-5  # the slug moved
-    np.testing.assert_allclose(two.snapshots["x"][-1], one.snapshots["x"][-1], rtol=0, atol=1e-12)
+    assert ample.scene.solver.neighbor_list == "two_level" and one.status == "completed"
+    np.testing.assert_allclose(xa, one.snapshots["x"][-1], rtol=0, atol=1e-12)
     p1 = one.snapshots["p"][-1]
-    np.testing.assert_allclose(two.snapshots["p"][-1], p1, rtol=0, atol=1e-9 * np.max(np.abs(p1)))
+    np.testing.assert_allclose(ample.snapshots["p"][-1], p1, rtol=0, atol=1e-9 * np.max(np.abs(p1)))
+
