@@ -150,7 +150,10 @@ def bench_film(path, t_from, n_outputs):
             reb, stp = np.asarray(r["rebuilds"]), np.asarray(r["steps"])
             k0 = len(stp) - n_outputs  # the output the continuation started from
             t = r.timing
-            rows.append(dict(kind=kind, skin=skin, status=r.status, t_from=t_last,
+            import h5py
+            with h5py.File(dst, "r") as f:
+                fault = str(f.attrs.get("fault", "")) if r.status == "failed" else ""
+            rows.append(dict(kind=kind, skin=skin, status=r.status, fault=fault, t_from=t_last,
                              particles=int(np.asarray(r["n_active"])[-1]),
                              ms_per_step=1e3 * t["run_s"] / max(t["run_steps"], 1), timed_steps=t["run_steps"],
                              rebuild_share=float((reb[-1] - reb[k0 - 1]) / max(stp[-1] - stp[k0 - 1], 1)),
@@ -177,13 +180,20 @@ def write(rows_10k, rows_film, film_note):
                      f"{r['compact_ms']:.1f} | {r['rebuilds']} | {r['cg_iters']:.1f} |")
     lines += ["", "## Film stage (a slug sliding over its holdup film)", "", film_note, ""]
     if rows_film:
-        ref = rows_film[0]["ms_per_step"]
+        ref = rows_film[0]["ms_per_step"] if rows_film[0]["status"] == "completed" else float("nan")
         lines += ["| list | skin (d) | particles | ms/step | speed-up | share of steps rebuilding | CG it/step "
                   "| timed steps | front, m |", "|---|---|---|---|---|---|---|---|---|"]
+        failed = []
         for r in rows_film:
+            if r["status"] != "completed":
+                lines.append(f"| {r['kind']} | {r['skin']} | - | {r['status']} | - | - | - | - | - |")
+                failed.append(f"{r['kind']} at skin {r['skin']}: {r.get('fault', '')}")
+                continue
             lines.append(f"| {r['kind']} | {r['skin']} | {r['particles']} | {r['ms_per_step']:.1f} | "
                          f"{ref / r['ms_per_step']:.2f}x | {r['rebuild_share']:.2f} | {r['cg_iters']:.1f} | "
                          f"{r['timed_steps']} | {r['front_m']:.4f} |")
+        if failed:
+            lines += [""] + [f"Stopped: {f}" for f in failed]
     lines += ["", "The two-level list keeps, every step, the candidates within the kernel support: the "
               "operators read K entries a particle instead of the one-level list's (support plus skin). "
               "The runs agree to round-off (the fronts above). Rebuild share: rebuilt steps over steps "
