@@ -105,23 +105,11 @@ def _truncated_copy(src, dst, t_from):
     """A copy of result file ``src`` whose last output is the one at ``t_from`` (s)."""
     import h5py
     shutil.copy(src, dst)
-    with h5py.File(dst, "a") as f:
-        times = f["diagnostics"]["time"][()]
-        n = int(np.sum(times <= t_from * (1 + 1e-9)))
-        if n < 1:
-            raise SystemExit(f"{src}: no output at or before t = {t_from} s")
-        t_last = float(times[n - 1])
-        for g, m in (("snapshots", n), ("diagnostics", n), ("chunks", n - 1)):
-            for k in f.get(g, {}):
-                if f[g][k].shape[0] > m:
-                    f[g][k].resize(m, axis=0)
-        for g in ("steps", "monitors"):
-            if g in f and "t" in f[g]:
-                m = int(np.sum(f[g]["t"][()] <= t_last * (1 + 1e-12)))
-                for k in f[g]:
-                    if f[g][k].shape[0] > m:
-                        f[g][k].resize(m, axis=0)
-    return t_last
+    with h5py.File(dst, "r") as f:
+        n = int(np.sum(f["diagnostics"]["time"][()] <= t_from * (1 + 1e-9)))
+    if n < 1:
+        raise SystemExit(f"{src}: no output at or before t = {t_from} s")
+    return jslug.io.truncate(dst, n)
 
 
 def _with_solver(path, kind, skin):

@@ -332,6 +332,29 @@ _XDMF_ATTRIBUTES = (("v", "velocity", "Vector"), ("p", "pressure", "Scalar")) + 
     (k, k, "Scalar") for k in FLAG_FIELDS)
 
 
+def truncate(path, n_out: int) -> float:
+    """Keep the first ``n_out`` outputs of a result file and drop what lies beyond them (an
+    interrupted write, or later outputs to run again from an earlier state); the XDMF file
+    is rewritten to list the outputs kept. Returns the last kept output's time, s."""
+    if n_out < 1:
+        raise ValueError(f"truncate: n_out must be >= 1 (the initial output is kept), got {n_out}")
+    with h5py.File(str(path), "a") as f:
+        t_last = float(f["diagnostics"]["time"][n_out - 1])
+        keep = {"snapshots": n_out, "diagnostics": n_out, "chunks": n_out - 1}
+        for g, m in keep.items():
+            for k in f.get(g, {}):
+                if f[g][k].shape[0] > m:
+                    f[g][k].resize(m, axis=0)
+        for g in ("steps", "monitors"):
+            if g in f and "t" in f[g]:
+                m = int(np.sum(f[g]["t"][()] <= t_last * (1 + 1e-12)))
+                for k in f[g]:
+                    if f[g][k].shape[0] > m:
+                        f[g][k].resize(m, axis=0)
+    write_xdmf(path)
+    return t_last
+
+
 def xdmf_path(path) -> Path:
     """The XDMF file that goes with the result file ``path``: ``<stem>.xdmf`` beside it."""
     return Path(path).with_suffix(".xdmf")

@@ -151,7 +151,7 @@ def resume(path, *, t_end: float | None = None, progress: bool = False, throw: b
     if t_last >= t_end * (1 - 1e-12):
         return load(path)
     # outputs beyond the last complete one (an interrupted write) are dropped from the file
-    _truncate(path, n, t_last)
+    io.truncate(path, n)
     reallocs = json.loads(a["reallocations"]) if "reallocations" in a else []
     grow = None
     for r in reallocs:
@@ -179,24 +179,6 @@ def resume(path, *, t_end: float | None = None, progress: bool = False, throw: b
     return simulate(scene, t_end=t_end, progress=progress, throw=throw,
                     _resume={"path": str(path), "grow": grow, "sigma_ref": sigma_ref, "make_state": make_state,
                              "next_output": out_k, "reallocations": reallocs})
-
-
-def _truncate(path, n_out, t_last):
-    """Drop what an interrupted write left beyond the last complete output (n_out outputs, t_last s)."""
-    import h5py
-    with h5py.File(str(path), "a") as f:
-        keep = {"snapshots": n_out, "diagnostics": n_out, "chunks": n_out - 1}
-        for g, m in keep.items():
-            for k in f.get(g, {}):
-                if f[g][k].shape[0] > m:
-                    f[g][k].resize(m, axis=0)
-        for g in ("steps", "monitors"):
-            if g in f and "t" in f[g]:
-                m = int(np.sum(f[g]["t"][()] <= t_last * (1 + 1e-12)))
-                for k in f[g]:
-                    if f[g][k].shape[0] > m:
-                        f[g][k].resize(m, axis=0)
-    io.write_xdmf(path)  # the XDMF file lists the outputs kept
 
 
 class Recorder:

@@ -40,6 +40,14 @@ def test_streamed_file_matches_and_truncated_file_stays_readable(tmp_path):
     cut = jslug.load(path)
     assert len(cut.diagnostics["front_position"]) == len(r.diagnostics["time"]) - 1
     assert cut.snapshots["x"].shape[0] == len(r.diagnostics["time"]) - 1
+    # keeping the first two outputs (to run again from the second): every group is cut there
+    t2 = jslug.io.truncate(path, 2)
+    assert t2 == float(r.diagnostics["time"][1])
+    two = jslug.load(path)
+    assert len(two.diagnostics["time"]) == 2 and two.snapshots["x"].shape[0] == 2
+    assert np.all(two.steps["t"] <= t2 * (1 + 1e-12)) and np.any(r.steps["t"] > t2)
+    with pytest.raises(ValueError, match="n_out must be >= 1"):
+        jslug.io.truncate(path, 0)
 
 
 def test_fixed_dt_past_cfl_stops_with_diagnosis_and_keeps_last_good_state(tmp_path):
