@@ -23,8 +23,6 @@ import argparse
 import dataclasses
 import json
 import platform
-import re
-import shutil
 import statistics
 import tempfile
 import time
@@ -36,6 +34,7 @@ import numpy as np
 import jslug
 from jslug import neighbors
 from jslug.step import make_step
+from resume_copy import truncated_copy, with_solver  # benchmarks/resume_copy.py
 
 jax.config.update("jax_enable_x64", True)
 
@@ -101,38 +100,14 @@ def bench_10k(repeats, steps=20):
     return rows
 
 
-def _truncated_copy(src, dst, t_from):
-    """A copy of result file ``src`` whose last output is the one at ``t_from`` (s)."""
-    import h5py
-    shutil.copy(src, dst)
-    with h5py.File(dst, "r") as f:
-        n = int(np.sum(f["diagnostics"]["time"][()] <= t_from * (1 + 1e-9)))
-    if n < 1:
-        raise SystemExit(f"{src}: no output at or before t = {t_from} s")
-    return jslug.io.truncate(dst, n)
-
-
-def _with_solver(path, kind, skin):
-    """Rewrite a result file's scene so that its resume runs with these list settings."""
-    import h5py
-    with h5py.File(path, "a") as f:
-        toml = f.attrs["scene_toml"]
-        toml = re.sub(r"^skin = .*$", f"skin = {skin}", toml, flags=re.M)
-        toml = re.sub(r'^neighbor_list = .*\n', "", toml, flags=re.M)
-        toml = re.sub(r'^candidate_capacity = .*\n', "", toml, flags=re.M)
-        toml = toml.replace("[solver]\n", f'[solver]\nneighbor_list = "{kind}"\n', 1)
-        f.attrs["scene_toml"] = toml
-        # the stored reallocations' capacities belong to the run's own list: size afresh
-        f.attrs["reallocations"] = "[]"
-
-
 def bench_film(path, t_from, n_outputs):
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for kind, skin in VARIANTS:
             dst = Path(tmp) / f"film_{kind}_{skin}.h5"
-            t_last = _truncated_copy(path, dst, t_from)
-            _with_solver(dst, kind, skin)
+            t_last = truncated_copy(path, dst, t_from)
+            # the stored reallocations' capacities belong to the run's own list: size afresh
+            with_solver(dst, fresh_capacities=True, neighbor_list=kind, skin=skin)
             dt_out = jslug.load(str(dst)).scene.output_interval
             r = jslug.resume(str(dst), t_end=t_last + n_outputs * dt_out * (1 + 1e-9), throw=False)
             reb, stp = np.asarray(r["rebuilds"]), np.asarray(r["steps"])

@@ -631,20 +631,133 @@ def bicgstab(A, b, x0, precond, tol, max_iter, bnorm=None, restarts=BICGSTAB_RES
     return x, k
 
 
+GMRES_RESTART = 32  # Krylov basis size of a GMRES cycle (restarted beyond it)
+
+
+def gmres(A, b, x0, precond, tol, max_iter, bnorm=None, restart=GMRES_RESTART):
+    """Right-preconditioned restarted GMRES(m) (Saad and Schultz 1986), as while loops.
+
+    For the non-symmetric systems of the hybrid model. One iteration is one matvec and
+    one preconditioner application; the Krylov basis (m + 1 vectors, m = ``restart``) is
+    orthogonalised by classical Gram-Schmidt applied twice (CGS2: two dense products with
+    the basis per iteration, as accurate as modified Gram-Schmidt) and the small
+    least-squares problem is kept triangular by Givens rotations, so the residual norm is
+    known every iteration without forming x. With right preconditioning that norm is the
+    norm of b - A x itself. A cycle ends when it is <= tol ||b|| (``bnorm`` replaces ||b||),
+    when the basis is full, after ``max_iter`` iterations in all, or on a lucky breakdown
+    (the new basis vector vanishes: the solution is in the space). Then x is formed and
+    the true residual decides whether to run another cycle from it.
+
+    Unlike BiCGStab the residual norm cannot grow within a cycle and there is no
+    shadow residual to break down on. A BiCGStab solve of the inviscid P = 1e6 Pa,
+    D/d = 10 holdup run stagnated at a relative residual of 9.9e-8 for 850 iterations.
+    Returns (x, iterations).
+    """
+    m = int(restart)
+    if m < 1:
+        raise ValueError(f"gmres: restart = {m} must be >= 1")
+    dt = b.dtype
+    dot = lambda u, v: jnp.sum(u * v)
+    bnorm = jnp.sqrt(dot(b, b)) if bnorm is None else jnp.maximum(bnorm, jnp.sqrt(dot(b, b)))
+    thresh = tol * jnp.maximum(bnorm, jnp.finfo(dt).tiny)
+    idx = jnp.arange(m)
+
+    def cycle(x0, r0, k0):
+        beta = jnp.sqrt(dot(r0, r0))
+        V = jnp.zeros((m + 1,) + b.shape, dt).at[0].set(r0 / jnp.where(beta > 0, beta, 1.0))
+        R = jnp.zeros((m, m), dt)          # the rotated Hessenberg matrix, upper triangular
+        g = jnp.zeros((m + 1,), dt).at[0].set(beta)
+        cs = jnp.zeros((m,), dt)
+        sn = jnp.zeros((m,), dt)
+
+        def cond(c):
+            _, _, g, _, _, j, k, lucky = c
+            return (jnp.abs(g[j]) > thresh) & (j < m) & (k < max_iter) & ~lucky
+
+        def body(c):
+            V, R, g, cs, sn, j, k, _ = c
+            w = A(precond(V[j]))
+            h = jnp.tensordot(V, w, axes=w.ndim)             # rows beyond j are zero
+            w = w - jnp.tensordot(h, V, axes=1)
+            h2 = jnp.tensordot(V, w, axes=w.ndim)
+            w = w - jnp.tensordot(h2, V, axes=1)
+            h = h + h2
+            hn = jnp.sqrt(dot(w, w))
+            lucky = hn <= jnp.finfo(dt).eps * jnp.sqrt(dot(h, h))
+            V = V.at[j + 1].set(jnp.where(lucky, 0.0, w / jnp.where(hn > 0, hn, 1.0)))
+            col = h[:m]
+
+            def rotate(i, col):
+                a, bb = col[i], col[jnp.minimum(i + 1, m - 1)]
+                use = i < j
+                ra = jnp.where(use, cs[i] * a + sn[i] * bb, a)
+                rb = jnp.where(use, -sn[i] * a + cs[i] * bb, bb)
+                col = col.at[i].set(ra)
+                return col.at[jnp.minimum(i + 1, m - 1)].set(jnp.where(use, rb, col[jnp.minimum(i + 1, m - 1)]))
+
+            col = jax.lax.fori_loop(0, m, rotate, col)
+            a = col[j]
+            den = jnp.sqrt(a * a + hn * hn)
+            c_j = jnp.where(den > 0, a / jnp.where(den > 0, den, 1.0), 1.0)
+            s_j = jnp.where(den > 0, hn / jnp.where(den > 0, den, 1.0), 0.0)
+            col = col.at[j].set(den)
+            R = R.at[:, j].set(jnp.where(idx <= j, col, 0.0))
+            gj = g[j]
+            g = g.at[j].set(c_j * gj).at[j + 1].set(-s_j * gj)
+            return V, R, g, cs.at[j].set(c_j), sn.at[j].set(s_j), j + 1, k + 1, lucky
+
+        init = (V, R, g, cs, sn, jnp.int32(0), k0, jnp.array(False))
+        V, R, g, _, _, j, k, _ = jax.lax.while_loop(cond, body, init)
+        # back substitution on the leading j x j block (unused columns are identity rows)
+        live = idx < j
+        Rl = jnp.where(live[:, None] & live[None, :], R, 0.0) + jnp.diag(jnp.where(live, 0.0, 1.0))
+        diag = jnp.diagonal(Rl)
+        gl = jnp.where(live, g[:m], 0.0)
+
+        def back(t, y):
+            i = m - 1 - t
+            yi = (gl[i] - dot(Rl[i], y)) / jnp.where(diag[i] != 0, diag[i], 1.0)
+            return y.at[i].set(jnp.where(diag[i] != 0, yi, 0.0))
+
+        y = jax.lax.fori_loop(0, m, back, jnp.zeros((m,), dt))
+        x = x0 + precond(jnp.tensordot(y, V[:m], axes=1))
+        return x, k
+
+    def outer_cond(c):
+        _, r, k = c
+        return (jnp.sqrt(dot(r, r)) > thresh) & (k < max_iter)
+
+    def outer_body(c):
+        x, r, k = c
+        x, k = cycle(x, r, k)
+        return x, b - A(x), k
+
+    x, _, k = jax.lax.while_loop(outer_cond, outer_body, (x0, b - A(x0), jnp.int32(0)))
+    return x, k
+
+
+KRYLOV_METHODS = {"gmres": gmres, "bicgstab": bicgstab}
+
+
 def solve_coupled(sys: PoissonSystem, cpl: CouplingRows, rhs, p_guess, tol, max_iter, s=None,
-                  coarse_nodes: int = 0, coarse_min_width=0.0, precond=None, rhs_norm=None):
+                  coarse_nodes: int = 0, coarse_min_width=0.0, precond=None, rhs_norm=None, method="gmres"):
     """Solve the Poisson system with coupling rows (hybrid model), differentiable implicitly.
 
     The coupling rows make the operator non-symmetric, so the Krylov method is
-    BiCGStab with the same two-level preconditioner as :func:`solve` (built on
-    the symmetric Poisson block; coupling rows get their diagonal, ``scale``).
-    The adjoint solve runs BiCGStab on the transposed operator, which JAX
+    ``method``, a key of :data:`KRYLOV_METHODS`: restarted GMRES (default, one matvec an
+    iteration) or BiCGStab (two), with the same two-level preconditioner as :func:`solve`
+    (built on the symmetric Poisson block; coupling rows get their diagonal, ``scale``).
+    The adjoint solve runs the same method on the transposed operator, which JAX
     derives from the matvec; the preconditioner is symmetric. ``precond``: a
     :func:`preconditioner` of ``sys`` to reuse.
 
     Returns:
         (p (N,), iterations, true relative residual).
     """
+    try:
+        krylov = KRYLOV_METHODS[method]
+    except KeyError:
+        raise ValueError(f"solve_coupled: method = {method!r} is not one of {', '.join(KRYLOV_METHODS)}") from None
     n = rhs.shape[0]
     base = precond if precond is not None else preconditioner(sys, s, coarse_nodes, coarse_min_width)
     row_of = jax.lax.stop_gradient(row_index(cpl, n))
@@ -658,10 +771,10 @@ def solve_coupled(sys: PoissonSystem, cpl: CouplingRows, rhs, p_guess, tol, max_
     bn = None if rhs_norm is None else jax.lax.stop_gradient(rhs_norm)
 
     def _solve(Aop, b):
-        return bicgstab(Aop, b, x0, precond, tol, max_iter, bn)
+        return krylov(Aop, b, x0, precond, tol, max_iter, bn)
 
     def _tsolve(Aop, b):
-        return bicgstab(Aop, b, jnp.zeros_like(b), precond, tol, max_iter)
+        return krylov(Aop, b, jnp.zeros_like(b), precond, tol, max_iter)
 
     p, iters = jax.lax.custom_linear_solve(A, rhs, _solve, _tsolve, symmetric=False, has_aux=True)
     return p, iters, jax.lax.stop_gradient(_relative_residual(rhs - A(p), rhs, bn))

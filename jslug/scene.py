@@ -126,6 +126,10 @@ class Solver:
         solve sees the cut faces as moving boundaries and no parked particle meets an
         active one) or 'solved' (the paper: with their 2D velocities, while the parked
         particles beside them move with the fit).
+    hybrid_krylov: the Krylov method of the coupled (A6) system, which the coupling rows make
+        non-symmetric: 'gmres' (default: restarted GMRES(32), one matvec an iteration, a
+        residual that cannot grow within a cycle) or 'bicgstab' (two matvecs an iteration;
+        it can break down or stagnate, and restarts).
     monitor_window: length of the moving time average of the monitor pressure (Eq. 15), s.
     """
 
@@ -158,6 +162,7 @@ class Solver:
     hybrid_capacity: int = 0
     hybrid_velocity_fit: str = "extremes"
     hybrid_cut_faces: str = "block"
+    hybrid_krylov: str = "gmres"
     monitor_window: float = 5e-3
 
     @property
@@ -510,9 +515,9 @@ class Scene:
             raise SceneError(f"solver.dt_floor must be in [0, 1) (a fraction of dt), got {s.dt_floor!r}")
         finite_pos("solver.skin (in units of d)", s.skin)
         if s.neighbor_list not in ("one_level", "two_level"):
-            raise SceneError(f"solver.neighbor_list must be 'one_level' (one Verlet list, the default) or "
-                             f"'two_level' (a Verlet list of candidates compacted to the kernel support every "
-                             f"step), got {s.neighbor_list!r}")
+            raise SceneError(f"solver.neighbor_list must be 'two_level' (the default: a Verlet list of candidates "
+                             f"compacted to the kernel support every step) or 'one_level' (one Verlet list), "
+                             f"got {s.neighbor_list!r}")
         for name in ("max_neighbors", "candidate_capacity", "column_capacity", "ghost_capacity"):
             val = getattr(s, name)
             if not (isinstance(val, int) and not isinstance(val, bool) and val >= 0):
@@ -584,7 +589,8 @@ class Scene:
         na = grow.get("hybrid_capacity", s.hybrid_capacity or auto)
         return HybridSpec(total=n_total, delta_omega=dw, delta_b=db, b_capacity=b_cap, strip_capacity=strip_cap,
                           band_capacity=band_cap,
-                          velocity_fit=s.hybrid_velocity_fit, cut_faces=s.hybrid_cut_faces), int(na)
+                          velocity_fit=s.hybrid_velocity_fit, cut_faces=s.hybrid_cut_faces,
+                          krylov=s.hybrid_krylov), int(na)
 
     # ------------------------------------------------------------------- build
     def build(self, n_capacity: int | None = None, grow: dict | None = None, validate: bool = True):

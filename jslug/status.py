@@ -37,7 +37,7 @@ _MESSAGES = {
     4: "mirror-particle overflow (ghost_capacity)",
     8: "cell grid index overflow (particles spread too far)",
     16: "non-finite value",
-    32: "the pressure solve did not converge (CG; BiCGStab for the hybrid model's coupled system)",
+    32: "the pressure solve did not converge (CG; for the hybrid model's coupled system GMRES or BiCGStab, solver.hybrid_krylov)",
     64: "particle crossed a wall",
     128: "time step past the CFL limit",
     256: "hybrid buffer overflow (hybrid_capacity)",

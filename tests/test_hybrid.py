@@ -157,6 +157,8 @@ def test_hybrid_settings_are_validated():
         sc.replace(solver=dict(hybrid_capacity=-3)).validate()
     with pytest.raises(SceneError, match="hybrid_cut_faces"):
         sc.replace(solver=dict(hybrid_cut_faces="rigid")).validate()
+    with pytest.raises(SceneError, match="hybrid_krylov must be 'gmres'"):
+        sc.replace(solver=dict(hybrid_krylov="cg")).validate()
     with pytest.raises(SceneError, match="'drive'"):
         sc.replace(P=0.0, nu=0.0, effects=("gravity", "free_surface", "hybrid")).validate()
 

@@ -340,3 +340,60 @@ def test_bicgstab_restarts_after_a_lanczos_breakdown():
     # the restarts stay within max_iter: a cap of 3 iterations in all is not exceeded
     _, k3 = pressure.bicgstab(op, b, jnp.zeros(3), ident, 1e-30, 3)
     assert int(k3) == 3
+
+
+def _rotation_dominated(n, seed, eps=1e-2):
+    """A normal matrix with eigenvalues eps +- i w (w in [0.5, 2]) in a random basis: the field
+    of values hugs the imaginary axis, where BiCGStab's omega step makes almost no progress."""
+    rng = np.random.default_rng(seed)
+    blocks = np.zeros((n, n))
+    for i in range(0, n, 2):
+        w = rng.uniform(0.5, 2.0)
+        blocks[i:i + 2, i:i + 2] = [[eps, w], [-w, eps]]
+    q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    return jnp.asarray(q @ blocks @ q.T), jnp.asarray(rng.normal(size=n))
+
+
+def test_gmres_converges_where_bicgstab_stagnates():
+    # measured: BiCGStab (4 restarts) ends at a relative residual of 3e-6 after 482 of its
+    # 1000 iterations; GMRES with a full basis reaches round-off in n = 40 iterations, as
+    # its minimal-residual property says it must (at most n in exact arithmetic)
+    A, b = _rotation_dominated(40, 0)
+    op, ident = (lambda q: A @ q), (lambda r: r)
+    res = lambda x: float(jnp.linalg.norm(b - A @ x) / jnp.linalg.norm(b))
+    xb, _ = pressure.bicgstab(op, b, jnp.zeros(40), ident, 1e-10, 1000)
+    assert res(xb) > 1e-8
+    x, k = pressure.gmres(op, b, jnp.zeros(40), ident, 1e-10, 1000, restart=40)
+    assert res(x) <= 1e-10 and int(k) <= 40
+    # restarted (a basis of 10): it still converges, monotonically, within the cap
+    xr, kr = pressure.gmres(op, b, jnp.zeros(40), ident, 1e-10, 4000, restart=10)
+    assert res(xr) <= 1e-10 and 40 < int(kr) < 4000
+    # the cap holds across restarts
+    _, k7 = pressure.gmres(op, b, jnp.zeros(40), ident, 1e-30, 7, restart=3)
+    assert int(k7) == 7
+
+
+def test_gmres_right_preconditioning_lucky_breakdown_and_bad_restart():
+    rng = np.random.default_rng(1)
+    n = 30
+    A = jnp.asarray(np.diag(np.linspace(1.0, 1e4, n)) + 0.3 * rng.normal(size=(n, n)))
+    b = jnp.asarray(rng.normal(size=n))
+    op = lambda q: A @ q
+    jac = lambda r: r / jnp.diagonal(A)
+    x, k = pressure.gmres(op, b, jnp.zeros(n), jac, 1e-11, 200, restart=32)
+    # right preconditioning: the stopping test is on the residual of A x = b itself
+    assert float(jnp.linalg.norm(b - A @ x) / jnp.linalg.norm(b)) <= 1e-11
+    _, k_plain = pressure.gmres(op, b, jnp.zeros(n), lambda r: r, 1e-11, 200, restart=32)
+    assert int(k) < int(k_plain)
+    # b an eigenvector: the basis is exhausted after one vector (a lucky breakdown, no 0/0)
+    D = jnp.diag(jnp.arange(1.0, n + 1.0))
+    e = jnp.zeros(n).at[3].set(2.0)
+    xe, ke = pressure.gmres(lambda q: D @ q, e, jnp.zeros(n), lambda r: r, 1e-12, 50)
+    assert int(ke) == 1 and np.allclose(np.asarray(xe), np.asarray(e) / 4.0, rtol=0, atol=1e-14)
+    # an exact initial guess: no iteration
+    _, k0 = pressure.gmres(op, b, jnp.linalg.solve(A, b), jac, 1e-8, 50)
+    assert int(k0) == 0
+    with pytest.raises(ValueError, match="restart = 0"):
+        pressure.gmres(op, b, jnp.zeros(n), jac, 1e-8, 50, restart=0)
+    with pytest.raises(ValueError, match="method = 'cg'"):
+        pressure.solve_coupled(None, None, b, b, 1e-8, 50, method="cg")

@@ -5,6 +5,7 @@ import math
 
 from ..errors import SceneError
 from ..kernels import SUPPORT_PER_H
+from ..pressure import KRYLOV_METHODS
 from .base import Effect
 
 
@@ -36,6 +37,9 @@ def validate(scene, declared):
     if s.hybrid_cut_faces not in ("solved", "block"):
         raise SceneError(f"solver.hybrid_cut_faces must be 'solved' (the paper's) or 'block' (the boundary "
                          f"layers move with the parked block), got {s.hybrid_cut_faces!r}")
+    if s.hybrid_krylov not in KRYLOV_METHODS:
+        raise SceneError(f"solver.hybrid_krylov must be 'gmres' (restarted GMRES, the default) or 'bicgstab', "
+                         f"got {s.hybrid_krylov!r}")
     if not (isinstance(s.hybrid_capacity, int) and s.hybrid_capacity >= 0):
         raise SceneError(f"solver.hybrid_capacity must be a non-negative integer (0: automatic), "
                          f"got {s.hybrid_capacity!r}")

@@ -92,6 +92,8 @@ class HybridSpec:
         band_capacity: strip entries within H (across the axis) of one probe.
         full_ghost_capacity: mirror slots of the one neighbour search over all particles
             that finds the first split.
+        krylov: the coupled system's Krylov method, 'gmres' or 'bicgstab'
+            (:func:`jslug.pressure.solve_coupled`).
     """
 
     total: int
@@ -103,6 +105,7 @@ class HybridSpec:
     cut_faces: str = "block"
     full_ghost_capacity: int = 16
     band_capacity: int = 64
+    krylov: str = "gmres"
 
 
 class HybridNeeded(NamedTuple):

@@ -176,7 +176,7 @@ class HybridModel:
             def solve(system, b, x0, rhs_norm=None, p_known=None):
                 return pressure.solve_coupled(system, pressure.coupling_in_unknowns(system, cpl, p_known), b, x0,
                                               prm.cg_tol, cfg.pressure.max_cg_iter, precond=pick(pc, system),
-                                              rhs_norm=rhs_norm)
+                                              rhs_norm=rhs_norm, method=spec.krylov)
             return sys0, parts, solve
 
         def plain_solver():
