@@ -634,11 +634,12 @@ def bicgstab(A, b, x0, precond, tol, max_iter, bnorm=None, restarts=BICGSTAB_RES
 GMRES_RESTART = 32  # Krylov basis size of a GMRES cycle (restarted beyond it)
 
 
-def gmres(A, b, x0, precond, tol, max_iter, bnorm=None, restart=GMRES_RESTART):
+def gmres(A, b, x0, precond, tol, max_iter, bnorm=None, restart=None):
     """Right-preconditioned restarted GMRES(m) (Saad and Schultz 1986), as while loops.
 
     For the non-symmetric systems of the hybrid model. One iteration is one matvec and
-    one preconditioner application; the Krylov basis (m + 1 vectors, m = ``restart``) is
+    one preconditioner application; the Krylov basis (m + 1 vectors, m = ``restart``,
+    default :data:`GMRES_RESTART`) is
     orthogonalised by classical Gram-Schmidt applied twice (CGS2: two dense products with
     the basis per iteration, as accurate as modified Gram-Schmidt) and the small
     least-squares problem is kept triangular by Givens rotations, so the residual norm is
@@ -653,7 +654,7 @@ def gmres(A, b, x0, precond, tol, max_iter, bnorm=None, restart=GMRES_RESTART):
     D/d = 10 holdup run stagnated at a relative residual of 9.9e-8 for 850 iterations.
     Returns (x, iterations).
     """
-    m = int(restart)
+    m = int(GMRES_RESTART if restart is None else restart)
     if m < 1:
         raise ValueError(f"gmres: restart = {m} must be >= 1")
     dt = b.dtype
