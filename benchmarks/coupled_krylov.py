@@ -125,7 +125,8 @@ def write(cases):
             if r["fault"]:
                 lines.append(f"\nStopped ({r['method']}): {r['fault']}")
         lines.append("")
-    lines += ["Iterations and matvecs per step are over the step's three PPE passes. A BiCGStab iteration "
+    lines += ["Iterations and matvecs per step are over all of a step's PPE solves (the lift, the increment, "
+              "the correction passes). A BiCGStab iteration "
               "is two matvecs and two preconditioner applications, a GMRES iteration one of each plus "
               "two dense products with the Krylov basis. The worst residual is the largest true relative "
               "residual of a step's solves over the timed outputs (the tolerance is solver.cg_tol).", ""]
