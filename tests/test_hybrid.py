@@ -37,7 +37,8 @@ def _coupled_problem(rng, n=40, k=6, n_rows=5):
     return nb, coef, unknown, rows, src, w
 
 
-def test_coupled_solve_matches_dense_and_its_gradient(rng):
+@pytest.mark.parametrize("method", ["gmres", "bicgstab"])
+def test_coupled_solve_matches_dense_and_its_gradient(rng, method):
     nb, coef, unknown, rows, src, w = _coupled_problem(rng)
     n = len(unknown)
     cols = np.zeros(n, bool)
@@ -50,7 +51,7 @@ def test_coupled_solve_matches_dense_and_its_gradient(rng):
                                  unknown_cols=jnp.asarray(cols))
     c_rhs = jnp.asarray(rng.normal(size=len(rows)))
     cpl = pressure.CouplingRows(jnp.asarray(rows), jnp.asarray(src), jnp.asarray(w), c_rhs, jnp.asarray(3.0))
-    p, iters, res = pressure.solve_coupled(sys, cpl, rhs, jnp.zeros(n), 1e-12, 500)
+    p, iters, res = pressure.solve_coupled(sys, cpl, rhs, jnp.zeros(n), 1e-12, 500, method=method)
     # dense reference of the same equations
     A = np.zeros((n, n))
     b = np.zeros(n)
@@ -78,10 +79,10 @@ def test_coupled_solve_matches_dense_and_its_gradient(rng):
     np.testing.assert_allclose(np.asarray(p), p_ref, rtol=1e-9, atol=1e-9)
     assert float(res) < 1e-11 and 0 < int(iters) < 100
 
-    # implicit differentiation (the adjoint BiCGStab) against central differences
+    # implicit differentiation (the adjoint solve, the same method) against central differences
     def loss(src_vec):
         q, _, _ = pressure.solve_coupled(sys, cpl, rhs.at[3].add(src_vec[0]) * (1 + src_vec[1]), jnp.zeros(n),
-                                         1e-12, 500)
+                                         1e-12, 500, method=method)
         return jnp.sum(q * q * jnp.arange(n))
     grad = jax.jit(jax.grad(loss))
     loss = jax.jit(loss)  # one program for the four differences (op by op, each compiles)
