@@ -481,8 +481,15 @@ def compatible_preconditioners(sys: CompatibleSystem, s=None, coarse_nodes: int 
                                            coarse_nodes, coarse_min_width)
 
 
+def _drop_worse_guess(A, rhs, x0, x_zero):
+    """``x0``, or ``x_zero`` (the solve's start from a zero guess) where x0's residual is larger
+    than ||rhs||: a warm start worse than none (checked with the solve's own operator)."""
+    r = rhs - A(x0)
+    return jnp.where(jnp.sum(r * r) <= jnp.sum(rhs * rhs), x0, x_zero)
+
+
 def solve(sys: PoissonSystem, rhs, p_guess, tol, max_iter, s=None, coarse_nodes: int = 0,
-          coarse_min_width=0.0, precond=None, rhs_norm=None):
+          coarse_min_width=0.0, precond=None, rhs_norm=None, drop_worse_guess=False):
     """Solve A p = rhs, differentiable implicitly; warm-started from ``p_guess``.
 
     Args:
@@ -492,12 +499,15 @@ def solve(sys: PoissonSystem, rhs, p_guess, tol, max_iter, s=None, coarse_nodes:
             ``coarse_nodes`` and ``coarse_min_width`` are not used).
         rhs_norm: the norm the residual is relative to, when it is not ||rhs||
             (:func:`reference_norm`; the larger of the two is used).
+        drop_worse_guess: start from zero instead where the guess's residual exceeds ||rhs||.
     Returns:
         (p (N,), iterations (int32), true relative residual ||rhs - A p|| / ||rhs||).
     """
     minv = precond if precond is not None else preconditioner(sys, s, coarse_nodes, coarse_min_width)
     x0 = jax.lax.stop_gradient(jnp.where(sys.unknown, p_guess, rhs))
     A = lambda q: matvec(sys, q)
+    if drop_worse_guess:
+        x0 = jax.lax.stop_gradient(_drop_worse_guess(A, rhs, x0, jnp.where(sys.unknown, 0.0, rhs)))
     bn = None if rhs_norm is None else jax.lax.stop_gradient(rhs_norm)
 
     def _solve(Aop, b):
@@ -741,7 +751,8 @@ KRYLOV_METHODS = {"gmres": gmres, "bicgstab": bicgstab}
 
 
 def solve_coupled(sys: PoissonSystem, cpl: CouplingRows, rhs, p_guess, tol, max_iter, s=None,
-                  coarse_nodes: int = 0, coarse_min_width=0.0, precond=None, rhs_norm=None, method="gmres"):
+                  coarse_nodes: int = 0, coarse_min_width=0.0, precond=None, rhs_norm=None, method="gmres",
+                  drop_worse_guess=False):
     """Solve the Poisson system with coupling rows (hybrid model), differentiable implicitly.
 
     The coupling rows make the operator non-symmetric, so the Krylov method is
@@ -750,7 +761,10 @@ def solve_coupled(sys: PoissonSystem, cpl: CouplingRows, rhs, p_guess, tol, max_
     (built on the symmetric Poisson block; coupling rows get their diagonal, ``scale``).
     The adjoint solve runs the same method on the transposed operator, which JAX
     derives from the matvec; the preconditioner is symmetric. ``precond``: a
-    :func:`preconditioner` of ``sys`` to reuse.
+    :func:`preconditioner` of ``sys`` to reuse. ``drop_worse_guess``: as for :func:`solve`,
+    with the coupled operator and right-hand side (a check with the Poisson rows alone
+    would see the cut faces' identity rows, whose right-hand side is not their pressure,
+    and drop every warm start).
 
     Returns:
         (p (N,), iterations, true relative residual).
@@ -769,6 +783,8 @@ def solve_coupled(sys: PoissonSystem, cpl: CouplingRows, rhs, p_guess, tol, max_
     rhs = rhs.at[cpl.rows].set(cpl.scale * cpl.rhs, mode="drop")
     x0 = jax.lax.stop_gradient(jnp.where(sys.unknown | is_row, p_guess, rhs))
     A = lambda q: coupled_matvec(sys, cpl, q, row_of)
+    if drop_worse_guess:
+        x0 = jax.lax.stop_gradient(_drop_worse_guess(A, rhs, x0, jnp.where(sys.unknown | is_row, 0.0, rhs)))
     bn = None if rhs_norm is None else jax.lax.stop_gradient(rhs_norm)
 
     def _solve(Aop, b):

@@ -95,6 +95,37 @@ def test_coupled_solve_matches_dense_and_its_gradient(rng, method):
         np.testing.assert_allclose(float(g[a]), float(fd), rtol=1e-6)
 
 
+def test_coupled_solve_keeps_a_good_warm_start_and_drops_a_bad_one(rng):
+    """``drop_worse_guess`` judges a warm start with the coupled operator. Judged with the
+    Poisson rows alone, the cut faces' identity rows (right-hand side: the Dirichlet value,
+    not the face's pressure) made every warm start look worse than none, and the compatible
+    scheme's hybrid passes all started from zero (71 GMRES iterations a correction pass at
+    1.5k active particles, where a warm start takes 3-46)."""
+    nb, coef, unknown, rows, src, w = _coupled_problem(rng)
+    n = len(unknown)
+    cols = np.zeros(n, bool)
+    cols[rows] = True
+    p_known = np.zeros(n)
+    p_known[0], p_known[-1] = 2.0, -1.0
+    sys, rhs = pressure.assemble(jnp.asarray(coef), jnp.asarray(nb), jnp.zeros((n, nb.shape[1])),
+                                 jnp.asarray(unknown), jnp.asarray(p_known), jnp.asarray(rng.normal(size=n)),
+                                 unknown_cols=jnp.asarray(cols))
+    cpl = pressure.CouplingRows(jnp.asarray(rows), jnp.asarray(src), jnp.asarray(w),
+                                jnp.asarray(50.0 + rng.normal(size=len(rows))), jnp.asarray(3.0))
+    p, k_cold, _ = pressure.solve_coupled(sys, cpl, rhs, jnp.zeros(n), 1e-10, 500)
+    assert np.max(np.abs(np.asarray(p)[rows])) > 10.0   # the faces' pressures are far from their rhs rows
+    # the solution as its own warm start: kept (no iteration), and the Poisson-only check drops it
+    _, k_warm, res = pressure.solve_coupled(sys, cpl, rhs, p, 1e-10, 500, drop_worse_guess=True)
+    assert int(k_warm) == 0 and float(res) <= 1e-10
+    r_plain = rhs - pressure.matvec(sys, jnp.where(sys.unknown, p, rhs))
+    assert float(jnp.sum(r_plain * r_plain)) > float(jnp.sum(rhs * rhs))
+    # a guess worse than none: replaced by the cold start (the same iterations as from zero)
+    bad = p + 1e3 * jnp.asarray(rng.normal(size=n))
+    _, k_bad, _ = pressure.solve_coupled(sys, cpl, rhs, bad, 1e-10, 500, drop_worse_guess=True)
+    _, k_kept, _ = pressure.solve_coupled(sys, cpl, rhs, bad, 1e-10, 500)
+    assert int(k_bad) == int(k_cold) and int(k_kept) != int(k_cold)
+
+
 # ---------------------------------------------------------------- buffers
 def _state_with(n_act, n_park, cap_a, cap_p):
     x = jnp.zeros((cap_a, 2)).at[:n_act, 0].set(jnp.arange(n_act, dtype=float))

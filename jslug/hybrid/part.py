@@ -173,10 +173,11 @@ class HybridModel:
             scale = jnp.sum(jnp.where(sys0.unknown, sys0.diag, 0.0)) / jnp.maximum(jnp.sum(sys0.unknown), 1)
             cpl = pressure.CouplingRows(c_rows, c_src, c_w, c_rhs, scale)
 
-            def solve(system, b, x0, rhs_norm=None, p_known=None):
+            def solve(system, b, x0, rhs_norm=None, p_known=None, drop_worse_guess=False):
                 return pressure.solve_coupled(system, pressure.coupling_in_unknowns(system, cpl, p_known), b, x0,
                                               prm.cg_tol, cfg.pressure.max_cg_iter, precond=pick(pc, system),
-                                              rhs_norm=rhs_norm, method=spec.krylov)
+                                              rhs_norm=rhs_norm, method=spec.krylov,
+                                              drop_worse_guess=drop_worse_guess)
             return sys0, parts, solve
 
         def plain_solver():

@@ -71,14 +71,15 @@ class PCG:
         return sys0, parts, (pc, pc)
 
     def solver(self, cfg, prm, system):
-        """(system, rhs parts, solve) with solve(system, rhs, x0, rhs_norm=None, p_known=None) ->
-        (x, iterations, relative residual): PCG with this step's preconditioner on ``system``
-        (the scheme's system or the compact one inside it)."""
+        """(system, rhs parts, solve) with solve(system, rhs, x0, rhs_norm=None, p_known=None,
+        drop_worse_guess=False) -> (x, iterations, relative residual): PCG with this step's
+        preconditioner on ``system`` (the scheme's system or the compact one inside it);
+        ``drop_worse_guess``: a warm start whose residual exceeds ||rhs|| is replaced by zero."""
         sys0, parts, pc = system
 
-        def solve(system_, b, x0, rhs_norm=None, p_known=None):
+        def solve(system_, b, x0, rhs_norm=None, p_known=None, drop_worse_guess=False):
             return pressure.solve(system_, b, x0, prm.cg_tol, cfg.pressure.max_cg_iter, precond=pick(pc, system_),
-                                  rhs_norm=rhs_norm)
+                                  rhs_norm=rhs_norm, drop_worse_guess=drop_worse_guess)
         return sys0, parts, solve
 
 
@@ -273,21 +274,18 @@ def compatible_passes(cfg, scheme: Scheme, fr: Frame, source, nb_off, corr, warm
         m_i = corr.m_i if corr is not None else jnp.einsum("nk,nka->na", fr.coef, -fr.pd.pairs.dx)
         src0 = -jnp.sum(m_i * (prm.rho * prm.g), axis=-1)
 
-    def start(system, b, guess):
-        # a warm start worse than none is dropped: the lift's later passes and the increment
-        # have right-hand sides that can vanish (a steady state), against which the previous
-        # step's values are noise no relative tolerance can reach
-        r = b - pressure.matvec(system, jnp.where(system.unknown, guess, b))
-        return jnp.where(jnp.sum(r * r) <= jnp.sum(b * b), guess, jnp.zeros_like(guess))
-
+    # a warm start worse than none is dropped (by the solver, with its own operator: the
+    # hybrid model's coupled one has other rows at the cut faces): the lift's later passes and
+    # the increment have right-hand sides that can vanish (a steady state), against which the
+    # previous step's values are noise no relative tolerance can reach
     def lift_pass(src, pk, guess):
         b = pressure.rhs(compact, parts, pk, src)
-        return solve(compact, b, start(compact, b, guess), None, pk)
+        return solve(compact, b, guess, None, pk, drop_worse_guess=True)
 
     lift, seen, iters, cap, _, pk = _pass_loop(cfg, scheme, fr, nb_off, corr, zero, src0, warm, lift_pass)
     sys_ = pressure.with_lift(sys0, lift)
     b, ref = pressure.compatible_rhs(sys_, pk, source, with_norm=True)
-    dp, it_k, res = solve(sys_, b, start(sys_, b, pressure.unknowns_of(sys_, warm[-1], pk)), ref, pk)
+    dp, it_k, res = solve(sys_, b, pressure.unknowns_of(sys_, warm[-1], pk), ref, pk, drop_worse_guess=True)
     cap = cap | (it_k >= cfg.pressure.max_cg_iter)
     return PressureSolution(pressure.pressure_of(sys_, dp, pk), seen, iters + it_k, res, cap, dp, sys_.cut)
 
