@@ -644,6 +644,45 @@ def bicgstab(A, b, x0, precond, tol, max_iter, bnorm=None, restarts=BICGSTAB_RES
 GMRES_RESTART = 32  # Krylov basis size of a GMRES cycle (restarted beyond it)
 
 
+def _givens_column(h, hn, cs, sn, j):
+    """GMRES's new Hessenberg column h (m + 1,) with the rotations (cs, sn) of the columns
+    before j applied, and the rotation that zeroes its subdiagonal entry hn: (the rotated
+    column, its diagonal den at j, c_j, s_j)."""
+    m = cs.shape[0]
+
+    def rotate(i, col):
+        a, b = col[i], col[i + 1]
+        use = i < j
+        col = col.at[i].set(jnp.where(use, cs[i] * a + sn[i] * b, a))
+        return col.at[i + 1].set(jnp.where(use, -sn[i] * a + cs[i] * b, b))
+
+    col = jax.lax.fori_loop(0, m, rotate, h)
+    a = col[j]
+    den = jnp.sqrt(a * a + hn * hn)
+    ok = den > 0
+    c_j = jnp.where(ok, a / jnp.where(ok, den, 1.0), 1.0)
+    s_j = jnp.where(ok, hn / jnp.where(ok, den, 1.0), 0.0)
+    return col.at[j].set(den), c_j, s_j
+
+
+def _upper_solve(R, g, j):
+    """y (m,) with R[:j, :j] y[:j] = g[:j] for the upper-triangular R (m, m), y = 0 beyond j:
+    back substitution as a fori_loop (no LAPACK call; see :func:`_coarse_inverse`)."""
+    m = R.shape[0]
+    idx = jnp.arange(m)
+    live = idx < j
+    Rl = jnp.where(live[:, None] & live[None, :], R, 0.0) + jnp.diag(jnp.where(live, 0.0, 1.0))
+    diag = jnp.diagonal(Rl)
+    gl = jnp.where(live, g, 0.0)
+
+    def back(t, y):
+        i = m - 1 - t
+        yi = (gl[i] - jnp.sum(Rl[i] * y)) / jnp.where(diag[i] != 0, diag[i], 1.0)
+        return y.at[i].set(jnp.where(diag[i] != 0, yi, 0.0))
+
+    return jax.lax.fori_loop(0, m, back, jnp.zeros((m,), R.dtype))
+
+
 def gmres(A, b, x0, precond, tol, max_iter, bnorm=None, restart=None):
     """Right-preconditioned restarted GMRES(m) (Saad and Schultz 1986), as while loops.
 
@@ -671,7 +710,6 @@ def gmres(A, b, x0, precond, tol, max_iter, bnorm=None, restart=None):
     dot = lambda u, v: jnp.sum(u * v)
     bnorm = jnp.sqrt(dot(b, b)) if bnorm is None else jnp.maximum(bnorm, jnp.sqrt(dot(b, b)))
     thresh = tol * jnp.maximum(bnorm, jnp.finfo(dt).tiny)
-    idx = jnp.arange(m)
 
     def cycle(x0, r0, k0):
         beta = jnp.sqrt(dot(r0, r0))
@@ -696,41 +734,15 @@ def gmres(A, b, x0, precond, tol, max_iter, bnorm=None, restart=None):
             hn = jnp.sqrt(dot(w, w))
             lucky = hn <= jnp.finfo(dt).eps * jnp.sqrt(dot(h, h))
             V = V.at[j + 1].set(jnp.where(lucky, 0.0, w / jnp.where(hn > 0, hn, 1.0)))
-            col = h[:m]
-
-            def rotate(i, col):
-                a, bb = col[i], col[jnp.minimum(i + 1, m - 1)]
-                use = i < j
-                ra = jnp.where(use, cs[i] * a + sn[i] * bb, a)
-                rb = jnp.where(use, -sn[i] * a + cs[i] * bb, bb)
-                col = col.at[i].set(ra)
-                return col.at[jnp.minimum(i + 1, m - 1)].set(jnp.where(use, rb, col[jnp.minimum(i + 1, m - 1)]))
-
-            col = jax.lax.fori_loop(0, m, rotate, col)
-            a = col[j]
-            den = jnp.sqrt(a * a + hn * hn)
-            c_j = jnp.where(den > 0, a / jnp.where(den > 0, den, 1.0), 1.0)
-            s_j = jnp.where(den > 0, hn / jnp.where(den > 0, den, 1.0), 0.0)
-            col = col.at[j].set(den)
-            R = R.at[:, j].set(jnp.where(idx <= j, col, 0.0))
+            col, c_j, s_j = _givens_column(h, hn, cs, sn, j)
+            R = R.at[:, j].set(col[:m])      # entries beyond j are zero
             gj = g[j]
             g = g.at[j].set(c_j * gj).at[j + 1].set(-s_j * gj)
             return V, R, g, cs.at[j].set(c_j), sn.at[j].set(s_j), j + 1, k + 1, lucky
 
         init = (V, R, g, cs, sn, jnp.int32(0), k0, jnp.array(False))
         V, R, g, _, _, j, k, _ = jax.lax.while_loop(cond, body, init)
-        # back substitution on the leading j x j block (unused columns are identity rows)
-        live = idx < j
-        Rl = jnp.where(live[:, None] & live[None, :], R, 0.0) + jnp.diag(jnp.where(live, 0.0, 1.0))
-        diag = jnp.diagonal(Rl)
-        gl = jnp.where(live, g[:m], 0.0)
-
-        def back(t, y):
-            i = m - 1 - t
-            yi = (gl[i] - dot(Rl[i], y)) / jnp.where(diag[i] != 0, diag[i], 1.0)
-            return y.at[i].set(jnp.where(diag[i] != 0, yi, 0.0))
-
-        y = jax.lax.fori_loop(0, m, back, jnp.zeros((m,), dt))
+        y = _upper_solve(R, g[:m], j)
         x = x0 + precond(jnp.tensordot(y, V[:m], axes=1))
         return x, k
 

@@ -37,9 +37,10 @@ def _coupled_problem(rng, n=40, k=6, n_rows=5):
     return nb, coef, unknown, rows, src, w
 
 
-@pytest.mark.parametrize("method", ["gmres", "bicgstab"])
-def test_coupled_solve_matches_dense_and_its_gradient(rng, method):
-    nb, coef, unknown, rows, src, w = _coupled_problem(rng)
+def _coupled_system(rng):
+    """:func:`_coupled_problem` assembled, Dirichlet values 2 and -1 at the ends and a random
+    source: (problem, cols, p_known, source, sys, rhs)."""
+    prob = nb, coef, unknown, rows, _, _ = _coupled_problem(rng)
     n = len(unknown)
     cols = np.zeros(n, bool)
     cols[rows] = True
@@ -49,6 +50,13 @@ def test_coupled_solve_matches_dense_and_its_gradient(rng, method):
     sys, rhs = pressure.assemble(jnp.asarray(coef), jnp.asarray(nb), jnp.zeros((n, nb.shape[1])),
                                  jnp.asarray(unknown), jnp.asarray(p_known), jnp.asarray(source),
                                  unknown_cols=jnp.asarray(cols))
+    return prob, cols, p_known, source, sys, rhs
+
+
+@pytest.mark.parametrize("method", ["gmres", "bicgstab"])
+def test_coupled_solve_matches_dense_and_its_gradient(rng, method):
+    (nb, coef, unknown, rows, src, w), cols, p_known, source, sys, rhs = _coupled_system(rng)
+    n = len(unknown)
     c_rhs = jnp.asarray(rng.normal(size=len(rows)))
     cpl = pressure.CouplingRows(jnp.asarray(rows), jnp.asarray(src), jnp.asarray(w), c_rhs, jnp.asarray(3.0))
     p, iters, res = pressure.solve_coupled(sys, cpl, rhs, jnp.zeros(n), 1e-12, 500, method=method)
@@ -101,15 +109,8 @@ def test_coupled_solve_keeps_a_good_warm_start_and_drops_a_bad_one(rng):
     not the face's pressure) made every warm start look worse than none, and the compatible
     scheme's hybrid passes all started from zero (71 GMRES iterations a correction pass at
     1.5k active particles, where a warm start takes 3-46)."""
-    nb, coef, unknown, rows, src, w = _coupled_problem(rng)
+    (_, _, unknown, rows, src, w), _, _, _, sys, rhs = _coupled_system(rng)
     n = len(unknown)
-    cols = np.zeros(n, bool)
-    cols[rows] = True
-    p_known = np.zeros(n)
-    p_known[0], p_known[-1] = 2.0, -1.0
-    sys, rhs = pressure.assemble(jnp.asarray(coef), jnp.asarray(nb), jnp.zeros((n, nb.shape[1])),
-                                 jnp.asarray(unknown), jnp.asarray(p_known), jnp.asarray(rng.normal(size=n)),
-                                 unknown_cols=jnp.asarray(cols))
     cpl = pressure.CouplingRows(jnp.asarray(rows), jnp.asarray(src), jnp.asarray(w),
                                 jnp.asarray(50.0 + rng.normal(size=len(rows))), jnp.asarray(3.0))
     p, k_cold, _ = pressure.solve_coupled(sys, cpl, rhs, jnp.zeros(n), 1e-10, 500)
