@@ -49,6 +49,8 @@ OVERFLOW_GHOSTS = 4
 OVERFLOW_GRID = 8
 OVERFLOW_CANDIDATES = 1024   # the two-level list's candidate list (jslug.status.Status.CANDIDATES)
 
+ROW_BLOCK = 1024  # queries a block of the search's slot stage on the CPU (see _search)
+
 
 @dataclass(frozen=True)
 class NeighborSpec:
@@ -237,13 +239,49 @@ def _select_ghosts(spec: NeighborSpec, x, active):
 
 def _ranked(keep, cand, k_max, fill):
     """(N, k_max) the kept entries of ``cand`` (N, M) in their order, ``fill`` after them, and
-    each row's count of kept entries."""
+    each row's count of kept entries.
+
+    One scatter into the flattened (N k_max) list, the entries past k_max sent out of bounds
+    and dropped: on the CPU about half the time of a two-index scatter into an (N, k_max + 1)
+    array (10k particles, 222 candidates: 7-11 against 17 ms)."""
     n = cand.shape[0]
     rank = jnp.cumsum(keep, axis=1, dtype=jnp.int32) - 1
-    target = jnp.where(keep & (rank < k_max), rank, k_max)
-    rows = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], target.shape)
-    idx = jnp.full((n, k_max + 1), fill, jnp.int32).at[rows, target].set(cand, mode="drop")[:, :k_max]
-    return idx, rank[:, -1] + 1
+    rows = jnp.arange(n, dtype=jnp.int32)[:, None] * k_max
+    flat = jnp.where(keep & (rank < k_max), rows + rank, n * k_max)
+    idx = jnp.full((n * k_max,), fill, jnp.int32).at[flat.ravel()].set(cand.ravel(), mode="drop")
+    return idx.reshape(n, k_max), rank[:, -1] + 1
+
+
+def _argsort_ids(cid):
+    """``argsort(cid)`` (stable, int32) of int32 ids >= 0.
+
+    With 64-bit types enabled the ids and their positions are packed into one int64 key and
+    sorted as one array: on the CPU about a quarter of the time of the two-operand sort
+    ``argsort`` makes (36.7k ids: 1.1 against 4.6 ms), same order (the position breaks ties)."""
+    if jax.dtypes.canonicalize_dtype(jnp.int64) != jnp.int64:
+        return jnp.argsort(cid).astype(jnp.int32)
+    key = (cid.astype(jnp.int64) << 32) | jnp.arange(cid.shape[0], dtype=jnp.int64)
+    return (jnp.sort(key) & 0xFFFFFFFF).astype(jnp.int32)
+
+
+def _by_row_blocks(fn, arrays, n):
+    """``fn(arrays)`` for arrays with n leading rows, computed on the CPU in blocks of ROW_BLOCK
+    rows one after the other (rows past n padded with zeros, their results dropped).
+
+    A block's temporaries then stay in the cache: the neighbour search's (rows, 3
+    column_capacity) arrays at 10k particles with a two-level list, 23 against 36 ms for all
+    rows at once. An accelerator, and n <= ROW_BLOCK, take all rows in one call."""
+    bs = min(ROW_BLOCK, n) if jax.default_backend() == "cpu" else n
+    nb = -(-n // bs)
+    if nb == 1:
+        return fn(arrays)
+    pad = nb * bs - n
+
+    def blocked(a):
+        a = jnp.concatenate([a, jnp.zeros((pad,) + a.shape[1:], a.dtype)]) if pad else a
+        return a.reshape((nb, bs) + a.shape[1:])
+    out = jax.lax.map(fn, tuple(blocked(a) for a in arrays))
+    return jax.tree_util.tree_map(lambda o: o.reshape((nb * bs,) + o.shape[2:])[:n], out)
 
 
 def _search(spec: NeighborSpec, x, active) -> NeighborList:
@@ -271,7 +309,7 @@ def _search(spec: NeighborSpec, x, active) -> NeighborList:
     ny = ncell[1]
     sentinel_id = jnp.iinfo(jnp.int32).max
     cid = jnp.where(ok, ci[:, 0] * ny + ci[:, 1], sentinel_id)
-    order = jnp.argsort(cid).astype(jnp.int32)
+    order = _argsort_ids(cid)
     scid = cid[order]
 
     qi = ci[:n]
@@ -283,16 +321,30 @@ def _search(spec: NeighborSpec, x, active) -> NeighborList:
     start = jnp.searchsorted(scid, key_lo.ravel(), side="left", method="scan").reshape(n, 3)
     end = jnp.searchsorted(scid, key_hi.ravel(), side="right", method="scan").reshape(n, 3)
     count = (end - start).astype(jnp.int32)
+    # the coordinates in the sorted order, one array each: a column's slots are contiguous
+    # reads there
+    sx, sy = pts[:, 0][order], pts[:, 1][order]
     slot = jnp.arange(c_max, dtype=jnp.int32)
-    pos = jnp.minimum(start[:, :, None] + slot, m - 1)
-    cand = order[pos].reshape(n, 3 * c_max)
-    in_col = (slot[None, None, :] < count[:, :, None]).reshape(n, 3 * c_max)
-    d = x[:, None, :] - pts[cand]
-    r2 = jnp.sum(d * d, axis=-1)
-    self_id = jnp.arange(n, dtype=jnp.int32)[:, None]
-    keep = in_col & (r2 < cell * cell) & (cand != self_id) & active[:, None]
-    found, n_nb = _ranked(keep, cand, k_list, m)
 
+    def rows(q):
+        """The list rows of a block of queries (positions, column starts and counts, active, ids)."""
+        xq, start_q, count_q, act_q, id_q = q
+        blocks = []
+        for c in range(3):
+            # each column's (rows, column_capacity) block filtered on its own: gathered in one
+            # (rows, 3 column_capacity) block, XLA materialised the gathered coordinates before
+            # filtering them, and the search took twice as long
+            pos = jnp.minimum(start_q[:, c:c + 1] + slot, m - 1)
+            dx, dy = xq[:, 0:1] - sx[pos], xq[:, 1:2] - sy[pos]
+            cand_c = order[pos]
+            keep_c = ((slot < count_q[:, c:c + 1]) & (dx * dx + dy * dy < cell * cell)
+                      & (cand_c != id_q[:, None]) & act_q[:, None])
+            blocks.append(jnp.where(keep_c, cand_c, m))
+        cand = jnp.concatenate(blocks, axis=1)  # the entries kept, m elsewhere
+        return _ranked(cand < m, cand, k_list, m)
+
+    queries = (x, start, count, active, jnp.arange(n, dtype=jnp.int32))
+    found, n_nb = _by_row_blocks(rows, queries, n)
     max_nb = jnp.max(jnp.where(active, n_nb, 0))
     max_col = jnp.max(jnp.where(active[:, None], count, 0))
     list_bit = OVERFLOW_CANDIDATES if spec.two_level else OVERFLOW_NEIGHBORS

@@ -158,6 +158,38 @@ def test_build_matches_brute_force(rng, walls_kind):
         assert pos_got[i] == ref[i], f"particle {i}"
 
 
+@pytest.mark.parametrize("cand", [0, 150])
+def test_search_in_row_blocks_equals_one_block(rng, monkeypatch, cand):
+    """The search's slot stage in blocks of rows (the CPU path for n > ROW_BLOCK, the last block
+    padded) gives the lists of one block, and they match the all-pairs reference."""
+    height = 8e-3
+    walls = _channel(height)
+    x, active = _random_particles(rng, 300, (0.0, 1e-4), (0.03, height - 1e-4), n_inactive=7)
+    n = len(x)
+    spec = _spec(n, walls, cand=cand, radius=RADIUS + (D_SPACING if cand else 0.0))
+    xs, acts = jnp.asarray(x), jnp.asarray(active)
+    one = jax.jit(lambda a, b: neighbors.build(spec, a, b))(xs, acts)
+    monkeypatch.setattr(neighbors, "ROW_BLOCK", 64)  # 5 blocks, the last with 13 padded rows
+    blocked = jax.jit(lambda a, b: neighbors.build(spec, a, b))(xs, acts)
+    assert int(blocked.overflow) == 0
+    for name in ("idx", "ghost_src", "ghost_w1", "ghost_w2") + (("cand",) if cand else ()):
+        np.testing.assert_array_equal(np.asarray(getattr(blocked, name)), np.asarray(getattr(one, name)), err_msg=name)
+    assert [int(v) for v in blocked.needed] == [int(v) for v in one.needed]
+    if not cand:
+        want = _reference_keys(x, active, walls, RADIUS)
+        got = _build_keys(spec, blocked)
+        assert sum(len(s) for s in want) > 10 * n
+        assert all(got[i] == want[i] for i in range(n))
+
+
+def test_argsort_ids_is_the_stable_argsort(rng):
+    """The packed-key sort of cell ids gives numpy's stable argsort, ties and sentinels included."""
+    cid = rng.integers(0, 50, 5000).astype(np.int32)
+    cid[rng.random(5000) < 0.3] = np.iinfo(np.int32).max
+    got = np.asarray(jax.jit(neighbors._argsort_ids)(jnp.asarray(cid)))
+    np.testing.assert_array_equal(got, np.argsort(cid, kind="stable"))
+
+
 def test_squeezed_overflows_then_rebuilds(rng):
     height = 0.01
     walls = _channel(height)
