@@ -76,7 +76,9 @@ class Solver:
     ``solver = "fast"`` in a scene file, ``jslug run --solver fast``.
 
     cg_tol: relative PPE residual; max_cg_iter: CG iteration cap.
-    coarse_nodes: axial coarse-space size of the CG preconditioner (0: Jacobi only).
+    coarse_nodes: axial coarse-space size of the CG preconditioner (0: Jacobi only); 'auto'
+        (default): one node per 4 kernel supports of the particles' initial axial extent, plus 2,
+        between COARSE_NODES_MIN and COARSE_NODES_MAX (:meth:`Scene.coarse_node_count`).
     pressure_corrections: extra PPE passes (surface depth, Laplacian defect); 0: plain scheme.
     projection_guard: an interior particle next to the free surface with a truncated support
         (lambda <= 0.75) and a wrong-signed projection self-coupling (D G)_ii becomes a
@@ -135,7 +137,7 @@ class Solver:
 
     cg_tol: float = 1e-8
     max_cg_iter: int = 1000
-    coarse_nodes: int = 64
+    coarse_nodes: int | str = "auto"
     pressure_corrections: int = 2
     projection_guard: bool | str = "auto"
     scheme: str = "compatible"
@@ -201,6 +203,10 @@ SOLVER_PRESETS = {
 
 
 DEFAULT_EFFECTS = ("gravity", "friction", "free_surface", "shifting", "drive")
+
+#: ``coarse_nodes = "auto"``: the fewest and the most axial coarse-space nodes. Past about 512 the
+#: dense coarse inverse (two a step) and its products (one an iteration) cost more than they save.
+COARSE_NODES_MIN, COARSE_NODES_MAX = 16, 512
 
 #: the artificial viscosity's coefficient: nu = NU_ALPHA h sqrt(2 |P| / rho) (``nu = "auto"``)
 NU_ALPHA = 0.02
@@ -550,8 +556,10 @@ class Scene:
         if s.density_relaxation > 0.5:
             raise SceneError(f"solver.density_relaxation = {s.density_relaxation} overcorrects (values above "
                              "0.5 oscillate): use a value in [0, 0.5], e.g. 0.05")
-        if not (isinstance(s.coarse_nodes, int) and (s.coarse_nodes == 0 or s.coarse_nodes >= 2)):
-            raise SceneError(f"solver.coarse_nodes must be 0 (Jacobi only) or an integer >= 2, got {s.coarse_nodes!r}")
+        if not (s.coarse_nodes == "auto" or (isinstance(s.coarse_nodes, int) and not isinstance(s.coarse_nodes, bool)
+                                             and (s.coarse_nodes == 0 or s.coarse_nodes >= 2))):
+            raise SceneError(f"solver.coarse_nodes must be 'auto', 0 (Jacobi only) or an integer >= 2, "
+                             f"got {s.coarse_nodes!r}")
         if not (isinstance(s.pressure_corrections, int) and 0 <= s.pressure_corrections <= 5):
             raise SceneError(f"solver.pressure_corrections must be an integer from 0 to 5, got {s.pressure_corrections!r}")
         if not (isinstance(s.max_cg_iter, int) and s.max_cg_iter >= 1):
@@ -593,6 +601,25 @@ class Scene:
                           krylov=s.hybrid_krylov), int(na)
 
     # ------------------------------------------------------------------- build
+    def coarse_node_count(self, x=None) -> int:
+        """The axial coarse space's node count: ``solver.coarse_nodes``, or for 'auto'
+        ceil(extent / (4 H)) + 2 between COARSE_NODES_MIN and COARSE_NODES_MAX, the extent being
+        that of the initial particles' axial coordinate (x: those particles, default
+        :meth:`particles`).
+
+        The preconditioner's nodes are at least 4 H apart (closer ones hold too few
+        particles); with 64 fixed nodes a slug longer than 63 such widths got wider ones, and
+        its CG iterations grew with its length (a 40k-particle slug at D/d = 8, L0 = 5.6 m:
+        126 iterations a step with 64 nodes, 46 with 393)."""
+        cn = self.solver.coarse_nodes
+        if cn != "auto":
+            return int(cn)
+        if x is None:
+            x, _ = self.particles()
+        s = np.asarray(self.get_conduit().axial(jnp.asarray(x)))
+        extent = float(s.max() - s.min()) if len(s) else 0.0
+        return int(min(COARSE_NODES_MAX, max(COARSE_NODES_MIN, math.ceil(extent / (4.0 * self.H)) + 2)))
+
     def build(self, n_capacity: int | None = None, grow: dict | None = None, validate: bool = True):
         """Static config, traced params and initial arrays for :func:`jslug.step.make_step`.
 
@@ -643,7 +670,7 @@ class Scene:
             support=self.H if two_level else 0.0)
         cfg = StepConfig(neighbors=spec, conduit=conduit, d=self.d, h=self.h, H=self.H, V=V,
                          effects=frozenset(self.effects),
-                         pressure=PressureSettings(max_cg_iter=s.max_cg_iter, coarse_nodes=s.coarse_nodes,
+                         pressure=PressureSettings(max_cg_iter=s.max_cg_iter, coarse_nodes=self.coarse_node_count(x),
                                                    pressure_corrections=s.pressure_corrections,
                                                    projection_guard=s.guard_on,
                                                    scheme=s.scheme, stabilization=float(s.stabilization),

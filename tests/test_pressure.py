@@ -113,7 +113,8 @@ def test_reported_residual_is_true_residual(tank):
 
 def test_coarse_preconditioner_same_pressure(tank):
     cfg, prm, s0, s1, info = tank["cfg"], tank["prm"], tank["s0"], tank["s1"], tank["info"]
-    assert cfg.pressure.coarse_nodes == 64  # the scene default, used by the fixture's step
+    # the scene default 'auto', resolved at build from the tank's extent, used by the fixture's step
+    assert cfg.pressure.coarse_nodes == tank["scene"].coarse_node_count() >= 16
     c0 = cfg.replace(coarse_nodes=0)
     _, step0 = step_mod.make_step(c0)
     out0, info0 = jax.jit(step0)(s0, prm)
@@ -323,6 +324,29 @@ def test_step_calls_no_lapack_kernel_and_the_coarse_inverse_is_exact(short_slug)
     semi = np.diag([1.0, 1.0, -1e-15])  # indefinite by round-off
     Si = np.asarray(pressure._sweep_inverse(jnp.asarray(semi), 1e-12))
     assert np.all(np.isfinite(Si)) and Si[2, 2] == pytest.approx(1e12)
+
+
+def test_coarse_inverse_by_halves_is_exact_symmetric_and_lapack_free():
+    """Above SWEEP_MAX rows the coarse matrix is inverted by halves (Schur complements, matrix
+    products; an odd size splits unevenly): the inverse agrees with numpy's to round-off, is
+    exactly symmetric, and the vmapped program carries no LAPACK call."""
+    m = 150  # 75 + 75, each 37 + 38: two levels of halves above the sweep
+    assert m > 2 * pressure.SWEEP_MAX
+    rng = np.random.default_rng(5)
+    B = rng.normal(size=(m, m))
+    E = B @ B.T + 1e-3 * np.eye(m)  # condition number 3.5e5
+    Einv = np.asarray(pressure._coarse_inverse(jnp.asarray(E), jnp.float64))
+    E_reg = E + 1e-12 * np.max(np.diag(E)) * np.eye(m)  # _coarse_inverse's regularisation
+    ref = np.linalg.inv(E_reg)
+    # measured 8.0e-12 of the largest entry and |Einv E - I| 4.5e-12 (the sweep over all 150
+    # rows: 3.9e-13 and 5.3e-12; on other shifts of this matrix the two trade places); asserted 3x
+    np.testing.assert_allclose(Einv, ref, rtol=0, atol=2.4e-11 * np.abs(ref).max())
+    np.testing.assert_allclose(Einv @ E_reg, np.eye(m), rtol=0, atol=1.4e-11)
+    np.testing.assert_array_equal(Einv, Einv.T)
+    assert np.linalg.eigvalsh(Einv).min() > 0
+    batch = jnp.stack([jnp.asarray(E), jnp.asarray(E) + jnp.eye(m)])
+    text = jax.jit(jax.vmap(lambda e: pressure._coarse_inverse(e, jnp.float64))).lower(batch).as_text()
+    assert "lapack" not in text.lower()
 
 
 def test_bicgstab_restarts_after_a_lanczos_breakdown():

@@ -31,6 +31,8 @@ def base(**kw):
      ["solver.candidate_capacity = 60", "neighbor_list = 'two_level'"]),
     (dict(solver=jslug.Solver(max_neighbors=-4)), ["solver.max_neighbors", ">= 0"]),
     (dict(solver=jslug.Solver(ghost_capacity=2.5)), ["solver.ghost_capacity", "whole number"]),
+    (dict(solver=jslug.Solver(coarse_nodes="many")), ["solver.coarse_nodes", "'auto'", "got 'many'"]),
+    (dict(solver=jslug.Solver(coarse_nodes=1)), ["solver.coarse_nodes", "integer >= 2"]),
 ])
 def test_invalid_parameters_raise_named_errors(kw, words):
     with pytest.raises(SceneError) as e:
@@ -262,3 +264,25 @@ def test_run_time_faults_name_their_fix():
     assert "raise solver.max_cg_iter (now 1000)" in text and "loosen solver.cg_tol (now 1e-08)" in text
     assert "lower dt (now 5e-05 s)" in describe_fault(fault(Status.NAN), sc)
     assert "solver.wall_gap" in describe_fault(fault(Status.WALL_CROSSED), sc)
+
+
+def test_auto_coarse_nodes_follow_the_slug_length():
+    """coarse_nodes = 'auto' (the default) resolves at build to one node per 4 kernel supports
+    of the initial particles' axial extent, plus 2, within [16, 512]; an integer is kept."""
+    from jslug.scene import COARSE_NODES_MAX, COARSE_NODES_MIN
+    import math
+    counts = {}
+    for L0 in (0.1, 2.0, 12.0):
+        sc = jslug.scenes.horizontal_slug("coarse", L0=L0, t_end=0.001)
+        assert sc.solver.coarse_nodes == "auto"
+        x, _ = sc.particles()
+        s = np.asarray(sc.get_conduit().axial(x))
+        want = min(COARSE_NODES_MAX, max(COARSE_NODES_MIN, math.ceil((s.max() - s.min()) / (4 * sc.H)) + 2))
+        counts[L0] = sc.coarse_node_count()
+        assert counts[L0] == want
+    assert counts[0.1] == COARSE_NODES_MIN and COARSE_NODES_MIN < counts[2.0] < COARSE_NODES_MAX
+    assert counts[12.0] == COARSE_NODES_MAX
+    sc = jslug.scenes.horizontal_slug("coarse", L0=2.0, t_end=0.001)
+    assert sc.build()[0].pressure.coarse_nodes == counts[2.0]
+    fixed = sc.replace(solver=jslug.Solver(coarse_nodes=64))
+    assert fixed.coarse_node_count() == 64 and fixed.build()[0].pressure.coarse_nodes == 64
