@@ -80,6 +80,10 @@ class NeighborSpec:
     support: float = 0.0
 
     def __post_init__(self):
+        entries = self.capacity * max(self.max_neighbors, self.candidates)
+        if entries >= 2**31:
+            raise ValueError(f"NeighborSpec: capacity x list entries = {entries} does not fit the list's int32 "
+                             f"flat index (< 2^31): split the run, or lower max_neighbors / candidate_capacity")
         if self.candidates and not (0.0 < self.support <= self.radius):
             raise ValueError(f"NeighborSpec: a two-level list (candidates = {self.candidates}) needs "
                              f"0 < support <= radius, got support = {self.support}, radius = {self.radius}")
@@ -253,7 +257,7 @@ def _ranked(keep, cand, k_max, fill):
 
 
 def _argsort_ids(cid):
-    """``argsort(cid)`` (stable, int32) of int32 ids >= 0.
+    """``argsort(cid)`` (stable, int32) of int32 ids (any sign: the packed key keeps their order).
 
     With 64-bit types enabled the ids and their positions are packed into one int64 key and
     sorted as one array: on the CPU about a quarter of the time of the two-operand sort
@@ -264,17 +268,26 @@ def _argsort_ids(cid):
     return (jnp.sort(key) & 0xFFFFFFFF).astype(jnp.int32)
 
 
+def _row_blocks(n):
+    """How many row blocks :func:`_by_row_blocks` uses for n rows: ceil(n / ROW_BLOCK) on the
+    CPU (read when the function is traced), 1 on an accelerator or for n <= ROW_BLOCK."""
+    if jax.default_backend() != "cpu" or n <= ROW_BLOCK:
+        return 1
+    return -(-n // ROW_BLOCK)
+
+
 def _by_row_blocks(fn, arrays, n):
-    """``fn(arrays)`` for arrays with n leading rows, computed on the CPU in blocks of ROW_BLOCK
-    rows one after the other (rows past n padded with zeros, their results dropped).
+    """``fn(arrays)`` for arrays with n leading rows, computed on the CPU in ``_row_blocks(n)``
+    blocks of at most ROW_BLOCK rows, as even as they can be, one after the other (the rows
+    past n padded with zeros, their results dropped).
 
     A block's temporaries then stay in the cache: the neighbour search's (rows, 3
     column_capacity) arrays at 10k particles with a two-level list, 23 against 36 ms for all
     rows at once. An accelerator, and n <= ROW_BLOCK, take all rows in one call."""
-    bs = min(ROW_BLOCK, n) if jax.default_backend() == "cpu" else n
-    nb = -(-n // bs)
+    nb = _row_blocks(n)
     if nb == 1:
         return fn(arrays)
+    bs = -(-n // nb)  # the blocks as even as they can be
     pad = nb * bs - n
 
     def blocked(a):

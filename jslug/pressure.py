@@ -32,6 +32,7 @@ step. M = 0 gives plain Jacobi.
 """
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -309,7 +310,8 @@ def coarse_space(sys: PoissonSystem, s, n_nodes: int, min_width=0.0, invert=True
 def _coarse_inverse(E, dtype):
     """Inverse of a coarse matrix, symmetrised; empty nodes get a unit-scale diagonal.
 
-    Inverted by :func:`_sweep_inverse` (plain jnp operations), not LAPACK: under vmap, jaxlib's
+    Inverted by :func:`_spd_inverse` (the sweep operator, by halves above SWEEP_MAX rows: plain
+    jnp operations), not LAPACK: under vmap, jaxlib's
     CPU LAPACK kernels split their batch over XLA's intra-op thread pool and wait for it, and
     two such kernels running at once in one program (the two preconditioners of a compatible
     step) can hold every thread of a 2-core machine while waiting for each other: the run hangs."""
@@ -340,12 +342,13 @@ def _spd_inverse(E, floor):
         return _sweep_inverse(E, floor)
     k = m // 2
     A, B, C = E[:k, :k], E[:k, k:], E[k:, k:]
+    mm = partial(jnp.matmul, precision=jax.lax.Precision.HIGHEST)  # no TF32 on a GPU in float32
     Ai = _spd_inverse(A, floor)
-    AiB = Ai @ B
-    S = C - B.T @ AiB
+    AiB = mm(Ai, B)
+    S = C - mm(B.T, AiB)
     Si = _spd_inverse(0.5 * (S + S.T), floor)
-    X12 = -AiB @ Si
-    X = jnp.block([[Ai - X12 @ AiB.T, X12], [X12.T, Si]])
+    X12 = -mm(AiB, Si)
+    X = jnp.block([[Ai - mm(X12, AiB.T), X12], [X12.T, Si]])
     return 0.5 * (X + X.T)
 
 

@@ -138,7 +138,7 @@ def fault_fix(bit: int, scene, cfl=None) -> str:
         return fix + ("; in float32 try solver.dtype = 'float64'" if s.dtype == "float32" else "")
     if bit == Status.CG_NOT_CONVERGED:
         fix = (f"raise solver.max_cg_iter (now {s.max_cg_iter}) or loosen solver.cg_tol (now {s.cg_tol:g})"
-               + ("; set solver.coarse_nodes = 64 (the coarse-space preconditioner)" if s.coarse_nodes == 0 else ""))
+               + ("; set solver.coarse_nodes = 'auto' (the coarse-space preconditioner)" if s.coarse_nodes == 0 else ""))
         return fix + "; a solve that fails after a particle ran away points at the run-away instead"
     if bit == Status.WALL_CROSSED:
         return (f"a particle moved through a wall in one step: {smaller}; raise solver.wall_gap (now "

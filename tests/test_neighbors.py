@@ -169,7 +169,9 @@ def test_search_in_row_blocks_equals_one_block(rng, monkeypatch, cand):
     spec = _spec(n, walls, cand=cand, radius=RADIUS + (D_SPACING if cand else 0.0))
     xs, acts = jnp.asarray(x), jnp.asarray(active)
     one = jax.jit(lambda a, b: neighbors.build(spec, a, b))(xs, acts)
-    monkeypatch.setattr(neighbors, "ROW_BLOCK", 64)  # 5 blocks, the last with 13 padded rows
+    monkeypatch.setattr(neighbors, "ROW_BLOCK", 64)  # 5 blocks of 62 rows, 3 of them padding
+    if jax.default_backend() == "cpu":  # an accelerator takes all rows in one block
+        assert neighbors._row_blocks(n) == 5
     blocked = jax.jit(lambda a, b: neighbors.build(spec, a, b))(xs, acts)
     assert int(blocked.overflow) == 0
     for name in ("idx", "ghost_src", "ghost_w1", "ghost_w2") + (("cand",) if cand else ()):

@@ -128,7 +128,7 @@ def test_coarse_preconditioner_same_pressure(tank):
 
 @pytest.fixture(scope="module")
 def short_slug():
-    """A slug with fewer axial particle positions (38) than coarse nodes (64)."""
+    """A slug with fewer axial particle positions (38) than the 64 coarse nodes the tests below give it."""
     scene = jslug.scenes.horizontal_slug("coarse", L0=0.03, P=2e4, f=0.02, dt=5e-5, t_end=0.001,
                                          output_interval=0.001)
     cfg, prm, x, v, act = scene.build()
@@ -300,7 +300,7 @@ def test_tank_particle_volume_is_lattice_area(tank):
 
 def test_step_calls_no_lapack_kernel_and_the_coarse_inverse_is_exact(short_slug):
     """The coarse matrices are inverted by plain jnp operations (the sweep operator,
-    jslug.pressure._sweep_inverse), not by jaxlib's LAPACK kernels: vmapped, those split their
+    jslug.pressure._sweep_inverse, by halves above 64 rows), not by jaxlib's LAPACK kernels: vmapped, those split their
     batch over XLA's intra-op thread pool and wait for it, and the compatible step's two
     factorisations running at once held both threads of a 2-core machine waiting for each
     other (the test suite hung in CI). The batched step, as a sweep runs it, must carry no
@@ -311,6 +311,11 @@ def test_step_calls_no_lapack_kernel_and_the_coarse_inverse_is_exact(short_slug)
     batch = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), (s0, prm))
     text = jax.jit(jax.vmap(lambda s, p: step(s, p)[0])).lower(*batch).as_text()
     assert "lapack" not in text.lower(), [ln.strip()[:120] for ln in text.splitlines() if "lapack" in ln.lower()][:3]
+    # with 128 nodes the two preconditioners invert by halves (batched matrix products): the
+    # vmapped step runs to the end (it hung with LAPACK) and completes for both members
+    _, step128 = step_mod.make_step(cfg.replace(coarse_nodes=128))
+    out = jax.jit(jax.vmap(lambda s, p: step128(s, p)[0]))(*batch)
+    assert np.all(np.asarray(out.status) == 0) and np.all(np.isfinite(np.asarray(out.x)))
     rng = np.random.default_rng(3)
     B = rng.normal(size=(64, 64))
     E = B @ B.T + 1e-3 * np.eye(64)  # condition number about 1e7

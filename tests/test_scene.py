@@ -33,6 +33,8 @@ def base(**kw):
     (dict(solver=jslug.Solver(ghost_capacity=2.5)), ["solver.ghost_capacity", "whole number"]),
     (dict(solver=jslug.Solver(coarse_nodes="many")), ["solver.coarse_nodes", "'auto'", "got 'many'"]),
     (dict(solver=jslug.Solver(coarse_nodes=1)), ["solver.coarse_nodes", "integer >= 2"]),
+    (dict(solver=jslug.Solver(coarse_nodes=64.0)), ["solver.coarse_nodes", "got 64.0"]),
+    (dict(solver=jslug.Solver(coarse_nodes=False)), ["solver.coarse_nodes", "got False"]),
 ])
 def test_invalid_parameters_raise_named_errors(kw, words):
     with pytest.raises(SceneError) as e:

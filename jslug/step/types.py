@@ -21,7 +21,8 @@ class PressureSettings:
 
     Args:
         max_cg_iter: iteration cap of the PPE solve.
-        coarse_nodes: axial coarse-space size of the PPE preconditioner (0: Jacobi only).
+        coarse_nodes: axial coarse-space size of the PPE preconditioner (0: Jacobi only); a
+            scene's 'auto' arrives here resolved (:meth:`jslug.scene.Scene.coarse_node_count`).
         pressure_corrections: extra PPE passes that move the Dirichlet value to the
             particle's depth and remove the Laplacian's first-order defect (0: the plain scheme).
         projection_guard: an interior particle next to the surface with a truncated support and a
