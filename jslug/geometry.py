@@ -160,6 +160,12 @@ class Conduit:
         o = jnp.asarray(self.origin, dtype=x.dtype)
         return jnp.sum((x - o) * a, axis=-1)
 
+    def across(self, x):
+        """Coordinate across the conduit, to the left of the axis, m (the coarse space's second axis)."""
+        a = jnp.asarray(self.axis, dtype=x.dtype)
+        o = jnp.asarray(self.origin, dtype=x.dtype)
+        return (x[..., 1] - o[1]) * a[0] - (x[..., 0] - o[0]) * a[1]
+
     def straight_between(self, s_lo, s_hi):
         """Whether the conduit is straight for axial positions in [s_lo, s_hi] (traced bool).
 
@@ -541,6 +547,11 @@ class PipeConduit:
     def axial(self, x):
         s, _, _, _ = self.centreline.locate(x)
         return s
+
+    def across(self, x):
+        """Lateral offset from the centreline, positive to the left of the flow, m."""
+        _, q, _, _ = self.centreline.locate(x)
+        return q
 
     def tangent(self, x):
         _, _, t, _ = self.centreline.locate(x)

@@ -370,11 +370,131 @@ def _sweep_inverse(E, floor):
     return -jax.lax.fori_loop(0, m, sweep, E)
 
 
-def make_preconditioner(sys: PoissonSystem, s=None, n_nodes: int = 0, min_width=0.0):
-    """Jacobi (n_nodes = 0) or two-level Jacobi + axial coarse correction; returns r -> M^-1 r."""
+def _hat_axis(c, unknown, coupled, jn, m: int, min_width):
+    """One axis of a tensor-product hat space: (u (N,) in node widths, base node a (N,), weight
+    w of node a + 1 (N,), zero off the unknown rows). The nodes span the unknown rows' range,
+    at least ``min_width`` and the widest coupling (``coupled`` (N, K), neighbour index ``jn``)
+    apart, so a neighbour's hats lie within a_i - 1 .. a_i + 2."""
+    big = jnp.asarray(jnp.finfo(c.dtype).max / 4, c.dtype)
+    lo = jnp.min(jnp.where(unknown, c, big))
+    hi = jnp.max(jnp.where(unknown, c, -big))
+    reach = jnp.max(jnp.where(coupled, jnp.abs(c[jn] - c[:, None]), 0.0))
+    width = jnp.maximum(jnp.maximum(hi - lo, jnp.finfo(c.dtype).eps) / (m - 1), jnp.maximum(min_width, reach))
+    u = jnp.clip((c - lo) / width, 0.0, m - 1 - 1e-9)
+    a = jnp.minimum(jnp.floor(u).astype(jnp.int32), m - 2)
+    return u, a, jnp.where(unknown, u - a, 0.0)
+
+
+class PlaneHats(NamedTuple):
+    """Bilinear hats on an (m_s, m_q) node grid in the (axial, across) coordinates: per particle
+    its cell's base node per axis and the four hats' flat node indices and weights."""
+
+    u: jax.Array       # (N, 2) coordinates in node widths
+    base: jax.Array    # (N, 2) int base node per axis
+    nodes: jax.Array   # (N, 4) int flat node index (a_s + alpha) m_q + (a_q + gamma)
+    z: jax.Array       # (N, 4) hat weights (zero off the unknown rows)
+
+
+def plane_hats(sys: PoissonSystem, st, m_s: int, m_q: int, min_width=0.0) -> PlaneHats:
+    """:class:`PlaneHats` of the unknown rows at coordinates st (N, 2): axial nodes at least
+    ``min_width`` apart, across nodes at least the widest coupling apart."""
+    n = st.shape[0]
+    jn = jnp.minimum(sys.nb_src, n - 1)
+    coupled = (sys.nb_src < n) & (sys.coef != 0) & sys.unknown[:, None]
+    us, a_s, ws = _hat_axis(st[:, 0], sys.unknown, coupled, jn, m_s, min_width)
+    uq, a_q, wq = _hat_axis(st[:, 1], sys.unknown, coupled, jn, m_q, 0.0)
+    zs = (jnp.where(sys.unknown, 1.0 - ws, 0.0), ws)
+    zq = (jnp.where(sys.unknown, 1.0 - wq, 0.0), wq)
+    nodes = jnp.stack([(a_s + al) * m_q + (a_q + ga) for al in (0, 1) for ga in (0, 1)], axis=1)
+    z = jnp.stack([zs[al] * zq[ga] for al in (0, 1) for ga in (0, 1)], axis=1)
+    return PlaneHats(jnp.stack([us, uq], axis=1), jnp.stack([a_s, a_q], axis=1), nodes, z)
+
+
+def plane_coarse_matrix(sys: PoissonSystem, hz: PlaneHats, m_s: int, m_q: int):
+    """Z^T A Z (m, m), m = m_s m_q, for the bilinear hats ``hz`` of :func:`plane_hats`.
+
+    E = sum_i Z_ia d_i Z_ib - sum_ik Z_ia c_ik Z_jb: a neighbour's hats lie at offsets
+    -1 .. 2 from the row's base node per axis, so each row first reduces its coefficients
+    into 4 x 4 node offsets (one pass over the entries), then scatters 80 values."""
+    n = hz.u.shape[0]
+    m = m_s * m_q
+    off = jnp.arange(-1, 3, dtype=hz.u.dtype)
+    far = jnp.full((1, 2), -10.0, hz.u.dtype)
+    u_pad = jnp.concatenate([jnp.where(sys.unknown[:, None], hz.u, -10.0), far])
+    rel = u_pad[sys.nb_src] - hz.base[:, None, :].astype(hz.u.dtype)     # (N, K, 2)
+    hs = jnp.maximum(0.0, 1.0 - jnp.abs(rel[..., 0, None] - off))          # (N, K, 4)
+    hq = jnp.maximum(0.0, 1.0 - jnp.abs(rel[..., 1, None] - off))
+    S = jnp.einsum("nk,nke,nkf->nef", sys.coef, hs, hq).reshape(n, 16)     # (N, 16)
+    ie = jnp.arange(-1, 3, dtype=hz.base.dtype)
+    bs = hz.base[:, 0, None, None] + ie[None, :, None]
+    bq = hz.base[:, 1, None, None] + ie[None, None, :]
+    cols_off = (jnp.clip(bs, 0, m_s - 1) * m_q + jnp.clip(bq, 0, m_q - 1)).reshape(n, 16)  # clipped: zero S
+    rows = jnp.concatenate([jnp.repeat(hz.nodes, 4, axis=1), jnp.repeat(hz.nodes, 16, axis=1)], axis=1)
+    cols = jnp.concatenate([jnp.tile(hz.nodes, (1, 4)), jnp.tile(cols_off, (1, 4))], axis=1)
+    vals = jnp.concatenate([(hz.z[:, :, None] * sys.diag[:, None, None] * hz.z[:, None, :]).reshape(n, 16),
+                            (-hz.z[:, :, None] * S[:, None, :]).reshape(n, 64)], axis=1)
+    E = jax.ops.segment_sum(vals.ravel(), (rows * m + cols).ravel(), num_segments=m * m)
+    return E.reshape(m, m)
+
+
+def plane_compatible_coarse_matrix(sys: CompatibleSystem, hz: PlaneHats, m_s: int, m_q: int):
+    """Z^T (D D^T) Z (m, m) for the bilinear hats ``hz`` (:func:`compatible_coarse_matrix` on a
+    node grid): (D^T Z)_j is nonzero for j's 4 x 4 nodes about its base node, held as sixteen
+    2-vectors a particle; the Gram products are reduced per base node before the scatter."""
+    n = hz.u.shape[0]
+    m = m_s * m_q
+    j = jnp.minimum(sys.nb_src, n)
+    base_pad = jnp.concatenate([hz.base, jnp.zeros((1, 2), hz.base.dtype)])
+    rel = hz.base[:, None, :] - base_pad[j] + 1                            # (N, K, 2) in 0..2
+    ok = (j < n)[..., None]
+    T = jnp.zeros(((n + 1) * 16, 2), hz.z.dtype)
+    for c, (al, ga) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
+        ss, sq = rel[..., 0] + al, rel[..., 1] + ga
+        good = (ss >= 0) & (ss < 4) & (sq >= 0) & (sq < 4)
+        val = jnp.where(ok & good[..., None], sys.BM * hz.z[:, c, None, None], 0.0)
+        seg = jnp.where(good, j * 16 + jnp.clip(ss, 0, 3) * 4 + jnp.clip(sq, 0, 3), n * 16)
+        T = T + jax.ops.segment_sum(val.reshape(-1, 2), seg.reshape(-1), num_segments=(n + 1) * 16)
+    T = T.reshape(n + 1, 16, 2)[:n]
+    own = jnp.array([5, 6, 9, 10])                                          # slots (1 + alpha) 4 + 1 + gamma
+    T = T.at[:, own].add(-sys.Bsum[:, None, :] * hz.z[:, :, None])
+    prod = jnp.einsum("nea,nfa->nef", T, T).reshape(n, 256)
+    # reduce the products over the particles of each base node first (m rows, not 256 N entries)
+    cell = hz.base[:, 0] * m_q + hz.base[:, 1]
+    P = jax.ops.segment_sum(prod, cell, num_segments=m)                    # (m, 256)
+    ie = jnp.arange(-1, 3)
+    cs, cq = jnp.arange(m) // m_q, jnp.arange(m) % m_q
+    ns = cs[:, None] + ie[None, :]                                          # (m, 4)
+    nq = cq[:, None] + ie[None, :]
+    ins = (ns >= 0) & (ns < m_s)
+    inq = (nq >= 0) & (nq < m_q)
+    node = (jnp.clip(ns, 0, m_s - 1)[:, :, None] * m_q + jnp.clip(nq, 0, m_q - 1)[:, None, :]).reshape(m, 16)
+    inside = (ins[:, :, None] & inq[:, None, :]).reshape(m, 16)
+    P = jnp.where((inside[:, :, None] & inside[:, None, :]).reshape(m, 256), P, 0.0)
+    idx = (node[:, :, None] * m + node[:, None, :]).reshape(m, 256)
+    return jax.ops.segment_sum(P.ravel(), idx.ravel(), num_segments=m * m).reshape(m, m)
+
+
+def _two_level_plane(minv, hz: PlaneHats, Einv):
+    """r -> minv r + Z (Z^T A Z)^-1 Z^T r for the bilinear hats ``hz``."""
+    m = Einv.shape[0]
+
+    def apply(r):
+        rc = jax.ops.segment_sum((hz.z * r[:, None]).ravel(), hz.nodes.ravel(), num_segments=m)
+        y = Einv @ rc
+        return minv * r + jnp.sum(hz.z * y[hz.nodes], axis=1)
+    return apply
+
+
+def make_preconditioner(sys: PoissonSystem, s=None, n_nodes: int = 0, min_width=0.0, n_across: int = 1):
+    """Jacobi (n_nodes = 0) or two-level Jacobi + axial coarse correction; returns r -> M^-1 r.
+    With ``n_across`` > 1, s is (N, 2) (axial, across) and the coarse space is the bilinear
+    hats of an (n_nodes, n_across) grid (:func:`plane_hats`)."""
     minv = jnp.where(sys.unknown, 1.0 / jnp.where(sys.unknown, sys.diag, 1.0), 1.0)
     if n_nodes <= 1 or s is None:
         return lambda r: minv * r
+    if n_across > 1:
+        hz = plane_hats(sys, s, n_nodes, n_across, min_width)
+        return _two_level_plane(minv, hz, _coarse_inverse(plane_coarse_matrix(sys, hz, n_nodes, n_across), s.dtype))
     a, w, z0, Einv = coarse_space(sys, s, n_nodes, min_width)
     return _two_level(minv, a, w, z0, Einv)
 
@@ -440,7 +560,8 @@ def compatible_coarse_matrix(sys: CompatibleSystem, a, w, z0, m: int):
     return jax.ops.segment_sum(prod.ravel(), idx.ravel(), num_segments=m * m).reshape(m, m)
 
 
-def make_compatible_preconditioners(sys: CompatibleSystem, s=None, n_nodes: int = 0, min_width=0.0):
+def make_compatible_preconditioners(sys: CompatibleSystem, s=None, n_nodes: int = 0, min_width=0.0,
+                                    n_across: int = 1):
     """The two preconditioners of a compatible step, on one coarse space: the compact
     Laplacian's (:func:`make_preconditioner` of ``sys.compact``, for the lift) and the
     increment's, on D D^T + eps L_c itself: Jacobi on its own diagonal
@@ -453,6 +574,12 @@ def make_compatible_preconditioners(sys: CompatibleSystem, s=None, n_nodes: int 
     minv = jnp.where(ok, 1.0 / jnp.where(ok, dg, 1.0), 1.0)
     if n_nodes <= 1 or s is None:
         return (lambda r: minv_c * r), (lambda r: minv * r)
+    if n_across > 1:
+        hz = plane_hats(c, s, n_nodes, n_across, min_width)
+        Ec = plane_coarse_matrix(c, hz, n_nodes, n_across)
+        E = plane_compatible_coarse_matrix(sys, hz, n_nodes, n_across) + sys.eps * Ec
+        return (_two_level_plane(minv_c, hz, _coarse_inverse(Ec, s.dtype)),
+                _two_level_plane(minv, hz, _coarse_inverse(E, s.dtype)))
     a, w, z0, Ec = coarse_space(c, s, n_nodes, min_width, invert=False)
     E = compatible_coarse_matrix(sys, a, w, z0, n_nodes) + sys.eps * Ec
     return (_two_level(minv_c, a, w, z0, _coarse_inverse(Ec, s.dtype)),
@@ -494,7 +621,7 @@ def pcg(A, b, x0, precond, tol, max_iter, bnorm=None):
     return x, k
 
 
-def preconditioner(sys: PoissonSystem, s=None, coarse_nodes: int = 0, coarse_min_width=0.0):
+def preconditioner(sys: PoissonSystem, s=None, coarse_nodes: int = 0, coarse_min_width=0.0, coarse_across: int = 1):
     """:func:`make_preconditioner` outside differentiation (it only steers CG), for reuse.
 
     Systems that differ only in their right-hand side (the step's correction passes)
@@ -502,14 +629,15 @@ def preconditioner(sys: PoissonSystem, s=None, coarse_nodes: int = 0, coarse_min
     """
     sys = sys.compact if isinstance(sys, CompatibleSystem) else sys
     return make_preconditioner(jax.lax.stop_gradient(sys), None if s is None else jax.lax.stop_gradient(s),
-                               coarse_nodes, coarse_min_width)
+                               coarse_nodes, coarse_min_width, coarse_across)
 
 
-def compatible_preconditioners(sys: CompatibleSystem, s=None, coarse_nodes: int = 0, coarse_min_width=0.0):
+def compatible_preconditioners(sys: CompatibleSystem, s=None, coarse_nodes: int = 0, coarse_min_width=0.0,
+                               coarse_across: int = 1):
     """:func:`make_compatible_preconditioners` (compact, increment) outside differentiation, for
     reuse (as :func:`preconditioner`)."""
     return make_compatible_preconditioners(jax.lax.stop_gradient(sys), None if s is None else jax.lax.stop_gradient(s),
-                                           coarse_nodes, coarse_min_width)
+                                           coarse_nodes, coarse_min_width, coarse_across)
 
 
 def _drop_worse_guess(A, rhs, x0, x_zero):

@@ -79,6 +79,10 @@ class Solver:
     coarse_nodes: axial coarse-space size of the CG preconditioner (0: Jacobi only); 'auto'
         (default): one node per 4 kernel supports of the particles' initial axial extent, plus 2,
         between COARSE_NODES_MIN and COARSE_NODES_MAX (:meth:`Scene.coarse_node_count`).
+    coarse_nodes_across: nodes of the coarse space across the conduit (1: hats of the axial
+        coordinate only); 'auto' (default): one per 4 kernel supports of the initial particles'
+        extent across, plus 1, at least 2 (bilinear hats on a grid); the grid holds at most
+        COARSE_NODES_MAX nodes, so a long slug gets fewer axial nodes (:meth:`Scene.coarse_grid`).
     pressure_corrections: extra PPE passes (surface depth, Laplacian defect); 0: plain scheme.
     projection_guard: an interior particle next to the free surface with a truncated support
         (lambda <= 0.75) and a wrong-signed projection self-coupling (D G)_ii becomes a
@@ -138,6 +142,7 @@ class Solver:
     cg_tol: float = 1e-8
     max_cg_iter: int = 1000
     coarse_nodes: int | str = "auto"
+    coarse_nodes_across: int | str = "auto"
     pressure_corrections: int = 2
     projection_guard: bool | str = "auto"
     scheme: str = "compatible"
@@ -207,6 +212,8 @@ DEFAULT_EFFECTS = ("gravity", "friction", "free_surface", "shifting", "drive")
 #: ``coarse_nodes = "auto"``: the fewest and the most axial coarse-space nodes. Past about 512 the
 #: dense coarse inverse (two a step) and its products (one an iteration) cost more than they save.
 COARSE_NODES_MIN, COARSE_NODES_MAX = 16, 512
+#: ``coarse_nodes_across``: the most nodes across (an explicit value; 'auto' keeps to the same bound)
+COARSE_ACROSS_MAX = 32
 
 #: the artificial viscosity's coefficient: nu = NU_ALPHA h sqrt(2 |P| / rho) (``nu = "auto"``)
 NU_ALPHA = 0.02
@@ -560,6 +567,10 @@ class Scene:
                                              and (s.coarse_nodes == 0 or s.coarse_nodes >= 2))):
             raise SceneError(f"solver.coarse_nodes must be 'auto', 0 (Jacobi only) or an integer >= 2, "
                              f"got {s.coarse_nodes!r}")
+        ca = s.coarse_nodes_across
+        if not (ca == "auto" or (isinstance(ca, int) and not isinstance(ca, bool) and 1 <= ca <= COARSE_ACROSS_MAX)):
+            raise SceneError(f"solver.coarse_nodes_across must be 'auto' or an integer from 1 (axial hats only) "
+                             f"to {COARSE_ACROSS_MAX}, got {ca!r}")
         if not (isinstance(s.pressure_corrections, int) and 0 <= s.pressure_corrections <= 5):
             raise SceneError(f"solver.pressure_corrections must be an integer from 0 to 5, got {s.pressure_corrections!r}")
         if not (isinstance(s.max_cg_iter, int) and s.max_cg_iter >= 1):
@@ -620,6 +631,30 @@ class Scene:
         extent = float(s.max() - s.min()) if len(s) else 0.0
         return int(min(COARSE_NODES_MAX, max(COARSE_NODES_MIN, math.ceil(extent / (4.0 * self.H)) + 2)))
 
+    def coarse_grid(self, x=None) -> tuple:
+        """(axial nodes, nodes across) of the PPE preconditioner's coarse space.
+
+        Across: ``solver.coarse_nodes_across``, or for 'auto' ceil(extent / (4 H)) + 1 of the
+        initial particles' across coordinate, 2 to COARSE_ACROSS_MAX (1 with the axial count 0,
+        Jacobi only). Axial: :meth:`coarse_node_count`; with more than one node across and the
+        axial count 'auto', cut to COARSE_NODES_MAX // across so the grid holds at most
+        COARSE_NODES_MAX nodes (the coarse matrix is dense). Hats across the pipe make the
+        iterations flat in the resolution: the study slug at D/d = 32, 168 CG iterations a step
+        with axial hats only, 83 with 3 across (92 at D/d = 8)."""
+        if x is None:
+            x, _ = self.particles()
+        m_s = self.coarse_node_count(x)
+        ca = self.solver.coarse_nodes_across
+        if m_s == 0:
+            return 0, 1
+        if ca == "auto":
+            q = np.asarray(self.get_conduit().across(jnp.asarray(x)))
+            extent = float(q.max() - q.min()) if len(q) else 0.0
+            ca = int(min(COARSE_ACROSS_MAX, max(2, math.ceil(extent / (4.0 * self.H)) + 1)))
+        if ca > 1 and self.solver.coarse_nodes == "auto":
+            m_s = max(2, min(m_s, COARSE_NODES_MAX // ca))
+        return m_s, int(ca)
+
     def build(self, n_capacity: int | None = None, grow: dict | None = None, validate: bool = True):
         """Static config, traced params and initial arrays for :func:`jslug.step.make_step`.
 
@@ -668,9 +703,10 @@ class Scene:
             radius=radius, skin=s.skin * self.d, walls=conduit.walls,
             candidates=grow.get("candidate_capacity", s.candidate_capacity or cand_auto) if two_level else 0,
             support=self.H if two_level else 0.0)
+        m_s, m_q = self.coarse_grid(x)
         cfg = StepConfig(neighbors=spec, conduit=conduit, d=self.d, h=self.h, H=self.H, V=V,
                          effects=frozenset(self.effects),
-                         pressure=PressureSettings(max_cg_iter=s.max_cg_iter, coarse_nodes=self.coarse_node_count(x),
+                         pressure=PressureSettings(max_cg_iter=s.max_cg_iter, coarse_nodes=m_s, coarse_across=m_q,
                                                    pressure_corrections=s.pressure_corrections,
                                                    projection_guard=s.guard_on,
                                                    scheme=s.scheme, stabilization=float(s.stabilization),

@@ -153,6 +153,56 @@ def test_increment_preconditioner_is_built_on_its_own_operator(ragged):
     assert it_m < 0.8 * it_c, (it_m, it_c)
 
 
+def test_plane_coarse_matrices_are_the_galerkin_products(ragged):
+    """The bilinear coarse space (solver.coarse_nodes_across > 1, jslug.pressure.plane_hats):
+    both of its coarse matrices, the compact Laplacian's (reduced per row into 4 x 4 node
+    offsets, then scattered) and the increment's (sixteen 2-vectors a particle, reduced per
+    base node), equal Z^T A Z built densely from the hats; every unknown row's weights sum to
+    one; the two-level preconditioner is SPD and CG reaches the same solution as Jacobi."""
+    cfg, prm, x, act = ragged
+    n = x.shape[0]
+    m_s, m_q = 7, 3
+
+    @jax.jit
+    def parts(x, act):
+        sys0, _ = _compatible_system(cfg, prm, x, act)
+        A = jax.vmap(lambda e: pressure.matvec(sys0, e))(jnp.eye(n)).T
+        Ac = jax.vmap(lambda e: pressure.matvec(sys0.compact, e))(jnp.eye(n)).T
+        st = jnp.stack([cfg.conduit.axial(x), cfg.conduit.across(x)], axis=1)
+        hz = pressure.plane_hats(sys0.compact, st, m_s, m_q, 4.0 * cfg.H)
+        Ec = pressure.plane_coarse_matrix(sys0.compact, hz, m_s, m_q)
+        E = pressure.plane_compatible_coarse_matrix(sys0, hz, m_s, m_q) + sys0.eps * Ec
+        b = jnp.where(sys0.unknown, jax.random.normal(jax.random.PRNGKey(3), (n,)), 0.0)
+        _, pc = pressure.compatible_preconditioners(sys0, st, m_s, 4.0 * cfg.H, coarse_across=m_q)
+        _, jac = pressure.compatible_preconditioners(sys0, st, 0)
+        _, ax = pressure.compatible_preconditioners(sys0, st[:, 0], m_s, 4.0 * cfg.H)
+        runs = [pressure.solve(sys0, b, jnp.zeros(n), 1e-10, 3000, precond=p_) for p_ in (pc, jac, ax)]
+        r = jnp.where(sys0.unknown[None, :], jax.random.normal(jax.random.PRNGKey(4), (8, n)), 0.0)
+        return A, Ac, sys0.unknown, hz, Ec, E, runs, r, jax.vmap(pc)(r)
+
+    A, Ac, rows, hz, Ec, E, runs, r, Mr = jax.tree_util.tree_map(np.asarray, parts(jnp.asarray(x), jnp.asarray(act)))
+    Z = np.zeros((n, m_s * m_q))
+    for c in range(4):
+        np.add.at(Z, (np.arange(n), hz.nodes[:, c]), hz.z[:, c])
+    np.testing.assert_allclose(Z[rows].sum(axis=1), 1.0, rtol=1e-12)
+    assert np.all(Z[~rows] == 0)
+    assert len(np.unique(hz.base[rows, 1])) == m_q - 1 and len(np.unique(hz.base[rows, 0])) >= 4
+    Ac_u, A_u = Ac.copy(), A.copy()
+    Ac_u[~rows], A_u[~rows] = 0.0, 0.0  # identity rows are not in the Poisson block (Z is zero there)
+    Ec_ref = Z.T @ Ac_u @ Z
+    np.testing.assert_allclose(Ec, Ec_ref, atol=1e-12 * np.abs(Ec_ref).max())
+    E_ref = Z.T @ A_u @ Z
+    np.testing.assert_allclose(E, E_ref, atol=1e-12 * np.abs(E_ref).max())
+    assert np.all(np.sum(r * Mr, axis=1) > 0)
+    (p_pl, it_pl, res_pl), (p_j, it_j, res_j), (_, it_ax, _) = runs
+    print("CG iterations, plane coarse space / axial / Jacobi:", it_pl, it_ax, it_j)
+    assert res_pl < 1e-9 and res_j < 1e-9
+    np.testing.assert_allclose(p_pl, p_j, atol=1e-7 * np.abs(p_j).max())
+    # at D/d = 8 hats across add little to the axial ones (33 against 32 iterations here);
+    # tests/test_pressure.py measures the plane space where the axial one falls short
+    assert it_pl < 0.7 * it_j and it_pl <= it_ax + 2, (it_pl, it_ax, it_j)
+
+
 def test_cut_faces_take_the_consistent_gradient(ragged):
     """The hybrid model's cut faces (unknown columns with Eq. (A6) rows) take the corrected
     gradient of the increment: on a one-sided support the sum-form -D^T is not consistent, and

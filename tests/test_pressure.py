@@ -190,6 +190,34 @@ def test_coarse_matrix_is_the_galerkin_product(short_slug):
     np.testing.assert_allclose(np.asarray(Einv) @ E, np.eye(m), rtol=0, atol=1.5e-11)
 
 
+def test_plane_coarse_space_keeps_cg_short_on_a_square_tank():
+    """Axial hats cannot carry a tank's pressure, which varies with depth: on a 40 x 40 tank
+    the bilinear coarse space (the scene's 'auto' grid) needs under half the CG iterations of
+    the axial one with the same axial nodes, and both reach Jacobi's solution."""
+    scene = jslug.scenes.hydrostatic_tank(width=0.05, depth=0.05, d=0.05 / 40, solver=PLAIN)
+    cfg, prm, x, v, act = scene.build()
+    m_s, m_q = scene.coarse_grid()
+    assert (cfg.pressure.coarse_nodes, cfg.pressure.coarse_across) == (m_s, m_q) and m_q >= 3
+    init, _ = step_mod.make_step(cfg)
+    s0 = jax.jit(init)(x, v, act, prm)
+    S = _system(cfg, prm, s0, s0.v)
+    st = jnp.stack([cfg.conduit.axial(s0.x), cfg.conduit.across(s0.x)], axis=1)
+    rhs = S["rhs"] + jnp.where(S["sys"].unknown, 1e3, 0.0)
+
+    @jax.jit
+    def runs(sys_, b, st):
+        pcs = [pressure.preconditioner(sys_, st, m_s, 4.0 * cfg.H, coarse_across=m_q),
+               pressure.preconditioner(sys_, st[:, 0], m_s, 4.0 * cfg.H), pressure.preconditioner(sys_)]
+        return [pressure.solve(sys_, b, jnp.zeros_like(b), 1e-10, 3000, precond=pc) for pc in pcs]
+
+    (p_pl, it_pl, _), (p_ax, it_ax, _), (p_j, it_j, res_j) = jax.tree_util.tree_map(np.asarray, runs(S["sys"], rhs, st))
+    print("CG iterations, plane / axial / Jacobi:", it_pl, it_ax, it_j)
+    assert res_j < 1e-9
+    for p_ in (p_pl, p_ax):
+        np.testing.assert_allclose(p_, p_j, rtol=0, atol=1e-7 * np.max(np.abs(p_j)))
+    assert it_pl < 0.5 * it_ax, (it_pl, it_ax, it_j)
+
+
 def _divergent_field(x, W, depth, rng, K=2, M=1, amp=0.05):
     """A smooth random field with v.n = 0 on the walls (x = 0, x = W, y = 0) and nonzero divergence."""
     X, Y = x[:, 0] / W, x[:, 1] / depth

@@ -169,7 +169,7 @@ class HybridModel:
         cut = ctx.bt | ctx.bf
 
         def coupled_solver():
-            sys0, parts, pc = self.linear.system(cfg, self.scheme.poisson(cfg, fr, nb_off, unknown & ~cut, cut), s_ax)
+            sys0, parts, pc = self.linear.system(cfg, self.scheme.poisson(cfg, fr, nb_off, unknown & ~cut, cut), s_ax, fr.x)
             scale = jnp.sum(jnp.where(sys0.unknown, sys0.diag, 0.0)) / jnp.maximum(jnp.sum(sys0.unknown), 1)
             cpl = pressure.CouplingRows(c_rows, c_src, c_w, c_rhs, scale)
 
@@ -185,7 +185,7 @@ class HybridModel:
             # the same structure (the compatible scheme's solution carries the cut)
             no_cut = jnp.zeros_like(unknown)
             return self.linear.solver(cfg, prm, self.linear.system(cfg, self.scheme.poisson(cfg, fr, nb_off, unknown,
-                                                                                            no_cut), s_ax))
+                                                                                            no_cut), s_ax, fr.x))
 
         over_b = ((layer_n > spec.b_capacity) | (strip_n > spec.strip_capacity) | (band_n > spec.band_capacity))
         # a probe support wider than a neighbour list: grow the lists (as for a particle's)

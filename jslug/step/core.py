@@ -85,7 +85,7 @@ class FullModel:
     def solve(self, ctx, fr, prm, nl, s_ax, nb_off, passes):
         """(PressureSolution, neighbour list, status bits, ctx) of the step's PPE passes."""
         system = self.linear.system(self.cfg, self.scheme.poisson(self.cfg, fr, nb_off, fr.active & ~fr.surface, None),
-                                    s_ax)
+                                    s_ax, fr.x)
         return passes(self.linear.solver(self.cfg, prm, system)), nl, jnp.int32(0), ctx
 
     def frozen(self, ctx):

@@ -60,11 +60,15 @@ class PCG:
     def __init__(self, matched: bool = True):
         self.matched = matched
 
-    def system(self, cfg, op, s):
+    def system(self, cfg, op, s, x):
         """(operator, right-hand-side parts, preconditioner) of one step's Poisson rows; ``op`` is
-        the scheme's (system, rhs parts) (:attr:`Scheme.poisson`), ``s`` the axial coordinate."""
+        the scheme's (system, rhs parts) (:attr:`Scheme.poisson`), ``s`` the axial coordinate,
+        ``x`` the positions (for the across coordinate of a plane coarse space)."""
         sys0, parts = op
-        kw = dict(s=s, coarse_nodes=cfg.pressure.coarse_nodes, coarse_min_width=4.0 * cfg.H)
+        if cfg.pressure.coarse_across > 1:
+            s = jnp.stack([s, cfg.conduit.across(x)], axis=-1)
+        kw = dict(s=s, coarse_nodes=cfg.pressure.coarse_nodes, coarse_min_width=4.0 * cfg.H,
+                  coarse_across=cfg.pressure.coarse_across)
         if isinstance(sys0, pressure.CompatibleSystem) and self.matched:
             return sys0, parts, pressure.compatible_preconditioners(sys0, **kw)
         pc = pressure.preconditioner(sys0, **kw)

@@ -23,6 +23,9 @@ class PressureSettings:
         max_cg_iter: iteration cap of the PPE solve.
         coarse_nodes: axial coarse-space size of the PPE preconditioner (0: Jacobi only); a
             scene's 'auto' arrives here resolved (:meth:`jslug.scene.Scene.coarse_node_count`).
+        coarse_across: coarse-space nodes across the conduit (1: hats of the axial coordinate
+            only; more: bilinear hats on a coarse_nodes x coarse_across grid of the axial and
+            across coordinates, :func:`jslug.pressure.plane_hats`).
         pressure_corrections: extra PPE passes that move the Dirichlet value to the
             particle's depth and remove the Laplacian's first-order defect (0: the plain scheme).
         projection_guard: an interior particle next to the surface with a truncated support and a
@@ -48,6 +51,7 @@ class PressureSettings:
 
     max_cg_iter: int = 1000
     coarse_nodes: int = 64
+    coarse_across: int = 1
     pressure_corrections: int = 2
     projection_guard: bool = False
     density_relaxation: float = 0.0
