@@ -110,7 +110,8 @@ def estimates(result_path, P, end=None):
     if status == "running":  # a run stopped by hand (or still writing): resumable
         status = "stopped (resumable)"
     out = {"status": status, "t_last": float(t[-1]), "travel": float(np.nanmax(travel)),
-           "wall_s": float(res.timing.get("run_s", float("nan")))}
+           # every sitting's chunks (a resumed run's timing holds its last sitting only)
+           "wall_s": float(np.nansum(np.asarray(res.chunks["wall_s"]))) if "wall_s" in res.chunks else math.nan}
     # one window for every resolution: from L0 / 2 to the target travel (a run that went further
     # is cut there; one that stopped short is fitted as far as it got and is not compared)
     late = (L0 / 2, min(TRAVEL[P] if end is None else end, float(np.nanmax(travel))))
@@ -351,8 +352,10 @@ def report():
              "share of its particles within one row spacing (0.87 d) of the wall. A film thinner than one spacing "
              "is a sparse chain of particles on the wall: its volume, which beta measures, is then set by how many "
              "particles the tail drops, not by a resolved film (beta = 0.05 is a film 0.05 D thick: three rows "
-             "need D/d >= 3 x 0.87 / 0.05 = 52).", "",
-             "| run | P (Pa) | D/d | viscosity | status (t reached, s) | travel (m) | velocity fit | length slope | tail depth | film growth | film speed / front speed | film thickness (d) | film in the first row | run (s) |",
+             "need D/d >= 3 x 0.87 / 0.05 = 52). Stepping: the chunks' wall time summed over every sitting of a "
+             "resumed run, on whichever machine ran it and with the pauses of a run stopped by hand (SIGSTOP) "
+             "included.", "",
+             "| run | P (Pa) | D/d | viscosity | status (t reached, s) | travel (m) | velocity fit | length slope | tail depth | film growth | film speed / front speed | film thickness (d) | film in the first row | stepping, all sittings (s) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for n, r in sorted(summary.items(), key=lambda kv: (kv[1]["P"], kv[1]["viscous"], kv[1]["D_over_d"])):
         cells = [f"{r[k][0]:.4f} +- {r[k][1]:.4f}" if math.isfinite(r.get(k, (math.nan,))[0]) else "-" for k in
