@@ -81,7 +81,8 @@ class Solver:
         between COARSE_NODES_MIN and COARSE_NODES_MAX (:meth:`Scene.coarse_node_count`).
     coarse_nodes_across: nodes of the coarse space across the conduit (1: hats of the axial
         coordinate only); 'auto' (default): one per 4 kernel supports of the initial particles'
-        extent across, plus 1, at least 2 (bilinear hats on a grid); the grid holds at most
+        extent across, plus 1 (bilinear hats on a grid), or 1 where that gives fewer than 3
+        (a pipe narrower than about 11 d); the grid holds at most
         COARSE_NODES_MAX nodes, so a long slug gets fewer axial nodes (:meth:`Scene.coarse_grid`).
     pressure_corrections: extra PPE passes (surface depth, Laplacian defect); 0: plain scheme.
     projection_guard: an interior particle next to the free surface with a truncated support
@@ -635,8 +636,10 @@ class Scene:
         """(axial nodes, nodes across) of the PPE preconditioner's coarse space.
 
         Across: ``solver.coarse_nodes_across``, or for 'auto' ceil(extent / (4 H)) + 1 of the
-        initial particles' across coordinate, 2 to COARSE_ACROSS_MAX (1 with the axial count 0,
-        Jacobi only). Axial: :meth:`coarse_node_count`; with more than one node across and the
+        initial particles' across coordinate, 3 to COARSE_ACROSS_MAX, and 1 (axial hats only)
+        where that gives fewer than 3: within 4 H across (a pipe at D/d below about 11) two
+        nodes across did not lower the iterations (the study slug at D/d = 8: 91.5 against 93.5
+        a step). With the axial count 0 (Jacobi only) there is no grid. Axial: :meth:`coarse_node_count`; with more than one node across and the
         axial count 'auto', cut to COARSE_NODES_MAX // across so the grid holds at most
         COARSE_NODES_MAX nodes (the coarse matrix is dense). Hats across the pipe make the
         iterations flat in the resolution: the study slug at D/d = 32, 168 CG iterations a step
@@ -650,7 +653,8 @@ class Scene:
         if ca == "auto":
             q = np.asarray(self.get_conduit().across(jnp.asarray(x)))
             extent = float(q.max() - q.min()) if len(q) else 0.0
-            ca = int(min(COARSE_ACROSS_MAX, max(2, math.ceil(extent / (4.0 * self.H)) + 1)))
+            ca = int(min(COARSE_ACROSS_MAX, math.ceil(extent / (4.0 * self.H)) + 1))
+            ca = 1 if ca < 3 else ca  # within 4 H across: axial hats (2 across measured no gain)
         if ca > 1 and self.solver.coarse_nodes == "auto":
             m_s = max(2, min(m_s, COARSE_NODES_MAX // ca))
         return m_s, int(ca)

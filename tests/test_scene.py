@@ -268,6 +268,44 @@ def test_run_time_faults_name_their_fix():
     assert "solver.wall_gap" in describe_fault(fault(Status.WALL_CROSSED), sc)
 
 
+def test_coarse_grid_across_the_conduit():
+    """coarse_nodes_across = 'auto' (the default) resolves at build to ceil(extent / (4 H)) + 1
+    nodes across the initial particles, or 1 where that is under 3; the grid then holds at most
+    COARSE_NODES_MAX nodes, by fewer axial ones when those are 'auto'; an explicit axial count
+    is kept; Jacobi only (coarse_nodes = 0) has no grid; bad values are refused by name."""
+    import dataclasses
+    import math
+    from jslug.scene import COARSE_NODES_MAX
+    narrow = jslug.scenes.horizontal_slug("coarse", L0=2.0, t_end=0.001)  # D/d = 10: under 4 H across
+    assert narrow.solver.coarse_nodes_across == "auto"
+    assert narrow.coarse_grid() == (narrow.coarse_node_count(), 1)
+    sc = narrow.replace(d=narrow.D / (28 * math.sqrt(3) / 2), dt=narrow.dt / 3)  # 28 rows, D/d = 24
+    x, _ = sc.particles()
+    q = np.asarray(sc.get_conduit().across(x))
+    want = math.ceil((q.max() - q.min()) / (4 * sc.H)) + 1
+    assert want >= 3 and sc.coarse_grid() == (min(sc.coarse_node_count(), COARSE_NODES_MAX // want), want)
+    assert sc.coarse_node_count() * want > COARSE_NODES_MAX  # 429 x 4: this 2 m slug's grid is cut to 128 x 4
+    np.testing.assert_allclose(q, x[:, 1])  # across a horizontal pipe: the height above its bottom wall
+    assert 0 < q.min() and q.max() < sc.D and q.max() - q.min() > sc.D - 2 * sc.d
+    pr = sc.build()[0].pressure
+    assert (pr.coarse_nodes, pr.coarse_across) == sc.coarse_grid()
+    tank = jslug.scenes.dam_break(a_over_d=40)
+    xt, _ = tank.particles()
+    qt = np.asarray(tank.get_conduit().across(xt))
+    assert tank.coarse_grid()[1] == math.ceil((qt.max() - qt.min()) / (4 * tank.H)) + 1 >= 6  # a 2a column
+    short = sc.replace(blocks=[dataclasses.replace(sc.blocks[0], length=0.5)])
+    assert short.coarse_grid() == (short.coarse_node_count(), want)  # 109 x 4: not cut
+
+    def with_(**kw):
+        return sc.replace(solver=dataclasses.replace(sc.solver, **kw))
+    assert with_(coarse_nodes_across=1).coarse_grid() == (sc.coarse_node_count(), 1)
+    assert with_(coarse_nodes=64, coarse_nodes_across=5).coarse_grid() == (64, 5)
+    assert with_(coarse_nodes=0).coarse_grid() == (0, 1)
+    for bad in (0, 33, 2.0, True, "grid"):
+        with pytest.raises(SceneError, match="coarse_nodes_across.*'auto' or an integer from 1"):
+            with_(coarse_nodes_across=bad).validate()
+
+
 def test_auto_coarse_nodes_follow_the_slug_length():
     """coarse_nodes = 'auto' (the default) resolves at build to one node per 4 kernel supports
     of the initial particles' axial extent, plus 2, within [16, 512]; an integer is kept."""
