@@ -269,14 +269,14 @@ def _argsort_ids(cid):
 
 
 def _row_blocks(n):
-    """How many row blocks :func:`_by_row_blocks` uses for n rows: ceil(n / ROW_BLOCK) on the
+    """How many row blocks :func:`by_row_blocks` uses for n rows: ceil(n / ROW_BLOCK) on the
     CPU (read when the function is traced), 1 on an accelerator or for n <= ROW_BLOCK."""
     if jax.default_backend() != "cpu" or n <= ROW_BLOCK:
         return 1
     return -(-n // ROW_BLOCK)
 
 
-def _by_row_blocks(fn, arrays, n):
+def by_row_blocks(fn, arrays, n):
     """``fn(arrays)`` for arrays with n leading rows, computed on the CPU in ``_row_blocks(n)``
     blocks of at most ROW_BLOCK rows, as even as they can be, one after the other (the rows
     past n padded with zeros, their results dropped).
@@ -357,7 +357,7 @@ def _search(spec: NeighborSpec, x, active) -> NeighborList:
         return _ranked(cand < m, cand, k_list, m)
 
     queries = (x, start, count, active, jnp.arange(n, dtype=jnp.int32))
-    found, n_nb = _by_row_blocks(rows, queries, n)
+    found, n_nb = by_row_blocks(rows, queries, n)
     max_nb = jnp.max(jnp.where(active, n_nb, 0))
     max_col = jnp.max(jnp.where(active[:, None], count, 0))
     list_bit = OVERFLOW_CANDIDATES if spec.two_level else OVERFLOW_NEIGHBORS

@@ -37,7 +37,9 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from . import neighbors
 from .operators import weighted_divergence, weighted_divergence_transpose, weighted_gradient
 
 
@@ -407,7 +409,11 @@ def plane_hats(sys: PoissonSystem, st, m_s: int, m_q: int, min_width=0.0) -> Pla
     zq = (jnp.where(sys.unknown, 1.0 - wq, 0.0), wq)
     nodes = jnp.stack([(a_s + al) * m_q + (a_q + ga) for al in (0, 1) for ga in (0, 1)], axis=1)
     z = jnp.stack([zs[al] * zq[ga] for al in (0, 1) for ga in (0, 1)], axis=1)
-    return PlaneHats(jnp.stack([us, uq], axis=1), jnp.stack([a_s, a_q], axis=1), nodes, z)
+    # computed once, before their consumers: fused into them, XLA's CPU backend recomputed the
+    # hats in every gather of them (one per list entry; 18 against 6 ms for the increment's
+    # coarse matrix at 11.6k particles)
+    return PlaneHats(*jax.lax.optimization_barrier((jnp.stack([us, uq], axis=1), jnp.stack([a_s, a_q], axis=1),
+                                                    nodes, z)))
 
 
 def plane_coarse_matrix(sys: PoissonSystem, hz: PlaneHats, m_s: int, m_q: int):
@@ -421,10 +427,16 @@ def plane_coarse_matrix(sys: PoissonSystem, hz: PlaneHats, m_s: int, m_q: int):
     off = jnp.arange(-1, 3, dtype=hz.u.dtype)
     far = jnp.full((1, 2), -10.0, hz.u.dtype)
     u_pad = jnp.concatenate([jnp.where(sys.unknown[:, None], hz.u, -10.0), far])
-    rel = u_pad[sys.nb_src] - hz.base[:, None, :].astype(hz.u.dtype)     # (N, K, 2)
-    hs = jnp.maximum(0.0, 1.0 - jnp.abs(rel[..., 0, None] - off))          # (N, K, 4)
-    hq = jnp.maximum(0.0, 1.0 - jnp.abs(rel[..., 1, None] - off))
-    S = jnp.einsum("nk,nke,nkf->nef", sys.coef, hs, hq).reshape(n, 16)     # (N, 16)
+
+    def offsets(arrays):  # S_i(e, f) = sum_k c_ik phi_{a_i + e}(s_j) phi_{b_i + f}(q_j), a block of rows
+        nb, coef, base = arrays
+        rel = u_pad[nb] - base[:, None, :].astype(u_pad.dtype)            # (rows, K, 2)
+        hs = jnp.maximum(0.0, 1.0 - jnp.abs(rel[..., 0, None] - off)) * coef[..., None]
+        hq = jnp.maximum(0.0, 1.0 - jnp.abs(rel[..., 1, None] - off))
+        return jnp.einsum("nke,nkf->nef", hs, hq)
+    # in row blocks on the CPU, whose (rows, K, 4) temporaries then stay in the cache (4.7
+    # against 8.5-12 ms for all rows at once, 11.6k particles)
+    S = neighbors.by_row_blocks(offsets, (sys.nb_src, sys.coef, hz.base), n).reshape(n, 16)
     ie = jnp.arange(-1, 3, dtype=hz.base.dtype)
     bs = hz.base[:, 0, None, None] + ie[None, :, None]
     bq = hz.base[:, 1, None, None] + ie[None, None, :]
@@ -443,21 +455,28 @@ def plane_compatible_coarse_matrix(sys: CompatibleSystem, hz: PlaneHats, m_s: in
     2-vectors a particle; the Gram products are reduced per base node before the scatter."""
     n = hz.u.shape[0]
     m = m_s * m_q
-    j = jnp.minimum(sys.nb_src, n)
+    j = jnp.minimum(sys.nb_src, n)                                          # (N, K); n: the pad
     base_pad = jnp.concatenate([hz.base, jnp.zeros((1, 2), hz.base.dtype)])
-    rel = hz.base[:, None, :] - base_pad[j] + 1                            # (N, K, 2) in 0..2
-    ok = (j < n)[..., None]
-    T = jnp.zeros(((n + 1) * 16, 2), hz.z.dtype)
-    for c, (al, ga) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
-        ss, sq = rel[..., 0] + al, rel[..., 1] + ga
-        good = (ss >= 0) & (ss < 4) & (sq >= 0) & (sq < 4)
-        val = jnp.where(ok & good[..., None], sys.BM * hz.z[:, c, None, None], 0.0)
-        seg = jnp.where(good, j * 16 + jnp.clip(ss, 0, 3) * 4 + jnp.clip(sq, 0, 3), n * 16)
-        T = T + jax.ops.segment_sum(val.reshape(-1, 2), seg.reshape(-1), num_segments=(n + 1) * 16)
-    T = T.reshape(n + 1, 16, 2)[:n]
+    # row i's base node relative to its neighbour j's, + 1: r in 0..2 on both axes (the nodes
+    # are at least the widest coupling apart); i's hat (alpha, gamma) is then slot
+    # (r_s + alpha) 4 + r_q + gamma of j's 4 x 4. Sum each entry's four BM_ik z_c(i) per
+    # (j, r) as one 8-wide row (3.8 ms at 11.6k particles, against 16-18 for a windowed
+    # scatter into the slots and 20 for a scatter per hat), then fold the 9 x 4 into the 16
+    # slots by a fixed 0/1 matrix
+    rel = jnp.clip(hz.base[:, None, :] - base_pad[j] + 1, 0, 2)
+    seg = jnp.where(j < n, j * 9 + rel[..., 0] * 3 + rel[..., 1], n * 9)
+    U = jax.ops.segment_sum((sys.BM[:, :, None, :] * hz.z[:, None, :, None]).reshape(-1, 8), seg.reshape(-1),
+                            num_segments=(n + 1) * 9)[: n * 9].reshape(n, 36, 2)
+    fold = np.zeros((36, 16))
+    for r in range(9):
+        for c, (al, ga) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
+            fold[r * 4 + c, (r // 3 + al) * 4 + r % 3 + ga] = 1.0
+    T = jnp.matmul(jnp.swapaxes(U, 1, 2), jnp.asarray(fold, U.dtype), precision=jax.lax.Precision.HIGHEST)
+    T = jnp.swapaxes(T, 1, 2)                                                # (N, 16, 2)
     own = jnp.array([5, 6, 9, 10])                                          # slots (1 + alpha) 4 + 1 + gamma
     T = T.at[:, own].add(-sys.Bsum[:, None, :] * hz.z[:, :, None])
-    prod = jnp.einsum("nea,nfa->nef", T, T).reshape(n, 256)
+    # the Gram products as two broadcast terms (an einsum over the 2-vectors: 10x slower on the CPU)
+    prod = (T[:, :, None, 0] * T[:, None, :, 0] + T[:, :, None, 1] * T[:, None, :, 1]).reshape(n, 256)
     # reduce the products over the particles of each base node first (m rows, not 256 N entries)
     cell = hz.base[:, 0] * m_q + hz.base[:, 1]
     P = jax.ops.segment_sum(prod, cell, num_segments=m)                    # (m, 256)

@@ -153,7 +153,7 @@ def test_increment_preconditioner_is_built_on_its_own_operator(ragged):
     assert it_m < 0.8 * it_c, (it_m, it_c)
 
 
-def test_plane_coarse_matrices_are_the_galerkin_products(ragged):
+def test_plane_coarse_matrices_are_the_galerkin_products(ragged, monkeypatch):
     """The bilinear coarse space (solver.coarse_nodes_across > 1, jslug.pressure.plane_hats):
     both of its coarse matrices, the compact Laplacian's (reduced per row into 4 x 4 node
     offsets, then scattered) and the increment's (sixteen 2-vectors a particle, reduced per
@@ -162,6 +162,9 @@ def test_plane_coarse_matrices_are_the_galerkin_products(ragged):
     cfg, prm, x, act = ragged
     n = x.shape[0]
     m_s, m_q = 7, 3
+    # the compact matrix's row reduction runs in row blocks on the CPU: 4 uneven ones here
+    monkeypatch.setattr(neighbors, "ROW_BLOCK", n // 4 + 1)
+    assert jax.default_backend() != "cpu" or neighbors._row_blocks(n) == 4
 
     @jax.jit
     def parts(x, act):
