@@ -5,7 +5,10 @@ The PPE preconditioner is two-level: Jacobi plus a Galerkin coarse correction. W
 axial coordinate only (``coarse_nodes_across = 1``, the earlier default) nothing carries the
 pressure across the pipe, and the iterations grow as the spacing d shrinks across it; on a
 tank or a free blob, whose pressure varies in both directions, the axial hats help little.
-The grid adds one node per 4 kernel supports across (at least 2, bilinear hats).
+The grid adds one node per 4 kernel supports across, plus 1 (bilinear hats; "auto" keeps
+the axial hats alone where that gives fewer than 3, a pipe at D/d of 12 or less). The dam
+break's 20-step window is early (T of about 0.15-0.3, a tall column, where hats across help
+most); benchmarks/peers.py times its whole run to T = 3.
 
 Cases, each from its initial state, a 20-step chunk compiled first (it also moves the
 particles off their lattice), then ``--repeats`` round-robin chunks of both variants (median
@@ -13,6 +16,9 @@ ms/step, compilation excluded; mean CG iterations a step, all solves of a step):
 
 - the accuracy study's slug (1 m, D = 0.01 m, P = 1e5 Pa, from rest) at D/d = 8 to 40;
 - the step-cost benchmark's 10k slug (D/d = 8, 1.4 m, plug flow);
+- the Sec. 3.2 slug of benchmarks/hybrid.py (L0 = 2 m, D = 0.1 m, d = 5 mm: D/d = 20), full
+  and hybrid model (the hybrid one's grid spans the whole initial slug, its active ends
+  hold a few of its nodes);
 - the dam break preset (a column a x 2a in a 4a tank, a/d = 40);
 - a free-surface patch: a circular blob of 5k particles without walls or gravity, in the
   elliptical-drop velocity field v = A (x, -y).
@@ -67,6 +73,9 @@ def cases():
     for q in (8, 12, 16, 24, 32, 40):
         yield f"study slug D/d = {q}", study_scene(D_over_d=float(q), cfl=0.25)[0]
     yield "step-cost slug, 10k", scene_for(10000)
+    from hybrid import scene as sec32                # benchmarks/hybrid.py: the same slug
+    for hybrid in (False, True):
+        yield f"Sec. 3.2 slug, d = 5 mm, {'hybrid' if hybrid else 'full'}", sec32(2.0, 0.005, 0.1, hybrid, 0.01)
     yield "dam break, a/d = 40", jslug.scenes.dam_break(a_over_d=40)
     yield "free-surface patch, 5k", patch()
 

@@ -62,7 +62,7 @@ def run_jslug(a_over_d, T_end=3.0, a=1.0, across="auto"):
             "wall_s": wall, "stepping_s": float(tm["run_s"]), "stepping_steps": int(tm["run_steps"]),
             "compile_s": float(tm["setup_and_compile_s"]), "first_chunk_s": float(tm["first_chunk_s"]),
             "steps": int(tm["steps"]),
-            "threads": "XLA, 2 cores", "front": fronts, "status": r.status,
+            "threads": f"XLA CPU, {os.cpu_count()} cores", "front": fronts, "status": r.status,
             "command": f"python benchmarks/peers.py --a-over-d {a_over_d}"}
 
 

@@ -61,7 +61,7 @@ def fronts(out_dir):
     from pysph.solver.utils import get_files, load
     info = glob.glob(os.path.join(out_dir, "*.info"))
     name = os.path.splitext(os.path.basename(info[0]))[0]
-    res, n = {}, 0
+    res, n, steps = {}, 0, 0
     for f in get_files(out_dir, name):
         data = load(f)
         fl = data["arrays"]["fluid"]
@@ -71,7 +71,7 @@ def fronts(out_dir):
         low = y < 0.05 * A
         for mark in (1.0, 2.0, 3.0):
             if abs(T - mark) < 1e-3:
-                res[f"T={mark:g}"] = float(x[low].max() / A)
+                res[f"T={mark:g}"] = float(x[low].max() / A) if low.any() else math.nan
         steps = int(data["solver_data"]["count"])
     return res, n, steps
 

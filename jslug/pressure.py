@@ -375,12 +375,13 @@ def _sweep_inverse(E, floor):
 def _hat_axis(c, unknown, coupled, jn, m: int, min_width):
     """One axis of a tensor-product hat space: (u (N,) in node widths, base node a (N,), weight
     w of node a + 1 (N,), zero off the unknown rows). The nodes span the unknown rows' range,
-    at least ``min_width`` and the widest coupling (``coupled`` (N, K), neighbour index ``jn``)
-    apart, so a neighbour's hats lie within a_i - 1 .. a_i + 2."""
+    at least ``min_width`` and a little more than the widest list entry (``coupled`` (N, K),
+    neighbour index ``jn``) apart, so a neighbour's hats lie within a_i - 1 .. a_i + 2 and the
+    base nodes of two neighbours differ by at most one, round-off included."""
     big = jnp.asarray(jnp.finfo(c.dtype).max / 4, c.dtype)
     lo = jnp.min(jnp.where(unknown, c, big))
     hi = jnp.max(jnp.where(unknown, c, -big))
-    reach = jnp.max(jnp.where(coupled, jnp.abs(c[jn] - c[:, None]), 0.0))
+    reach = jnp.max(jnp.where(coupled, jnp.abs(c[jn] - c[:, None]), 0.0)) * (1.0 + 1e-4)
     width = jnp.maximum(jnp.maximum(hi - lo, jnp.finfo(c.dtype).eps) / (m - 1), jnp.maximum(min_width, reach))
     u = jnp.clip((c - lo) / width, 0.0, m - 1 - 1e-9)
     a = jnp.minimum(jnp.floor(u).astype(jnp.int32), m - 2)
@@ -399,10 +400,11 @@ class PlaneHats(NamedTuple):
 
 def plane_hats(sys: PoissonSystem, st, m_s: int, m_q: int, min_width=0.0) -> PlaneHats:
     """:class:`PlaneHats` of the unknown rows at coordinates st (N, 2): axial nodes at least
-    ``min_width`` apart, across nodes at least the widest coupling apart."""
+    ``min_width`` apart, nodes on both axes at least the widest list entry of an unknown row
+    apart (every entry, Dirichlet neighbours too: the compatible increment's D^T reaches them)."""
     n = st.shape[0]
     jn = jnp.minimum(sys.nb_src, n - 1)
-    coupled = (sys.nb_src < n) & (sys.coef != 0) & sys.unknown[:, None]
+    coupled = (sys.nb_src < n) & sys.unknown[:, None]
     us, a_s, ws = _hat_axis(st[:, 0], sys.unknown, coupled, jn, m_s, min_width)
     uq, a_q, wq = _hat_axis(st[:, 1], sys.unknown, coupled, jn, m_q, 0.0)
     zs = (jnp.where(sys.unknown, 1.0 - ws, 0.0), ws)
@@ -463,8 +465,9 @@ def plane_compatible_coarse_matrix(sys: CompatibleSystem, hz: PlaneHats, m_s: in
     # (j, r) as one 8-wide row (3.8 ms at 11.6k particles, against 16-18 for a windowed
     # scatter into the slots and 20 for a scatter per hat), then fold the 9 x 4 into the 16
     # slots by a fixed 0/1 matrix
-    rel = jnp.clip(hz.base[:, None, :] - base_pad[j] + 1, 0, 2)
-    seg = jnp.where(j < n, j * 9 + rel[..., 0] * 3 + rel[..., 1], n * 9)
+    rel = hz.base[:, None, :] - base_pad[j] + 1
+    good = (j < n) & jnp.all((rel >= 0) & (rel <= 2), axis=-1)  # always, by the widths; else dropped
+    seg = jnp.where(good, j * 9 + rel[..., 0] * 3 + rel[..., 1], n * 9)
     U = jax.ops.segment_sum((sys.BM[:, :, None, :] * hz.z[:, None, :, None]).reshape(-1, 8), seg.reshape(-1),
                             num_segments=(n + 1) * 9)[: n * 9].reshape(n, 36, 2)
     fold = np.zeros((36, 16))

@@ -82,8 +82,8 @@ class Solver:
     coarse_nodes_across: nodes of the coarse space across the conduit (1: hats of the axial
         coordinate only); 'auto' (default): one per 4 kernel supports of the initial particles'
         extent across, plus 1 (bilinear hats on a grid), or 1 where that gives fewer than 3
-        (a pipe narrower than about 11 d); the grid holds at most
-        COARSE_NODES_MAX nodes, so a long slug gets fewer axial nodes (:meth:`Scene.coarse_grid`).
+        (a pipe at D/d of 12 or less); 'auto' keeps the grid to COARSE_NODES_MAX nodes by fewer
+        nodes across (a long slug falls back to axial hats; :meth:`Scene.coarse_grid`).
     pressure_corrections: extra PPE passes (surface depth, Laplacian defect); 0: plain scheme.
     projection_guard: an interior particle next to the free surface with a truncated support
         (lambda <= 0.75) and a wrong-signed projection self-coupling (D G)_ii becomes a
@@ -635,15 +635,16 @@ class Scene:
     def coarse_grid(self, x=None) -> tuple:
         """(axial nodes, nodes across) of the PPE preconditioner's coarse space.
 
-        Across: ``solver.coarse_nodes_across``, or for 'auto' ceil(extent / (4 H)) + 1 of the
-        initial particles' across coordinate, 3 to COARSE_ACROSS_MAX, and 1 (axial hats only)
-        where that gives fewer than 3: within 4 H across (a pipe at D/d below about 11) two
-        nodes across did not lower the iterations (the study slug at D/d = 8: 91.5 against 93.5
-        a step). With the axial count 0 (Jacobi only) there is no grid. Axial: :meth:`coarse_node_count`; with more than one node across and the
-        axial count 'auto', cut to COARSE_NODES_MAX // across so the grid holds at most
-        COARSE_NODES_MAX nodes (the coarse matrix is dense). Hats across the pipe make the
-        iterations flat in the resolution: the study slug at D/d = 32, 168 CG iterations a step
-        with axial hats only, 83 with 3 across (92 at D/d = 8)."""
+        Axial: :meth:`coarse_node_count`. Across: ``solver.coarse_nodes_across``, or for
+        'auto' ceil(extent / (4 H)) + 1 of the initial particles' across coordinate, at most
+        COARSE_ACROSS_MAX and at most COARSE_NODES_MAX // axial (the grid's coarse matrix is
+        dense; the axial nodes keep their count, which a hybrid slug's active ends need), and 1
+        (axial hats only) where that gives fewer than 3: within 4 H across (a pipe at D/d of
+        12 or less) two nodes across did not lower the iterations (the study slug at D/d = 8:
+        91.5 against 93.5 a step). With the axial count 0 (Jacobi only) there is no grid.
+        Hats across the pipe make the iterations flat in the resolution: the study slug at
+        D/d = 40, 197 CG iterations a step with axial hats only, 88 with 5 across (94 at
+        D/d = 8)."""
         if x is None:
             x, _ = self.particles()
         m_s = self.coarse_node_count(x)
@@ -653,10 +654,13 @@ class Scene:
         if ca == "auto":
             q = np.asarray(self.get_conduit().across(jnp.asarray(x)))
             extent = float(q.max() - q.min()) if len(q) else 0.0
-            ca = int(min(COARSE_ACROSS_MAX, math.ceil(extent / (4.0 * self.H)) + 1))
+            ca = int(min(COARSE_ACROSS_MAX, math.ceil(extent / (4.0 * self.H)) + 1, COARSE_NODES_MAX // m_s))
             ca = 1 if ca < 3 else ca  # within 4 H across: axial hats (2 across measured no gain)
-        if ca > 1 and self.solver.coarse_nodes == "auto":
-            m_s = max(2, min(m_s, COARSE_NODES_MAX // ca))
+        elif m_s * ca > COARSE_NODES_MAX:
+            raise SceneError(f"solver.coarse_nodes_across = {ca} with {m_s} axial coarse nodes makes a grid of "
+                             f"{m_s * ca} nodes, more than {COARSE_NODES_MAX} (its coarse matrix is dense and "
+                             f"inverted every step): set coarse_nodes_across = 'auto' or at most "
+                             f"{max(1, COARSE_NODES_MAX // m_s)}, or fewer solver.coarse_nodes")
         return m_s, int(ca)
 
     def build(self, n_capacity: int | None = None, grow: dict | None = None, validate: bool = True):

@@ -197,6 +197,8 @@ def test_plane_coarse_matrices_are_the_galerkin_products(ragged, monkeypatch):
     E_ref = Z.T @ A_u @ Z
     np.testing.assert_allclose(E, E_ref, atol=1e-12 * np.abs(E_ref).max())
     assert np.all(np.sum(r * Mr, axis=1) > 0)
+    sym = r @ Mr.T  # (r_a . M r_b): symmetric for a symmetric preconditioner
+    np.testing.assert_allclose(sym, sym.T, rtol=0, atol=1e-12 * np.abs(sym).max())
     (p_pl, it_pl, res_pl), (p_j, it_j, res_j), (_, it_ax, _) = runs
     print("CG iterations, plane coarse space / axial / Jacobi:", it_pl, it_ax, it_j)
     assert res_pl < 1e-9 and res_j < 1e-9

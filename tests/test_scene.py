@@ -270,9 +270,9 @@ def test_run_time_faults_name_their_fix():
 
 def test_coarse_grid_across_the_conduit():
     """coarse_nodes_across = 'auto' (the default) resolves at build to ceil(extent / (4 H)) + 1
-    nodes across the initial particles, or 1 where that is under 3; the grid then holds at most
-    COARSE_NODES_MAX nodes, by fewer axial ones when those are 'auto'; an explicit axial count
-    is kept; Jacobi only (coarse_nodes = 0) has no grid; bad values are refused by name."""
+    nodes across the initial particles, at most COARSE_NODES_MAX // the axial count, or 1 where
+    that is under 3 (the axial nodes keep their count); Jacobi only (coarse_nodes = 0) has no
+    grid; an explicit grid past COARSE_NODES_MAX and bad values are refused by name."""
     import dataclasses
     import math
     from jslug.scene import COARSE_NODES_MAX
@@ -283,8 +283,9 @@ def test_coarse_grid_across_the_conduit():
     x, _ = sc.particles()
     q = np.asarray(sc.get_conduit().across(x))
     want = math.ceil((q.max() - q.min()) / (4 * sc.H)) + 1
-    assert want >= 3 and sc.coarse_grid() == (min(sc.coarse_node_count(), COARSE_NODES_MAX // want), want)
-    assert sc.coarse_node_count() * want > COARSE_NODES_MAX  # 429 x 4: this 2 m slug's grid is cut to 128 x 4
+    # a 2 m slug: 429 axial nodes leave room for one across, so it keeps the axial hats alone
+    assert want >= 3 and sc.coarse_node_count() * want > COARSE_NODES_MAX
+    assert sc.coarse_grid() == (sc.coarse_node_count(), 1)
     np.testing.assert_allclose(q, x[:, 1])  # across a horizontal pipe: the height above its bottom wall
     assert 0 < q.min() and q.max() < sc.D and q.max() - q.min() > sc.D - 2 * sc.d
     pr = sc.build()[0].pressure
@@ -294,13 +295,18 @@ def test_coarse_grid_across_the_conduit():
     qt = np.asarray(tank.get_conduit().across(xt))
     assert tank.coarse_grid()[1] == math.ceil((qt.max() - qt.min()) / (4 * tank.H)) + 1 >= 6  # a 2a column
     short = sc.replace(blocks=[dataclasses.replace(sc.blocks[0], length=0.5)])
-    assert short.coarse_grid() == (short.coarse_node_count(), want)  # 109 x 4: not cut
+    assert short.coarse_grid() == (short.coarse_node_count(), want)  # 109 x 4 = 436 nodes
+    mid = sc.replace(blocks=[dataclasses.replace(sc.blocks[0], length=0.75)])
+    m_mid = mid.coarse_node_count()  # 162: room for 3 across, not 4
+    assert COARSE_NODES_MAX // m_mid == 3 < want and mid.coarse_grid() == (m_mid, 3)
 
     def with_(**kw):
         return sc.replace(solver=dataclasses.replace(sc.solver, **kw))
     assert with_(coarse_nodes_across=1).coarse_grid() == (sc.coarse_node_count(), 1)
     assert with_(coarse_nodes=64, coarse_nodes_across=5).coarse_grid() == (64, 5)
     assert with_(coarse_nodes=0).coarse_grid() == (0, 1)
+    with pytest.raises(SceneError, match=r"coarse_nodes_across = 9 with 64 axial.*576 nodes.*at most 8"):
+        with_(coarse_nodes=64, coarse_nodes_across=9).coarse_grid()
     for bad in (0, 33, 2.0, True, "grid"):
         with pytest.raises(SceneError, match="coarse_nodes_across.*'auto' or an integer from 1"):
             with_(coarse_nodes_across=bad).validate()

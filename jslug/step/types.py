@@ -22,7 +22,7 @@ class PressureSettings:
     Args:
         max_cg_iter: iteration cap of the PPE solve.
         coarse_nodes: axial coarse-space size of the PPE preconditioner (0: Jacobi only); a
-            scene's 'auto' arrives here resolved (:meth:`jslug.scene.Scene.coarse_node_count`).
+            scene's 'auto' arrives here resolved (:meth:`jslug.scene.Scene.coarse_grid`).
         coarse_across: coarse-space nodes across the conduit (1: hats of the axial coordinate
             only; more: bilinear hats on a coarse_nodes x coarse_across grid of the axial and
             across coordinates, :func:`jslug.pressure.plane_hats`).
