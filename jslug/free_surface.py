@@ -39,7 +39,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from .kernels import wendland_grad
-from .operators import Pairs, dot2, matvec2, rmatvec2, safe_norm
+from .operators import Pairs, dot2, matvec2, rmatvec2, safe_norm, safe_sqrt
 from .effects import scoped
 
 LAMBDA_SURFACE = 0.2
@@ -63,7 +63,7 @@ def surface_normal(pairs: Pairs, Ginv, V):
     """Outward unit normal n_i (N, 2); zero where it is undefined (|nu| = 0)."""
     s = V * jnp.sum(pairs.gw, axis=1)
     nu = -jnp.einsum("nab,nb->na", Ginv, s)
-    norm = jnp.sqrt(jnp.sum(nu * nu, axis=-1))
+    norm = safe_sqrt(jnp.sum(nu * nu, axis=-1))  # zero where nu is (a finite derivative there)
     ok = norm > 0
     return jnp.where(ok[:, None], nu / jnp.where(ok, norm, 1.0)[:, None], 0.0)
 

@@ -422,7 +422,11 @@ def rebuilt_if(spec: NeighborSpec, rebuild, nl_prev: NeighborList, x, active) ->
 
 
 def needs_rebuild(spec: NeighborSpec, nl: NeighborList, x, active):
-    """True when the skin criterion (module docstring) no longer guarantees the list."""
+    """True when the skin criterion (module docstring) no longer guarantees the list.
+
+    A discrete decision: its inputs are held out of differentiation (the distances' square
+    roots have no derivative at a zero displacement, the state right after a rebuild)."""
+    x, nl = jax.lax.stop_gradient(x), jax.lax.stop_gradient(nl)
     disp = x - nl.x_ref
     w = active.astype(x.dtype)[:, None]
     c = jnp.sum(disp * w, axis=0) / jnp.maximum(jnp.sum(w), 1.0)

@@ -51,11 +51,16 @@ def rmatvec2(M, u):
     return M[..., 0, :] * u[..., 0:1] + M[..., 1, :] * u[..., 1:2]
 
 
-def safe_norm(d):
-    """|d| along the last axis (of length 2) with a finite gradient at d = 0."""
-    s = dot2(d, d)
+def safe_sqrt(s):
+    """sqrt(max(s, 0)) with a zero derivative where s <= 0 (jnp.sqrt's is infinite at 0:
+    times a zero tangent or cotangent it gives NaN)."""
     pos = s > 0
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, s, 1.0)), 0.0)
+
+
+def safe_norm(d):
+    """|d| along the last axis (of length 2) with a finite gradient at d = 0."""
+    return safe_sqrt(dot2(d, d))
 
 
 def pair_geometry(x, x_all, idx, n_all, H) -> Pairs:
@@ -110,9 +115,13 @@ def regularized_inverse(G, s0=0.25, delta_max=0.25):
     """
     GtG = jnp.einsum("nka,nkb->nab", G, G)
     tr = GtG[:, 0, 0] + GtG[:, 1, 1]
-    det = GtG[:, 0, 0] * GtG[:, 1, 1] - GtG[:, 0, 1] * GtG[:, 1, 0]
-    disc = jnp.sqrt(jnp.maximum(tr * tr / 4 - det, 0.0))
-    smin = jnp.sqrt(jnp.maximum(tr / 2 - disc, 0.0))
+    # half the eigenvalue gap of G^T G, sqrt(tr^2 / 4 - det), as the norm of
+    # ((a - d) / 2, b): no cancellation (tr^2 / 4 - det loses all digits where Gamma is
+    # isotropic, the bulk of a lattice, and its square root amplifies round-off to 1e-8);
+    # safe square roots, because jnp.sqrt's derivative at zero (isotropic or singular
+    # Gamma) is infinite and turns zero tangents into NaN
+    disc = safe_norm(jnp.stack([0.5 * (GtG[:, 0, 0] - GtG[:, 1, 1]), 0.5 * (GtG[:, 0, 1] + GtG[:, 1, 0])], -1))
+    smin = safe_sqrt(tr / 2 - disc)
     t = jnp.clip((s0 - smin) / s0, 0.0, 1.0)
     delta2 = (delta_max**2) * t * t * (3 - 2 * t)
     A = GtG + delta2[:, None, None] * jnp.eye(2, dtype=G.dtype)

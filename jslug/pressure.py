@@ -14,8 +14,8 @@ identity rows, so every shape is fixed; the operator is symmetric positive
 definite because c_ij is symmetric and the Dirichlet part is eliminated.
 
 The CG is a ``lax.while_loop`` that returns the iteration count;
-``lax.custom_linear_solve`` makes the solve differentiable implicitly (the
-adjoint is another solve with the same operator).
+the solve is differentiable implicitly (:func:`krylov_solve`: the tangent and the
+adjoint are further solves with the same operator, started from zero).
 
 Preconditioner. A slug is a long thin domain (L/D of 100 and more) whose
 pressure is nearly linear along it; with Jacobi alone CG needs of the order of
@@ -38,6 +38,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.tree_util import Partial
 
 from . import neighbors
 from .operators import weighted_divergence, weighted_divergence_transpose, weighted_gradient
@@ -497,23 +498,32 @@ def plane_compatible_coarse_matrix(sys: CompatibleSystem, hz: PlaneHats, m_s: in
 
 
 def _two_level_plane(minv, hz: PlaneHats, Einv):
-    """r -> minv r + Z (Z^T A Z)^-1 Z^T r for the bilinear hats ``hz``."""
-    m = Einv.shape[0]
+    """r -> minv r + Z (Z^T A Z)^-1 Z^T r for the bilinear hats ``hz`` (a Partial)."""
+    return Partial(_apply_two_level_plane, minv, hz, Einv)
 
-    def apply(r):
-        rc = jax.ops.segment_sum((hz.z * r[:, None]).ravel(), hz.nodes.ravel(), num_segments=m)
-        y = Einv @ rc
-        return minv * r + jnp.sum(hz.z * y[hz.nodes], axis=1)
-    return apply
+
+def _apply_two_level_plane(minv, hz: PlaneHats, Einv, r):
+    m = Einv.shape[0]
+    rc = jax.ops.segment_sum((hz.z * r[:, None]).ravel(), hz.nodes.ravel(), num_segments=m)
+    y = Einv @ rc
+    return minv * r + jnp.sum(hz.z * y[hz.nodes], axis=1)
+
+
+def _apply_jacobi(minv, r):
+    return minv * r
 
 
 def make_preconditioner(sys: PoissonSystem, s=None, n_nodes: int = 0, min_width=0.0, n_across: int = 1):
     """Jacobi (n_nodes = 0) or two-level Jacobi + axial coarse correction; returns r -> M^-1 r.
     With ``n_across`` > 1, s is (N, 2) (axial, across) and the coarse space is the bilinear
-    hats of an (n_nodes, n_across) grid (:func:`plane_hats`)."""
+    hats of an (n_nodes, n_across) grid (:func:`plane_hats`).
+
+    Every preconditioner of this module is a ``jax.tree_util.Partial``: a pytree of its arrays
+    with a static function, which :func:`krylov_solve` passes through its derivative rule as
+    data (a closure's arrays would leak from one trace into another)."""
     minv = jnp.where(sys.unknown, 1.0 / jnp.where(sys.unknown, sys.diag, 1.0), 1.0)
     if n_nodes <= 1 or s is None:
-        return lambda r: minv * r
+        return Partial(_apply_jacobi, minv)
     if n_across > 1:
         hz = plane_hats(sys, s, n_nodes, n_across, min_width)
         return _two_level_plane(minv, hz, _coarse_inverse(plane_coarse_matrix(sys, hz, n_nodes, n_across), s.dtype))
@@ -523,15 +533,16 @@ def make_preconditioner(sys: PoissonSystem, s=None, n_nodes: int = 0, min_width=
 
 def _two_level(minv, a, w, z0, Einv):
     """r -> minv r + Z (Z^T A Z)^-1 Z^T r for the hat functions (a, w, z0) and the inverse
-    Einv of their coarse matrix."""
-    m = Einv.shape[0]
+    Einv of their coarse matrix (a Partial)."""
+    return Partial(_apply_two_level, minv, a, w, z0, Einv)
 
-    def apply(r):
-        rc = (jax.ops.segment_sum(z0 * r, a, num_segments=m)
-              + jax.ops.segment_sum(w * r, a + 1, num_segments=m))
-        y = Einv @ rc
-        return minv * r + z0 * y[a] + w * y[a + 1]
-    return apply
+
+def _apply_two_level(minv, a, w, z0, Einv, r):
+    m = Einv.shape[0]
+    rc = (jax.ops.segment_sum(z0 * r, a, num_segments=m)
+          + jax.ops.segment_sum(w * r, a + 1, num_segments=m))
+    y = Einv @ rc
+    return minv * r + z0 * y[a] + w * y[a + 1]
 
 
 def compatible_diagonal(sys: CompatibleSystem):
@@ -595,7 +606,7 @@ def make_compatible_preconditioners(sys: CompatibleSystem, s=None, n_nodes: int 
     ok = sys.unknown & (dg > 0)
     minv = jnp.where(ok, 1.0 / jnp.where(ok, dg, 1.0), 1.0)
     if n_nodes <= 1 or s is None:
-        return (lambda r: minv_c * r), (lambda r: minv * r)
+        return Partial(_apply_jacobi, minv_c), Partial(_apply_jacobi, minv)
     if n_across > 1:
         hz = plane_hats(c, s, n_nodes, n_across, min_width)
         Ec = plane_coarse_matrix(c, hz, n_nodes, n_across)
@@ -611,15 +622,23 @@ def make_compatible_preconditioners(sys: CompatibleSystem, s=None, n_nodes: int 
 BICGSTAB_RESTARTS = 4  # restarts of a BiCGStab solve after a breakdown or residual drift
 
 
+def _start(A, b, x0):
+    """(x0, b - A x0); x0 = None is a zero start, whose residual is b itself."""
+    if x0 is None:
+        return jnp.zeros_like(b), b
+    return x0, b - A(x0)
+
+
 def pcg(A, b, x0, precond, tol, max_iter, bnorm=None):
     """Jacobi-preconditioned CG as a while loop.
 
     Stops when ||b - A x|| <= tol ||b|| (recurrence residual; ``bnorm`` replaces ||b||)
-    or after max_iter. Returns (x, iterations).
+    or after max_iter. ``x0 = None`` starts from zero (no matvec for the first residual).
+    Returns (x, iterations).
     """
     bnorm = jnp.sqrt(jnp.sum(b * b)) if bnorm is None else jnp.maximum(bnorm, jnp.sqrt(jnp.sum(b * b)))
     thresh = tol * jnp.maximum(bnorm, jnp.finfo(b.dtype).tiny)
-    r0 = b - A(x0)
+    x0, r0 = _start(A, b, x0)
     z0 = precond(r0)
     init = (x0, r0, z0, jnp.sum(r0 * z0), jnp.int32(0))
 
@@ -685,23 +704,55 @@ def solve(sys: PoissonSystem, rhs, p_guess, tol, max_iter, s=None, coarse_nodes:
         (p (N,), iterations (int32), true relative residual ||rhs - A p|| / ||rhs||).
     """
     minv = precond if precond is not None else preconditioner(sys, s, coarse_nodes, coarse_min_width)
-    x0 = jax.lax.stop_gradient(jnp.where(sys.unknown, p_guess, rhs))
-    A = lambda q: matvec(sys, q)
+    sys_c, rhs_c = jax.lax.stop_gradient((sys, rhs))
+    A_c = lambda q: matvec(sys_c, q)
+    x0 = jnp.where(sys_c.unknown, jax.lax.stop_gradient(p_guess), rhs_c)
     if drop_worse_guess:
-        x0 = jax.lax.stop_gradient(_drop_worse_guess(A, rhs, x0, jnp.where(sys.unknown, 0.0, rhs)))
+        x0 = _drop_worse_guess(A_c, rhs_c, x0, jnp.where(sys_c.unknown, 0.0, rhs_c))
     bn = None if rhs_norm is None else jax.lax.stop_gradient(rhs_norm)
+    p, iters = krylov_solve(matvec, pcg, sys, rhs, x0, minv, tol, max_iter, bn, symmetric=True)
+    return p, iters, _relative_residual(rhs_c - A_c(jax.lax.stop_gradient(p)), rhs_c, bn)
 
-    def _solve(Aop, b):
-        x, k = pcg(Aop, b, x0, minv, tol, max_iter, bn)
-        return x, k
 
-    def _tsolve(Aop, b):
-        # the adjoint solve starts from zero: the warm start belongs to the primal
-        x, k = pcg(Aop, b, jnp.zeros_like(b), minv, tol, max_iter)
-        return x, k
+def krylov_solve(matvec_fn, krylov, ops, rhs, x0, precond, tol, max_iter: int, bnorm=None, symmetric=False):
+    """x with matvec_fn(ops, x) = rhs by ``krylov`` (:func:`pcg`, :func:`gmres` or
+    :func:`bicgstab`) from the warm start x0, differentiable implicitly in ``ops`` (a pytree
+    of arrays: the operator's data) and ``rhs``: dx = A^-1 (d rhs - dA x).
 
-    p, iters = jax.lax.custom_linear_solve(A, rhs, _solve, _tsolve, symmetric=True, has_aux=True)
-    return p, iters, jax.lax.stop_gradient(_relative_residual(rhs - A(p), rhs, bn))
+    The primal solve is the warm-started one; the derivative's solve (a
+    ``lax.custom_linear_solve`` inside a ``jax.custom_jvp``) starts from zero and stops at
+    ``tol`` relative to its own right-hand side, for tangents (``jax.jvp``, ``jax.jacfwd``)
+    and, transposed, for cotangents (``jax.grad``). x0, ``bnorm`` (the primal's reference
+    norm), ``tol`` and the preconditioner's arrays are constants of the derivative. (When a
+    custom_linear_solve held the warm-started primal solve, its tangent solve started from
+    the primal's warm start and stopped relative to the primal's norm: inaccurate for a
+    tangent far smaller than the solution, as the derivative of a run in P is.)
+
+    Returns (x, iterations of the primal solve).
+    """
+    if not isinstance(precond, Partial):
+        raise TypeError("krylov_solve: precond must be a jax.tree_util.Partial (as every preconditioner of "
+                        f"jslug.pressure is), got {type(precond).__name__}: wrap it, Partial(fn, *arrays)")
+    bn = jnp.zeros((), rhs.dtype) if bnorm is None else bnorm
+    return _krylov_solve(matvec_fn, krylov, int(max_iter), bool(symmetric), bnorm is not None,
+                         ops, rhs, x0, tol, bn, jax.lax.stop_gradient(precond))
+
+
+@partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2, 3, 4))
+def _krylov_solve(matvec_fn, krylov, max_iter, symmetric, with_bnorm, ops, rhs, x0, tol, bn, precond):
+    return krylov(lambda q: matvec_fn(ops, q), rhs, x0, precond, tol, max_iter, bn if with_bnorm else None)
+
+
+@_krylov_solve.defjvp
+def _krylov_solve_jvp(matvec_fn, krylov, max_iter, symmetric, with_bnorm, primals, tangents):
+    ops, rhs, x0, tol, bn, precond = primals
+    d_ops, d_rhs = tangents[0], tangents[1]
+    x, k = _krylov_solve(matvec_fn, krylov, max_iter, symmetric, with_bnorm, *primals)
+    _, dA_x = jax.jvp(lambda o: matvec_fn(o, x), (ops,), (d_ops,))
+    zero_start = lambda A, b: krylov(A, b, None, precond, tol, max_iter)[0]
+    dx = jax.lax.custom_linear_solve(lambda q: matvec_fn(ops, q), d_rhs - dA_x, zero_start, zero_start,
+                                     symmetric=symmetric)
+    return (x, k), (dx, np.zeros(np.shape(k), jax.dtypes.float0))
 
 
 def _relative_residual(res, rhs, bnorm=None):
@@ -818,7 +869,8 @@ def bicgstab(A, b, x0, precond, tol, max_iter, bnorm=None, restarts=BICGSTAB_RES
         x, k = sweep(x, r, k)
         return x, b - A(x), k, j + 1
 
-    x, _, k, _ = jax.lax.while_loop(outer_cond, outer_body, (x0, b - A(x0), jnp.int32(0), jnp.int32(0)))
+    x0, r0 = _start(A, b, x0)
+    x, _, k, _ = jax.lax.while_loop(outer_cond, outer_body, (x0, r0, jnp.int32(0), jnp.int32(0)))
     return x, k
 
 
@@ -936,7 +988,8 @@ def gmres(A, b, x0, precond, tol, max_iter, bnorm=None, restart=None):
         x, k = cycle(x, r, k)
         return x, b - A(x), k
 
-    x, _, k = jax.lax.while_loop(outer_cond, outer_body, (x0, b - A(x0), jnp.int32(0)))
+    x0, r0 = _start(A, b, x0)
+    x, _, k = jax.lax.while_loop(outer_cond, outer_body, (x0, r0, jnp.int32(0)))
     return x, k
 
 
@@ -972,19 +1025,22 @@ def solve_coupled(sys: PoissonSystem, cpl: CouplingRows, rhs, p_guess, tol, max_
     is_row = row_of < cpl.rows.shape[0]
     inv_scale = 1.0 / jax.lax.stop_gradient(cpl.scale)
     # the base preconditioner is the identity on non-Poisson rows (its coarse space is zero there)
-    precond = lambda r: jnp.where(is_row, inv_scale * r, base(r))
+    precond = Partial(_apply_rows_then, is_row, inv_scale, base)
     rhs = rhs.at[cpl.rows].set(cpl.scale * cpl.rhs, mode="drop")
-    x0 = jax.lax.stop_gradient(jnp.where(sys.unknown | is_row, p_guess, rhs))
-    A = lambda q: coupled_matvec(sys, cpl, q, row_of)
+    sys_c, cpl_c, rhs_c = jax.lax.stop_gradient((sys, cpl, rhs))
+    A_c = lambda q: coupled_matvec(sys_c, cpl_c, q, row_of)
+    x0 = jnp.where(sys_c.unknown | is_row, jax.lax.stop_gradient(p_guess), rhs_c)
     if drop_worse_guess:
-        x0 = jax.lax.stop_gradient(_drop_worse_guess(A, rhs, x0, jnp.where(sys.unknown | is_row, 0.0, rhs)))
+        x0 = _drop_worse_guess(A_c, rhs_c, x0, jnp.where(sys_c.unknown | is_row, 0.0, rhs_c))
     bn = None if rhs_norm is None else jax.lax.stop_gradient(rhs_norm)
+    p, iters = krylov_solve(_coupled_matvec_of, krylov, (sys, cpl, row_of), rhs, x0, precond, tol, max_iter, bn)
+    return p, iters, _relative_residual(rhs_c - A_c(jax.lax.stop_gradient(p)), rhs_c, bn)
 
-    def _solve(Aop, b):
-        return krylov(Aop, b, x0, precond, tol, max_iter, bn)
 
-    def _tsolve(Aop, b):
-        return krylov(Aop, b, jnp.zeros_like(b), precond, tol, max_iter)
+def _apply_rows_then(is_row, inv_scale, base, r):
+    return jnp.where(is_row, inv_scale * r, base(r))
 
-    p, iters = jax.lax.custom_linear_solve(A, rhs, _solve, _tsolve, symmetric=False, has_aux=True)
-    return p, iters, jax.lax.stop_gradient(_relative_residual(rhs - A(p), rhs, bn))
+
+def _coupled_matvec_of(ops, q):
+    sys, cpl, row_of = ops
+    return coupled_matvec(sys, cpl, q, row_of)

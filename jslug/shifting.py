@@ -20,7 +20,7 @@ import jax.numpy as jnp
 
 from .free_surface import LAMBDA_INTERIOR, LAMBDA_SURFACE
 from .kernels import SUPPORT_PER_H, wendland
-from .operators import Pairs, safe_norm
+from .operators import Pairs, safe_norm, safe_sqrt
 
 
 def shift_displacement(pairs: Pairs, v, lam, normal, V, h, d, dt, A, R=0.2, n=4, max_fraction=0.1):
@@ -33,7 +33,7 @@ def shift_displacement(pairs: Pairs, v, lam, normal, V, h, d, dt, A, R=0.2, n=4,
     near_surface = lam <= LAMBDA_INTERIOR
     dr_n = jnp.sum(dr * normal, axis=-1, keepdims=True) * normal
     dr = jnp.where(near_surface[:, None], dr - dr_n, dr)
-    mag = jnp.sqrt(jnp.sum(dr * dr, axis=-1))
+    mag = safe_sqrt(jnp.sum(dr * dr, axis=-1))  # zero where nothing shifts (a finite derivative there)
     cap = max_fraction * h
     limited = mag > cap
     scale = jnp.where(limited, cap / jnp.where(limited, mag, 1.0), 1.0)

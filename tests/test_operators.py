@@ -147,6 +147,26 @@ def test_regularized_inverse_singular_cases():
     np.testing.assert_allclose(np.asarray(inv), np.linalg.inv(np.asarray(A)), rtol=1e-12, atol=1e-12)
 
 
+def test_regularized_inverse_is_exact_and_differentiable_where_gamma_is_isotropic():
+    """Gamma = c I (the bulk of a lattice) and Gamma = 0: finite derivatives both ways (the
+    square roots of the eigenvalue gap and of the smallest eigenvalue have an infinite
+    derivative at zero: a run's jvp was NaN from its first step), and a smallest singular
+    value without cancellation (sqrt(tr^2 / 4 - det) lost half the digits: 1e-8 where Gamma
+    is 1e-16 off isotropic)."""
+    G = jnp.asarray([np.eye(2), 0.7 * np.eye(2), np.zeros((2, 2)), np.eye(2) + 1e-16 * np.ones((2, 2))])
+    f = lambda G: jnp.sum(operators.regularized_inverse(G)[0] * jnp.arange(4.0).reshape(2, 2)) \
+        + jnp.sum(operators.regularized_inverse(G)[1] ** 2)
+    g = jax.grad(f)(G)
+    _, t = jax.jvp(f, (G,), (jnp.ones_like(G),))
+    assert np.all(np.isfinite(np.asarray(g))) and np.isfinite(float(t))
+    np.testing.assert_allclose(float(t), float(jnp.sum(g)), rtol=1e-12)
+    # Gamma = c I + eps E, E symmetric: singular values c + eps (1 -+ 1) for E = [[1, 1], [1, 1]]
+    for eps in (1e-9, 1e-12):
+        Ge = jnp.asarray(np.eye(2) + eps * np.ones((2, 2)))[None]
+        smin = float(operators.regularized_inverse(Ge)[1][0])
+        assert abs(smin - 1.0) <= 4e-16, (eps, smin - 1.0)
+
+
 def test_regularized_inverse_gain_bounded_and_continuous(rng):
     """Over the whole transition band the gain stays bounded (about 1/s0) and varies continuously."""
     s = np.linspace(0.0, 0.5, 2001)

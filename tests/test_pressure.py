@@ -111,6 +111,41 @@ def test_reported_residual_is_true_residual(tank):
     assert np.all(pn[~unk & np.asarray(s1.active)] == 0.0)
 
 
+def test_solve_derivatives_forward_and_reverse_match_differences_from_a_warm_start(tank):
+    """d p / d theta of the PPE solve, the operator and the source both depending on theta,
+    with a warm start and a reference norm (as in a step): jax.jvp, jax.grad and a central
+    difference agree. The tangent is 1e-4 of the solution's scale, as the derivative of a
+    run in P is; the tangent and adjoint solves start from zero at their own tolerance."""
+    cfg, prm, s0, s1 = tank["cfg"], tank["prm"], tank["s0"], tank["s1"]
+    S = _system(cfg, prm, s0, s0.v)
+    unknown = S["unknown"]
+    w = jnp.linspace(0.5, 1.5, unknown.shape[0])
+    w_pad = jnp.concatenate([w, jnp.zeros(1)])
+
+    def outcome(th, tol):
+        # pair coefficients scaled by 1 + 1e-4 theta (w_i + w_j) (kept symmetric), the source
+        # by 1 + 2e-4 theta
+        coef = S["coef"] * (1.0 + 1e-4 * th * (w[:, None] + w_pad[jnp.minimum(S["nb_src"], w.shape[0])]))
+        sys_, rhs = pressure.assemble(coef, S["nb_src"], S["nb_off"], unknown, jnp.zeros_like(w),
+                                      S["source"] * (1.0 + 2e-4 * th))
+        guess = jax.lax.stop_gradient(s1.p * 0.999)
+        p, _, res = pressure.solve(sys_, rhs, guess, tol, 4000, rhs_norm=10.0 * jnp.linalg.norm(rhs))
+        return jnp.sum(w * p)
+
+    th0 = 1.0
+    fwd = float(jax.jit(lambda t: jax.jvp(lambda u: outcome(u, 1e-10), (t,), (1.0,))[1])(th0))
+    rev = float(jax.jit(jax.grad(lambda t: outcome(t, 1e-10)))(th0))
+    f_tight = jax.jit(lambda t: outcome(t, 1e-13))
+    central = lambda h: (float(f_tight(th0 + h)) - float(f_tight(th0 - h))) / (2 * h)
+    # central differences converge to the derivatives as h^2 (measured 6.3e-8, 1.6e-8, 3.9e-9
+    # off at h = 1, 0.5, 0.25): Richardson's extrapolation of h = 1 and 0.5 (measured: both
+    # derivatives 1.8e-11 off it)
+    fd = (4.0 * central(0.5) - central(1.0)) / 3.0
+    print("|fwd/fd - 1|", abs(fwd / fd - 1), "|rev/fd - 1|", abs(rev / fd - 1))
+    assert abs(fwd / fd - 1) < 1e-9, (fwd, fd)
+    assert abs(rev / fd - 1) < 1e-9, (rev, fd)
+
+
 def test_coarse_preconditioner_same_pressure(tank):
     cfg, prm, s0, s1, info = tank["cfg"], tank["prm"], tank["s0"], tank["s1"], tank["info"]
     # the scene default 'auto', resolved at build from the tank's extent, used by the fixture's step

@@ -101,6 +101,7 @@ def test_jacobian_matches_central_differences(run, jacobian):
         qm[nm] -= h
         return (np.asarray(fn(qp)[1]) - np.asarray(fn(qm)[1])) / (2 * h)
 
+    out0 = np.asarray(fn(q0)[1])
     for nm in ("P", "f", "theta"):
         fd = central(nm, steps[nm])
         ad = np.asarray(jac[nm])
@@ -116,7 +117,13 @@ def test_jacobian_matches_central_differences(run, jacobian):
         # 2e) is added to the bound: a change of round-off alone took the inner length's
         # |AD / FD - 1| in P from 1.1e-8 to 5.2e-8 (against 5e-8) while FD(h/2) moved from
         # FD(h) by 1.5e-7
-        allowed = np.asarray(rtol[nm]) + 2 * np.abs(half - fd) / np.abs(fd)
+        # and the outcomes' own round-off r, which moves the difference by up to 2 r / (2 h):
+        # the inner length moved by 1.9e-15 m (2.1e-14 of it) when the pressure solve's code
+        # was reorganised (same arithmetic), its difference in P by 1.3e-7 of itself at
+        # h = 0.0625 Pa, while FD(h/2) and FD(h) moved together (|FD(h/2) - FD(h)| fell
+        # from 1.5e-7 to 1.3e-9 of FD): r is taken as 5e-14 of each outcome
+        roundoff = 2 * 5e-14 * np.abs(out0) / (2 * steps[nm]) / np.abs(fd)
+        allowed = np.asarray(rtol[nm]) + 2 * np.abs(half - fd) / np.abs(fd) + roundoff
         err = np.abs(ad - fd) / np.abs(fd)
         print(nm, "|AD/FD - 1|:", err, "allowed:", allowed)
         assert np.all(err <= allowed), (nm, err, allowed)
@@ -124,6 +131,21 @@ def test_jacobian_matches_central_differences(run, jacobian):
     # friction and a steeper rise slow the slug
     assert float(jac["P"][0]) > 0 and float(jac["P"][2]) > 0
     assert float(jac["f"][0]) < 0 and float(jac["theta"][0]) < 0
+
+
+def test_forward_mode_matches_reverse_mode(run, jacobian):
+    # one jvp along a direction in (P, f, theta), against the reverse-mode Jacobian's columns
+    # combined the same way. The run starts on a lattice, where Gamma is isotropic: the square
+    # roots there once had infinite derivatives, and a forward-mode derivative of an 18-row slug's
+    # run was NaN from its first step
+    _, _, raw, q0 = run
+    dq = {"P": 1.0, "f": 1e-2, "theta": 1e-2}
+    t = jax.jit(lambda q: jax.jvp(lambda u: _outcomes(raw(u)), (q,), (dq,))[1])(q0)
+    t = np.asarray(t)
+    combined = sum(dq[nm] * np.asarray(jacobian[nm]) for nm in dq)
+    assert np.all(np.isfinite(t))
+    # measured (in P alone) 1e-12 to 1.9e-11 relative per outcome; asserted 1e-9
+    np.testing.assert_allclose(t, combined, rtol=1e-9, atol=0)
 
 
 def test_checkpointing_does_not_change_the_gradient(run, jacobian):

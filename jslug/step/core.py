@@ -25,7 +25,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .. import geometry, neighbors
+from .. import geometry, neighbors, operators
 from ..effects import registry as effect_registry
 from ..effects import scope
 from . import stages
@@ -194,7 +194,7 @@ def make_step(cfg: StepConfig, *, scheme=None, linear_solver=None, model=None):
         for name, record in recorders:                                     # Eq. (14)
             with scope(name):
                 rec.update(record(cfg, fr, sol.p, v_new, parked, hs_rec, prm))
-        cfl = dt * jnp.sqrt(jnp.max(jnp.sum(v_new * v_new, axis=-1))) / cfg.h
+        cfl = dt * operators.safe_sqrt(jnp.max(jnp.sum(v_new * v_new, axis=-1))) / cfg.h
         status, fault = stages.check(cfg, state, nl, x_new, v_new, sol.p, b.active, stages.pressure_failed(sol, prm),
                                      cfl, b.status | dt_status | solve_status | end_status, bad_outside)
         new = State(x_new, v_new, sol.p, b.active, surface, upstream, state.t + dt, state.step + 1, nl,

@@ -135,7 +135,7 @@ def time_step(cfg, prm, v, t, t_stop):
     """(dt, status bits): the fixed dt, or the CFL step of an adaptive run (clipped to t_stop)."""
     if not cfg.time.adaptive_dt:
         return prm.dt, jnp.int32(0)
-    vmax = jnp.sqrt(jnp.max(jnp.sum(v * v, axis=-1)))
+    vmax = operators.safe_sqrt(jnp.max(jnp.sum(v * v, axis=-1)))  # zero at rest
     dt = jnp.minimum(prm.dt, cfg.time.cfl_target * cfg.h / jnp.maximum(vmax, 1e-12))
     status = jnp.where(dt < cfg.time.dt_floor * prm.dt, Status.DT_COLLAPSED, 0)
     if t_stop is not None:
