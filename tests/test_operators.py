@@ -156,14 +156,14 @@ def test_regularized_inverse_is_exact_and_differentiable_where_gamma_is_isotropi
     G = jnp.asarray([np.eye(2), 0.7 * np.eye(2), np.zeros((2, 2)), np.eye(2) + 1e-16 * np.ones((2, 2))])
     f = lambda G: jnp.sum(operators.regularized_inverse(G)[0] * jnp.arange(4.0).reshape(2, 2)) \
         + jnp.sum(operators.regularized_inverse(G)[1] ** 2)
-    g = jax.grad(f)(G)
-    _, t = jax.jvp(f, (G,), (jnp.ones_like(G),))
+    g = jax.jit(jax.grad(f))(G)
+    _, t = jax.jit(lambda G: jax.jvp(f, (G,), (jnp.ones_like(G),)))(G)
     assert np.all(np.isfinite(np.asarray(g))) and np.isfinite(float(t))
     np.testing.assert_allclose(float(t), float(jnp.sum(g)), rtol=1e-12)
     # Gamma = c I + eps E, E symmetric: singular values c + eps (1 -+ 1) for E = [[1, 1], [1, 1]]
     for eps in (1e-9, 1e-12):
         Ge = jnp.asarray(np.eye(2) + eps * np.ones((2, 2)))[None]
-        smin = float(operators.regularized_inverse(Ge)[1][0])
+        smin = float(jax.jit(operators.regularized_inverse)(Ge)[1][0])
         assert abs(smin - 1.0) <= 4e-16, (eps, smin - 1.0)
 
 
