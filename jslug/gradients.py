@@ -10,8 +10,9 @@ O(n_chunks x state + chunk x per-step residuals) instead of O(n_steps x per-step
 residuals), so long runs fit in memory at about one extra forward pass of cost.
 
 What is differentiated, and what is held fixed:
-- The PPE solves are differentiated implicitly (``lax.custom_linear_solve``, see
-  :mod:`jslug.pressure`).
+- The PPE solves are differentiated implicitly (:func:`jslug.pressure.krylov_solve`: a
+  ``jax.custom_jvp`` around the warm-started solve whose tangent, and transposed its
+  adjoint, is a zero-start ``lax.custom_linear_solve`` with the same operator).
 - The neighbour lists (built under ``stop_gradient``), the free-surface flags, the
   rebuild decisions, the wall collisions and the hybrid bookkeeping are discrete.
   They are constants of the derivative. The gradient is therefore that of the run

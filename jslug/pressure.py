@@ -728,6 +728,8 @@ def krylov_solve(matvec_fn, krylov, ops, rhs, x0, precond, tol, max_iter: int, b
     the primal's warm start and stopped relative to the primal's norm: inaccurate for a
     tangent far smaller than the solution, as the derivative of a run in P is.)
 
+    ``max_iter`` must be a Python int (static), as ``matvec_fn`` and ``krylov`` are.
+
     Returns (x, iterations of the primal solve).
     """
     if not isinstance(precond, Partial):
@@ -1025,6 +1027,9 @@ def solve_coupled(sys: PoissonSystem, cpl: CouplingRows, rhs, p_guess, tol, max_
     is_row = row_of < cpl.rows.shape[0]
     inv_scale = 1.0 / jax.lax.stop_gradient(cpl.scale)
     # the base preconditioner is the identity on non-Poisson rows (its coarse space is zero there)
+    if not isinstance(base, Partial):
+        raise TypeError("solve_coupled: precond must be a jax.tree_util.Partial (as every preconditioner of "
+                        f"jslug.pressure is), got {type(base).__name__}: wrap it, Partial(fn, *arrays)")
     precond = Partial(_apply_rows_then, is_row, inv_scale, base)
     rhs = rhs.at[cpl.rows].set(cpl.scale * cpl.rhs, mode="drop")
     sys_c, cpl_c, rhs_c = jax.lax.stop_gradient((sys, cpl, rhs))

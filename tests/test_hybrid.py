@@ -102,6 +102,24 @@ def test_coupled_solve_matches_dense_and_its_gradient(rng, method):
         fd = (loss(z + e) - loss(z - e)) / (2 * eps)
         np.testing.assert_allclose(float(g[a]), float(fd), rtol=1e-6)
 
+    # in the operator too (the dA p term: the Poisson coefficients and the coupling weights),
+    # forward mode against reverse mode and a central difference, from a warm start
+    def loss_op(t):
+        sys_t, rhs_t = pressure.assemble(jnp.asarray(coef) * (1 + t), jnp.asarray(nb), jnp.zeros((n, nb.shape[1])),
+                                         jnp.asarray(unknown), jnp.asarray(p_known), jnp.asarray(source),
+                                         unknown_cols=jnp.asarray(cols))
+        cpl_t = cpl._replace(w=cpl.w * (1 + 2 * t))
+        q, _, _ = pressure.solve_coupled(sys_t, cpl_t, rhs_t, jax.lax.stop_gradient(p) * 0.99, 1e-12, 500,
+                                         method=method)
+        return jnp.sum(q * q * jnp.arange(n))
+    t0 = 0.05
+    rev = float(jax.jit(jax.grad(loss_op))(t0))
+    fwd = float(jax.jit(lambda t: jax.jvp(loss_op, (t,), (1.0,))[1])(t0))
+    f_op = jax.jit(loss_op)
+    fd = (float(f_op(t0 + eps)) - float(f_op(t0 - eps))) / (2 * eps)
+    np.testing.assert_allclose(fwd, rev, rtol=1e-9)
+    np.testing.assert_allclose(rev, fd, rtol=1e-6)
+
 
 def test_coupled_solve_keeps_a_good_warm_start_and_drops_a_bad_one(rng):
     """``drop_worse_guess`` judges a warm start with the coupled operator. Judged with the

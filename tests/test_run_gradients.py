@@ -118,8 +118,8 @@ def test_jacobian_matches_central_differences(run, jacobian):
         # |AD / FD - 1| in P from 1.1e-8 to 5.2e-8 (against 5e-8) while FD(h/2) moved from
         # FD(h) by 1.5e-7
         # and the outcomes' own round-off r, which moves the difference by up to 2 r / (2 h):
-        # the inner length moved by 1.9e-15 m (2.1e-14 of it) when the pressure solve's code
-        # was reorganised (same arithmetic), its difference in P by 1.3e-7 of itself at
+        # the inner length moved by 1.9e-15 m (2.1e-14 of it) with a round-off change (the
+        # regularised inverse's new eigenvalue-gap formula), its difference in P by 1.3e-7 of itself at
         # h = 0.0625 Pa, while FD(h/2) and FD(h) moved together (|FD(h/2) - FD(h)| fell
         # from 1.5e-7 to 1.3e-9 of FD): r is taken as 5e-14 of each outcome
         roundoff = 2 * 5e-14 * np.abs(out0) / (2 * steps[nm]) / np.abs(fd)
