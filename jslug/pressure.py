@@ -732,12 +732,16 @@ def krylov_solve(matvec_fn, krylov, ops, rhs, x0, precond, tol, max_iter: int, b
 
     Returns (x, iterations of the primal solve).
     """
-    if not isinstance(precond, Partial):
-        raise TypeError("krylov_solve: precond must be a jax.tree_util.Partial (as every preconditioner of "
-                        f"jslug.pressure is), got {type(precond).__name__}: wrap it, Partial(fn, *arrays)")
+    _require_partial("krylov_solve", precond)
     bn = jnp.zeros((), rhs.dtype) if bnorm is None else bnorm
     return _krylov_solve(matvec_fn, krylov, int(max_iter), bool(symmetric), bnorm is not None,
                          ops, rhs, x0, tol, bn, jax.lax.stop_gradient(precond))
+
+
+def _require_partial(where, precond):
+    if not isinstance(precond, Partial):
+        raise TypeError(f"{where}: precond must be a jax.tree_util.Partial (as every preconditioner of "
+                        f"jslug.pressure is), got {type(precond).__name__}: wrap it, Partial(fn, *arrays)")
 
 
 @partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2, 3, 4))
@@ -1027,9 +1031,7 @@ def solve_coupled(sys: PoissonSystem, cpl: CouplingRows, rhs, p_guess, tol, max_
     is_row = row_of < cpl.rows.shape[0]
     inv_scale = 1.0 / jax.lax.stop_gradient(cpl.scale)
     # the base preconditioner is the identity on non-Poisson rows (its coarse space is zero there)
-    if not isinstance(base, Partial):
-        raise TypeError("solve_coupled: precond must be a jax.tree_util.Partial (as every preconditioner of "
-                        f"jslug.pressure is), got {type(base).__name__}: wrap it, Partial(fn, *arrays)")
+    _require_partial("solve_coupled", base)
     precond = Partial(_apply_rows_then, is_row, inv_scale, base)
     rhs = rhs.at[cpl.rows].set(cpl.scale * cpl.rhs, mode="drop")
     sys_c, cpl_c, rhs_c = jax.lax.stop_gradient((sys, cpl, rhs))

@@ -117,8 +117,9 @@ def test_coupled_solve_matches_dense_and_its_gradient(rng, method):
     fwd = float(jax.jit(lambda t: jax.jvp(loss_op, (t,), (1.0,))[1])(t0))
     f_op = jax.jit(loss_op)
     fd = (float(f_op(t0 + eps)) - float(f_op(t0 - eps))) / (2 * eps)
-    np.testing.assert_allclose(fwd, rev, rtol=1e-9)
-    np.testing.assert_allclose(rev, fd, rtol=1e-6)
+    # measured |fwd / rev - 1| 1.1e-13 (gmres), 2.6e-12 (bicgstab); |rev / fd - 1| 3.5e-10, 8e-10
+    np.testing.assert_allclose(fwd, rev, rtol=8e-12)
+    np.testing.assert_allclose(rev, fd, rtol=2.5e-9)
 
 
 def test_coupled_solve_keeps_a_good_warm_start_and_drops_a_bad_one(rng):

@@ -159,7 +159,7 @@ def test_regularized_inverse_is_exact_and_differentiable_where_gamma_is_isotropi
     g = jax.jit(jax.grad(f))(G)
     _, t = jax.jit(lambda G: jax.jvp(f, (G,), (jnp.ones_like(G),)))(G)
     assert np.all(np.isfinite(np.asarray(g))) and np.isfinite(float(t))
-    np.testing.assert_allclose(float(t), float(jnp.sum(g)), rtol=1e-12)
+    np.testing.assert_allclose(float(t), float(jnp.sum(g)), rtol=1e-12)  # measured 0 (equal)
     # Gamma = c I + eps E, E symmetric: singular values c + eps (1 -+ 1) for E = [[1, 1], [1, 1]]
     for eps in (1e-9, 1e-12):
         Ge = jnp.asarray(np.eye(2) + eps * np.ones((2, 2)))[None]

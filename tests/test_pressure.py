@@ -139,11 +139,11 @@ def test_solve_derivatives_forward_and_reverse_match_differences_from_a_warm_sta
     central = lambda h: (float(f_tight(th0 + h)) - float(f_tight(th0 - h))) / (2 * h)
     # central differences converge to the derivatives as h^2 (measured 6.3e-8, 1.6e-8, 3.9e-9
     # off at h = 1, 0.5, 0.25): Richardson's extrapolation of h = 1 and 0.5 (measured: both
-    # derivatives 1.8e-11 off it)
+    # derivatives 1.8e-11 off it; asserted 6e-11)
     fd = (4.0 * central(0.5) - central(1.0)) / 3.0
     print("|fwd/fd - 1|", abs(fwd / fd - 1), "|rev/fd - 1|", abs(rev / fd - 1))
-    assert abs(fwd / fd - 1) < 1e-9, (fwd, fd)
-    assert abs(rev / fd - 1) < 1e-9, (rev, fd)
+    assert abs(fwd / fd - 1) < 6e-11, (fwd, fd)
+    assert abs(rev / fd - 1) < 6e-11, (rev, fd)
 
 
 def test_coarse_preconditioner_same_pressure(tank):

@@ -144,8 +144,8 @@ def test_forward_mode_matches_reverse_mode(run, jacobian):
     t = np.asarray(t)
     combined = sum(dq[nm] * np.asarray(jacobian[nm]) for nm in dq)
     assert np.all(np.isfinite(t))
-    # measured (in P alone) 1e-12 to 1.9e-11 relative per outcome; asserted 1e-9
-    np.testing.assert_allclose(t, combined, rtol=1e-9, atol=0)
+    # measured 3.8e-14 to 4.8e-12 relative per outcome; asserted 1.5e-11
+    np.testing.assert_allclose(t, combined, rtol=1.5e-11, atol=0)
 
 
 def test_checkpointing_does_not_change_the_gradient(run, jacobian):
