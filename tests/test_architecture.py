@@ -58,9 +58,10 @@ def test_scheme_and_linear_solver_are_parts_the_step_uses():
     ref = _two_steps(cfg, prm, x, v, act)
     new = _two_steps(cfg, prm, x, v, act, scheme=scheme, linear_solver=CountingPCG())
     assert int(ref.status) == 0 and int(new.status) == 0
-    # two steps traced, each with one divergence (Eq. 5), the passes' gradients, Eq. (6), one PPE system
+    # two steps traced, each with one divergence (Eq. 5), the passes' gradient, Eq. (6), one PPE
+    # system; the C correction passes are one lax.scan, so their gradient is traced once a step
     assert calls["divergence"] == 2 and calls["system"] == 2 and calls["pressure_gradient"] == 2
-    assert calls["gradient"] == 2 * cfg.pressure.pressure_corrections
+    assert cfg.pressure.pressure_corrections >= 2 and calls["gradient"] == 2
     for k in ("x", "v", "p"):
         np.testing.assert_array_equal(np.asarray(getattr(new, k)), np.asarray(getattr(ref, k)), err_msg=k)
 

@@ -166,36 +166,34 @@ class HybridModel:
         c_rows, c_src, c_w, c_rhs, layer_n, band_n, support_n = hm.coupling_rows(
             spec, cfg.conduit, fr.x, ctx.bt, ctx.bf, probes, ctx.x_t, ctx.x_f, cfg.H, cfg.V,
             cfg.neighbors.max_neighbors)
-        cut = ctx.bt | ctx.bf
+        engaged = ctx.engaged
+        # one system and one set of passes for both modes: the cut faces are rows of the
+        # system only while engaged (an empty mask otherwise), and each solve picks its
+        # Krylov method, so the passes are traced once, not once a branch of a cond
+        cut = (ctx.bt | ctx.bf) & engaged
+        sys0, parts, pc = self.linear.system(cfg, self.scheme.poisson(cfg, fr, nb_off, unknown & ~cut, cut), s_ax, fr.x)
+        _, _, plain = self.linear.solver(cfg, prm, (sys0, parts, pc))
 
-        def coupled_solver():
-            sys0, parts, pc = self.linear.system(cfg, self.scheme.poisson(cfg, fr, nb_off, unknown & ~cut, cut), s_ax, fr.x)
+        def coupled(system, b, x0, rhs_norm, p_known, drop_worse_guess):
             scale = jnp.sum(jnp.where(sys0.unknown, sys0.diag, 0.0)) / jnp.maximum(jnp.sum(sys0.unknown), 1)
             cpl = pressure.CouplingRows(c_rows, c_src, c_w, c_rhs, scale)
+            return pressure.solve_coupled(system, pressure.coupling_in_unknowns(system, cpl, p_known), b, x0,
+                                          prm.cg_tol, cfg.pressure.max_cg_iter, precond=pick(pc, system),
+                                          rhs_norm=rhs_norm, method=spec.krylov,
+                                          drop_worse_guess=drop_worse_guess)
 
-            def solve(system, b, x0, rhs_norm=None, p_known=None, drop_worse_guess=False):
-                return pressure.solve_coupled(system, pressure.coupling_in_unknowns(system, cpl, p_known), b, x0,
-                                              prm.cg_tol, cfg.pressure.max_cg_iter, precond=pick(pc, system),
-                                              rhs_norm=rhs_norm, method=spec.krylov,
-                                              drop_worse_guess=drop_worse_guess)
-            return sys0, parts, solve
-
-        def plain_solver():
-            # no cut faces, given as an empty mask: both branches of the cond below return
-            # the same structure (the compatible scheme's solution carries the cut)
-            no_cut = jnp.zeros_like(unknown)
-            return self.linear.solver(cfg, prm, self.linear.system(cfg, self.scheme.poisson(cfg, fr, nb_off, unknown,
-                                                                                            no_cut), s_ax, fr.x))
+        def solve(system, b, x0, rhs_norm=None, p_known=None, drop_worse_guess=False):
+            return jax.lax.cond(engaged, lambda: coupled(system, b, x0, rhs_norm, p_known, drop_worse_guess),
+                                lambda: plain(system, b, x0, rhs_norm, p_known, drop_worse_guess))
 
         over_b = ((layer_n > spec.b_capacity) | (strip_n > spec.strip_capacity) | (band_n > spec.band_capacity))
         # a probe support wider than a neighbour list: grow the lists (as for a particle's)
-        engaged = ctx.engaged
         nl = nl._replace(overflow=nl.overflow | jnp.where(engaged & (support_n > cfg.neighbors.max_neighbors),
                                                            Status.NEIGHBORS, 0).astype(jnp.int32),
                          needed=nl.needed._replace(neighbors=jnp.maximum(nl.needed.neighbors,
                                                                          jnp.where(engaged, support_n, 0).astype(jnp.int32))))
         status = jnp.where(engaged & over_b, Status.HYBRID_OVERFLOW, 0)
-        sol = jax.lax.cond(engaged, lambda: passes(coupled_solver()), lambda: passes(plain_solver()))
+        sol = passes((sys0, parts, solve))
         return sol, nl, status, ctx._replace(counts=(layer_n, strip_n, band_n))
 
     def frozen(self, ctx: Split):

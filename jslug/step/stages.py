@@ -245,18 +245,27 @@ def pressure_passes(cfg, scheme: Scheme, fr: Frame, source, nb_off, corr, warm, 
 def _pass_loop(cfg, scheme, fr, nb_off, corr, base, first, warm, one):
     """The first solve (source ``first``) and the correction passes (each from ``base`` and the
     previous pass's pressure): (p, the passes' pressures, iterations, iteration cap hit,
-    last residual, last Dirichlet values)."""
-    p_, iters, res = one(first, fr.p_known, warm[0])
-    cap = iters >= cfg.pressure.max_cg_iter
-    pk = fr.p_known
-    seen = []
-    for k in range(cfg.pressure.pressure_corrections):
-        seen.append(p_)
-        src_k, pk = _correct_with(cfg, scheme, fr, nb_off, corr, base, p_)
-        p_, it_k, res = one(src_k, pk, warm[k + 1])
-        iters = iters + it_k
-        cap = cap | (it_k >= cfg.pressure.max_cg_iter)
-    return p_, (jnp.stack(seen) if seen else None), iters, cap, res, pk
+    last residual, last Dirichlet values).
+
+    The passes are one ``lax.scan`` over the C + 1 solves, so the solve is compiled once
+    whatever C (each copy of a Krylov loop costs seconds of compile time); the correction
+    after the last solve is skipped by a ``lax.cond``, not computed and dropped."""
+    c, cap_at = cfg.pressure.pressure_corrections, cfg.pressure.max_cg_iter
+    if c == 0:
+        p_, iters, res = one(first, fr.p_known, warm[0])
+        return p_, None, iters, iters >= cap_at, res, fr.p_known
+
+    def one_pass(carry, xs):
+        src, pk, iters, cap = carry
+        k, guess = xs
+        p_, it_k, res = one(src, pk, guess)
+        src, pk = jax.lax.cond(k < c, lambda: _correct_with(cfg, scheme, fr, nb_off, corr, base, p_),
+                               lambda: (src, pk))
+        return (src, pk, iters + it_k, cap | (it_k >= cap_at)), (p_, res)
+
+    start = (first, fr.p_known, jnp.zeros((), jnp.int32), jnp.zeros((), bool))
+    (_, pk, iters, cap), (ps, res) = jax.lax.scan(one_pass, start, (jnp.arange(c + 1), jnp.stack(warm[:c + 1])))
+    return ps[c], ps[:c], iters, cap, res[c], pk
 
 
 def compatible_passes(cfg, scheme: Scheme, fr: Frame, source, nb_off, corr, warm, solver, prm) -> PressureSolution:
