@@ -883,25 +883,23 @@ def bicgstab(A, b, x0, precond, tol, max_iter, bnorm=None, restarts=BICGSTAB_RES
 GMRES_RESTART = 32  # Krylov basis size of a GMRES cycle (restarted beyond it)
 
 
-def _givens_column(h, hn, cs, sn, j):
-    """GMRES's new Hessenberg column h (m + 1,) with the rotations (cs, sn) of the columns
-    before j applied, and the rotation that zeroes its subdiagonal entry hn: (the rotated
-    column, its diagonal den at j, c_j, s_j)."""
-    m = cs.shape[0]
+def _givens_column(h, hn, Q, j):
+    """GMRES's new Hessenberg column h (m + 1,) (rows beyond j zero; hn, its subdiagonal entry, apart)
+    rotated by the product Q (m + 1, m + 1) of the rotations of the columns before j, and the
+    rotation that zeroes hn: (the rotated column, Q with that rotation applied).
 
-    def rotate(i, col):
-        a, b = col[i], col[i + 1]
-        use = i < j
-        col = col.at[i].set(jnp.where(use, cs[i] * a + sn[i] * b, a))
-        return col.at[i + 1].set(jnp.where(use, -sn[i] * a + cs[i] * b, b))
-
-    col = jax.lax.fori_loop(0, m, rotate, h)
+    Q is kept as a matrix, so the rotations before j cost one small product, not a loop of
+    j rotations: a loop's steps are kernels of a few flops each, and at a small slug they
+    were most of a hybrid step's time."""
+    col = Q @ h                                  # rows beyond j: Q is the identity there
     a = col[j]
     den = jnp.sqrt(a * a + hn * hn)
     ok = den > 0
     c_j = jnp.where(ok, a / jnp.where(ok, den, 1.0), 1.0)
     s_j = jnp.where(ok, hn / jnp.where(ok, den, 1.0), 0.0)
-    return col.at[j].set(den), c_j, s_j
+    qa, qb = Q[j], Q[j + 1]
+    Q = Q.at[j].set(c_j * qa + s_j * qb).at[j + 1].set(-s_j * qa + c_j * qb)
+    return col.at[j].set(den), Q, c_j, s_j
 
 
 def _upper_solve(R, g, j):
@@ -955,15 +953,14 @@ def gmres(A, b, x0, precond, tol, max_iter, bnorm=None, restart=None):
         V = jnp.zeros((m + 1,) + b.shape, dt).at[0].set(r0 / jnp.where(beta > 0, beta, 1.0))
         R = jnp.zeros((m, m), dt)          # the rotated Hessenberg matrix, upper triangular
         g = jnp.zeros((m + 1,), dt).at[0].set(beta)
-        cs = jnp.zeros((m,), dt)
-        sn = jnp.zeros((m,), dt)
+        Q = jnp.eye(m + 1, dtype=dt)        # the product of the Givens rotations so far
 
         def cond(c):
-            _, _, g, _, _, j, k, lucky = c
+            _, _, g, _, j, k, lucky = c
             return (jnp.abs(g[j]) > thresh) & (j < m) & (k < max_iter) & ~lucky
 
         def body(c):
-            V, R, g, cs, sn, j, k, _ = c
+            V, R, g, Q, j, k, _ = c
             w = A(precond(V[j]))
             h = jnp.tensordot(V, w, axes=w.ndim)             # rows beyond j are zero
             w = w - jnp.tensordot(h, V, axes=1)
@@ -973,14 +970,14 @@ def gmres(A, b, x0, precond, tol, max_iter, bnorm=None, restart=None):
             hn = jnp.sqrt(dot(w, w))
             lucky = hn <= jnp.finfo(dt).eps * jnp.sqrt(dot(h, h))
             V = V.at[j + 1].set(jnp.where(lucky, 0.0, w / jnp.where(hn > 0, hn, 1.0)))
-            col, c_j, s_j = _givens_column(h, hn, cs, sn, j)
+            col, Q, c_j, s_j = _givens_column(h, hn, Q, j)
             R = R.at[:, j].set(col[:m])      # entries beyond j are zero
             gj = g[j]
             g = g.at[j].set(c_j * gj).at[j + 1].set(-s_j * gj)
-            return V, R, g, cs.at[j].set(c_j), sn.at[j].set(s_j), j + 1, k + 1, lucky
+            return V, R, g, Q, j + 1, k + 1, lucky
 
-        init = (V, R, g, cs, sn, jnp.int32(0), k0, jnp.array(False))
-        V, R, g, _, _, j, k, _ = jax.lax.while_loop(cond, body, init)
+        init = (V, R, g, Q, jnp.int32(0), k0, jnp.array(False))
+        V, R, g, _, j, k, _ = jax.lax.while_loop(cond, body, init)
         y = _upper_solve(R, g[:m], j)
         x = x0 + precond(jnp.tensordot(y, V[:m], axes=1))
         return x, k
