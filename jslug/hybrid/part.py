@@ -167,9 +167,10 @@ class HybridModel:
             spec, cfg.conduit, fr.x, ctx.bt, ctx.bf, probes, ctx.x_t, ctx.x_f, cfg.H, cfg.V,
             cfg.neighbors.max_neighbors)
         engaged = ctx.engaged
-        # one system and one set of passes for both modes: the cut faces are rows of the
-        # system only while engaged (an empty mask otherwise), and each solve picks its
-        # Krylov method, so the passes are traced once, not once a branch of a cond
+        # one system and one set of passes for both modes: the cut faces are unknown columns
+        # (whose rows are the coupling rows) only while engaged (bt and bf are empty
+        # otherwise; the mask says so again), and each solve picks its Krylov method, so the
+        # passes are traced once, not once a branch of a cond
         cut = (ctx.bt | ctx.bf) & engaged
         sys0, parts, pc = self.linear.system(cfg, self.scheme.poisson(cfg, fr, nb_off, unknown & ~cut, cut), s_ax, fr.x)
         _, _, plain = self.linear.solver(cfg, prm, (sys0, parts, pc))

@@ -76,7 +76,7 @@ class PCG:
 
     def solver(self, cfg, prm, system):
         """(system, rhs parts, solve) with solve(system, rhs, x0, rhs_norm=None, p_known=None,
-        drop_worse_guess=False) -> (x, iterations, relative residual): PCG with this step's
+        drop_worse_guess=False) -> (x, iterations (int32), relative residual): PCG with this step's
         preconditioner on ``system`` (the scheme's system or the compact one inside it);
         ``drop_worse_guess``: a warm start whose residual exceeds ||rhs|| is replaced by zero."""
         sys0, parts, pc = system
