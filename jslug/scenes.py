@@ -285,9 +285,10 @@ def bozkus_layout(D: float = 0.1, theta: float = 0.08, L_main: float = 12.0, R_e
       ``R_elbow`` (default 2 D, a long-radius elbow) turning down, followed by a straight
       outlet leg of length ``L_out`` (it does not end: the run stops first). With the
       defaults the monitor point (11.965, -0.09) lies in the elbow, 27 mm from the outer
-      wall that the slug hits, 54 degrees into the turn. A tight elbow (R_elbow = D,
-      inner wall radius D/2) throws a one-particle jet along the outer wall of the outlet
-      that the coarse runs do not survive (measured at d = 12.8 mm).
+      wall that the slug hits, 74 degrees into the turn (0.223 m from the arc's centre at
+      (11.75, -0.15)). A tight elbow (R_elbow = D, inner wall radius D/2) throws a
+      one-particle jet along the outer wall of the outlet that the coarse runs do not
+      survive (measured at d = 12.8 mm).
     - upstream: a straight leg of length ``L_up`` descending at ``theta_dip`` below the
       lab horizontal (default 0: horizontal), joined to the main pipe by the lower bend
       of radius ``R_lower`` turning by theta + theta_dip; its low point is the dip.
