@@ -168,10 +168,10 @@ class HybridModel:
             cfg.neighbors.max_neighbors)
         engaged = ctx.engaged
         # one system and one set of passes for both modes: the cut faces are unknown columns
-        # (whose rows are the coupling rows) only while engaged (bt and bf are empty
-        # otherwise; the mask says so again), and each solve picks its Krylov method, so the
-        # passes are traced once, not once a branch of a cond
-        cut = (ctx.bt | ctx.bf) & engaged
+        # (whose rows are the coupling rows) only while engaged (hm.layers leaves bt and bf
+        # empty otherwise), and each solve picks its Krylov method, so the passes are traced
+        # once, not once a branch of a cond
+        cut = ctx.bt | ctx.bf
         sys0, parts, pc = self.linear.system(cfg, self.scheme.poisson(cfg, fr, nb_off, unknown & ~cut, cut), s_ax, fr.x)
         _, _, plain = self.linear.solver(cfg, prm, (sys0, parts, pc))
 
