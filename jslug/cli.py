@@ -97,13 +97,18 @@ def _scene_of(args):
         scene = scene.replace(t_end=float(args.t_end))
     preset = getattr(args, "solver", None)
     if preset is not None:
-        if resume is not None:
-            raise _BadInput("--solver cannot change a resumed run (it continues with its own settings): drop --solver")
         try:
             scene = scene.replace(solver=preset)
         except jslug.SceneError as e:
             raise _BadInput(f"--solver: {e}")
         source += f", solver preset {preset!r}"
+    options = _solver_options(getattr(args, "solver_option", None) or [])
+    if options:
+        try:
+            scene = scene.replace(solver=options)
+        except jslug.SceneError as e:
+            raise _BadInput(f"--solver-option: {e}")
+        source += ", solver " + ", ".join(f"{k} = {v!r}" for k, v in options.items())
     where = f" in {args.scene!r}" if args.scene else ""
     try:
         scene.validate()
@@ -112,6 +117,23 @@ def _scene_of(args):
     except (TypeError, ValueError) as e:
         raise _BadInput(f"invalid scene{where}: {type(e).__name__}: {e}")
     return scene, source
+
+
+def _solver_options(items) -> dict:
+    """``--solver-option KEY=VALUE`` items as a dict; VALUE is read as a TOML value (a number,
+    true/false, a quoted string) or else kept as a bare string."""
+    import tomllib
+    out = {}
+    for item in items:
+        key, eq, text = item.partition("=")
+        key = key.strip()
+        if not eq or not key:
+            raise _BadInput(f"--solver-option {item!r}: give KEY=VALUE, for example --solver-option max_cg_iter=4000")
+        try:
+            out[key] = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[key] = text.strip()
+    return out
 
 
 def cmd_run(args) -> int:
@@ -140,7 +162,9 @@ def cmd_run(args) -> int:
     if resume is None:
         result = jslug.simulate(scene, out=str(h5), progress=not args.no_progress, throw=False)
     else:
-        result = jslug.resume(str(h5), t_end=args.t_end, progress=not args.no_progress, throw=False)
+        changed = args.solver is not None or bool(args.solver_option)
+        result = jslug.resume(str(h5), t_end=args.t_end, solver=scene.solver if changed else None,
+                              progress=not args.no_progress, throw=False)
     wall = time.perf_counter() - t0
 
     code = EXIT_OK if result.status == "completed" else EXIT_FAILED
@@ -381,7 +405,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "outputs are appended to it, the picture goes next to it")
     r.add_argument("--solver", default=None, metavar="PRESET",
                    help="solver preset set over the scene's solver settings: fast, balanced or accurate "
-                        "(see `jslug scenes`)")
+                        "(see `jslug scenes`); with --resume it applies from the resumed output on")
+    r.add_argument("--solver-option", action="append", default=None, metavar="KEY=VALUE",
+                   help="set one solver field (repeatable), for example max_cg_iter=4000; with --resume "
+                        "it applies from the resumed output on and is recorded in the file")
     r.set_defaults(func=cmd_run)
 
     s = sub.add_parser("scenes", help="list preset scenes and variants")

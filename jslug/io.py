@@ -7,8 +7,10 @@ Layout of a result file (M outputs, N particles, S steps, C chunks):
   ``status``, ``fault``, ``timing`` and ``reallocations`` (JSON), ``sigma_ref``;
   the environment of the run: ``jslug_version``, ``jax_version``,
   ``jaxlib_version``, ``device`` (``str(jax.devices()[0])``), ``platform``,
-  ``device_kind``; a resumed run adds ``resumed_with`` (JSON list, the
-  environment of each continuation).
+  ``device_kind``; a resumed run adds ``resumed_with`` (JSON list, one entry per
+  continuation: ``time`` s where it started, ``t_end`` s, ``solver_changes`` (each
+  changed solver field as ``[old, new]``) and its environment); ``scene_toml`` is then
+  the scene the last continuation ran.
 - ``snapshots``: x (M, N, 2) m, v (M, N, 2) m/s, p (M, N) Pa and the flags
   surface, upstream, active, parked (M, N), stored as uint8 0/1 (HDF5 keeps
   numpy booleans as an enum, which XDMF readers cannot read; :func:`read_result`
@@ -180,19 +182,24 @@ class ResultWriter:
         _write_xdmf(self.f, self.path)  # replaces the XDMF file of an earlier run of this path
 
     @classmethod
-    def append(cls, path):
-        """Reopen a result file to append outputs to it (a resumed run)."""
+    def append(cls, path, scene_toml: str | None = None, record: dict | None = None):
+        """Reopen a result file to append outputs to it (a resumed run): ``scene_toml``, the
+        continuing scene, replaces the stored one; ``record`` (the time the continuation
+        starts, its end time, the solver fields it changed) joins its environment in
+        ``resumed_with``."""
         self = cls.__new__(cls)
         self.path = str(path)
         self.f = h5py.File(self.path, "a")
         self.f.attrs["status"] = "running"
         self.f.attrs["fault"] = ""
+        if scene_toml is not None:
+            self.f.attrs["scene_toml"] = scene_toml
         env = environment()
         for k, val in env.items():  # a file of an older jslug: the continuation's environment
             if k not in self.f.attrs:
                 self.f.attrs[k] = val
         resumed = json.loads(self.f.attrs.get("resumed_with", "[]"))
-        self.f.attrs["resumed_with"] = json.dumps(resumed + [env])
+        self.f.attrs["resumed_with"] = json.dumps(resumed + [{**(record or {}), **env}], default=str)
         for g in ("snapshots", "diagnostics", "steps", "chunks"):
             self.f.require_group(g)
         _write_xdmf(self.f, self.path)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -26,7 +26,8 @@ import numpy as np
 from . import diagnostics as diag_mod
 from . import io
 from .driver import Driver, Progress, full_state, runner_for, shrink_capacities
-from .scene import Scene, load_scene
+from .errors import SceneError
+from .scene import Scene, Solver, load_scene
 from .status import describe_fault
 
 
@@ -123,7 +124,8 @@ def load(path) -> Result:
                   monitors=raw.get("monitors", {}))
 
 
-def resume(path, *, t_end: float | None = None, progress: bool = False, throw: bool = True) -> Result:
+def resume(path, *, t_end: float | None = None, solver=None, progress: bool = False,
+           throw: bool = True) -> Result:
     """Continue a stopped or interrupted run from the last output in its HDF5 file.
 
     The file must come from ``simulate(scene, out=path)`` (it holds the scene, the particle
@@ -134,6 +136,18 @@ def resume(path, *, t_end: float | None = None, progress: bool = False, throw: b
     from the stored pressure, so the continuation matches an uninterrupted run to the CG
     tolerance, not bit for bit. A failed run resumed unchanged fails again where it failed;
     ``t_end`` (s) may extend a completed one.
+
+    Args:
+        path: the run's HDF5 file.
+        t_end: a new end time, s (default: the scene's; a later one extends the run).
+        solver: solver settings changed from here on: a preset name ('fast', 'balanced',
+            'accurate'), a dict of :class:`Solver` fields (the others kept) or a
+            :class:`Solver`. For example ``solver={"max_cg_iter": 4000}`` continues a run
+            that failed because a pressure solve hit its iteration cap. The file's scene
+            becomes the changed one (a later resume keeps the change), and the change is
+            recorded in the file's ``resumed_with`` attribute: the time it took effect and
+            each changed field as ``[old, new]``. A capacity set here (``max_neighbors``,
+            ...) replaces the one grown by the run's reallocations.
     """
     import tomllib
     raw = io.read_result(path)
@@ -143,11 +157,24 @@ def resume(path, *, t_end: float | None = None, progress: bool = False, throw: b
     if not snaps or len(snaps.get("x", [])) == 0:
         raise ValueError(f"{path}: the file holds no particle snapshots (run with snapshots=True to be able to resume)")
     n = min(len(snaps["x"]), len(diags["time"]))
+    while n >= 2 and float(diags["time"][n - 1]) <= float(diags["time"][n - 2]):
+        n -= 1  # a failed run of an older jslug stored its last good state twice: resume from the first
     last = {k: np.asarray(v[n - 1]) for k, v in snaps.items()}
     t_last = float(diags["time"][n - 1])
     t_end = scene.t_end if t_end is None else float(t_end)
+    if not (math.isfinite(t_end) and t_end > 0):
+        raise ValueError(f"t_end must be a positive time in s, got {t_end}")
+    before = scene
     if t_end > scene.t_end:
         scene = scene.replace(t_end=t_end)
+    if solver is not None:
+        try:
+            scene = scene.replace(solver=solver)
+            scene.validate()
+        except SceneError as e:
+            raise SceneError(f"resume(solver=...): {e}") from None
+    changed = {f.name: [getattr(before.solver, f.name), getattr(scene.solver, f.name)]
+               for f in fields(Solver) if getattr(before.solver, f.name) != getattr(scene.solver, f.name)}
     if t_last >= t_end * (1 - 1e-12):
         return load(path)
     # outputs beyond the last complete one (an interrupted write) are dropped from the file
@@ -155,7 +182,7 @@ def resume(path, *, t_end: float | None = None, progress: bool = False, throw: b
     reallocs = json.loads(a["reallocations"]) if "reallocations" in a else []
     grow = None
     for r in reallocs:
-        grow = {k: v for k, v in r.items() if k not in ("time", "shrink")}
+        grow = {k: v for k, v in r.items() if k not in ("time", "shrink") and k not in changed}
     if "sigma_ref" in a:
         sigma_ref = float(a["sigma_ref"])
     else:  # an interrupted run (killed before its last attributes): the scene's initial state
@@ -178,7 +205,8 @@ def resume(path, *, t_end: float | None = None, progress: bool = False, throw: b
     out_k = int(math.floor(t_last / scene.output_interval * (1 + 1e-9) + 1e-9)) + 1
     return simulate(scene, t_end=t_end, progress=progress, throw=throw,
                     _resume={"path": str(path), "grow": grow, "sigma_ref": sigma_ref, "make_state": make_state,
-                             "next_output": out_k, "reallocations": reallocs})
+                             "next_output": out_k, "reallocations": reallocs,
+                             "record": {"time": t_last, "t_end": t_end, "solver_changes": changed}})
 
 
 class Recorder:
@@ -229,7 +257,7 @@ class Recorder:
 
     def result(self, scene, status, fault, timing, reallocations, state) -> Result:
         return Result(scene=scene,
-                      snapshots={k: np.stack(v) for k, v in self.snaps.items()} if self.keep_snapshots else {},
+                      snapshots={k: np.stack(v) for k, v in self.snaps.items() if v} if self.keep_snapshots else {},
                       diagnostics={k: np.asarray(v, np.int64 if k in diag_mod.COUNTS else None)
                                    for k, v in self.diags.items()},
                       steps={k: np.concatenate(v) if v else np.zeros(0) for k, v in self.steps.items()},
@@ -322,7 +350,7 @@ def simulate(scene: Scene | str, *, t_end: float | None = None, out=None, progre
     # the volume diagnostic's reference always comes from the scene's initial state
     sigma_ref = r["sigma_ref"] if r else diag_mod.reference_kernel_sum(drv.cfg, drv.state)
     from . import __version__
-    writer = (io.ResultWriter.append(r["path"]) if r else
+    writer = (io.ResultWriter.append(r["path"], scene.to_toml(), r.get("record")) if r else
               io.ResultWriter(out, scene.to_toml(), diag_mod.UNITS, __version__) if out else None)
     rec = Recorder(writer, snapshots)
     if not r:
@@ -359,10 +387,12 @@ def _run_outputs(scene, drv: Driver, rec: Recorder, sigma_ref, t_end, k, progres
             cr = chunk_record(drv.cfg, before, new, raw)
             rec.chunk(cr, wall)
             tot = cr.totals
-            rec.output(drv.cfg, drv.runner.diagnostics(sigma_ref), new, drv.prm,
-                       {"cg_iters": tot["cg_iters_mean"], "cg_iters_max": float(tot["cg_iters_max"]),
-                        "cg_residual": tot["cg_residual_max"], "cfl_max": tot["cfl_max"],
-                        "rebuilds": float(new.rebuilds), "steps": float(new.step)})
+            failed_at_once = bool(int(new.status)) and float(new.t) == float(before.t)
+            if not failed_at_once:  # else the last good state is the previous output's: not stored twice
+                rec.output(drv.cfg, drv.runner.diagnostics(sigma_ref), new, drv.prm,
+                           {"cg_iters": tot["cg_iters_mean"], "cg_iters_max": float(tot["cg_iters_max"]),
+                            "cg_residual": tot["cg_residual_max"], "cfl_max": tot["cfl_max"],
+                            "rebuilds": float(new.rebuilds), "steps": float(new.step)})
             # a chunk that compiled is one the driver left out of run_s: the bar's rates too
             bar.update(float(new.t), int(new.step), cg=tot["cg_iters_mean"], compiled=drv.timing["run_s"] == run_s)
             if int(new.status):

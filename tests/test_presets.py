@@ -84,8 +84,16 @@ def test_cli_solver_option_and_the_fast_preset(tmp_path, capsys):
     assert np.all(fast.steps["cg_residual"] <= 10 * 1e-4)
     assert jslug.cli.main(["run", str(path), "--out", str(out), "--no-progress", "--solver", "quick"]) == 2
     assert "unknown solver preset 'quick'" in capsys.readouterr().err
-    assert jslug.cli.main(["run", "--resume", str(out / "result.h5"), "--solver", "fast", "--no-progress"]) == 2
-    assert "--solver cannot change a resumed run" in capsys.readouterr().err
+    # a resumed run takes changed solver settings (tests/test_resume.py); bad ones fail before it runs
+    assert jslug.cli.main(["run", "--resume", str(out / "result.h5"), "--solver", "quick", "--no-progress"]) == 2
+    assert "unknown solver preset 'quick'" in capsys.readouterr().err
+    assert jslug.cli.main(["run", "--resume", str(out / "result.h5"), "--solver-option", "max_cg_iters=10",
+                           "--no-progress"]) == 2
+    assert "did you mean 'max_cg_iter'" in capsys.readouterr().err
+    assert jslug.cli.main(["run", str(path), "--solver-option", "max_cg_iter", "--no-progress"]) == 2
+    assert "give KEY=VALUE" in capsys.readouterr().err
+    assert jslug.cli.main(["run", str(path), "--solver-option", "cg_tol=-1", "--no-progress"]) == 2
+    assert "solver.cg_tol must be a positive finite number" in capsys.readouterr().err
     assert jslug.cli.main(["scenes"]) == 0
     text = capsys.readouterr().out
     for name in SOLVER_PRESETS:

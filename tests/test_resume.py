@@ -63,6 +63,43 @@ def test_cli_resume_and_a_failed_run_keeps_its_last_good_state(tmp_path, capsys)
         jslug.resume(bad_path)
 
 
+def test_a_run_failed_at_its_iteration_cap_resumes_with_a_raised_cap(tmp_path, capsys):
+    """A run whose pressure solve hits max_cg_iter fails with its last good state kept; resumed
+    with the cap raised (from Python or the command line) it completes, the change is recorded in
+    the file and kept by the file's scene, and the run equals one made with the raised cap."""
+    import json
+
+    import h5py
+    sc = _scene(t_end=0.005)
+    path = tmp_path / "cap.h5"
+    with pytest.raises(jslug.SimulationError, match="raise solver.max_cg_iter"):
+        jslug.simulate(sc.replace(solver=dict(max_cg_iter=4)), out=path)
+    kept = jslug.load(path)
+    assert kept.status == "failed" and list(kept.diagnostics["time"]) == [0.0]  # stored once, not twice
+    with pytest.raises(jslug.SceneError, match="max_cg_iter must be a positive integer"):
+        jslug.resume(path, solver={"max_cg_iter": 0})
+    res = jslug.resume(path, solver={"max_cg_iter": 1000})
+    assert res.status == "completed"
+    whole = jslug.simulate(sc)  # max_cg_iter = 1000 from the start
+    np.testing.assert_allclose(res.diagnostics["time"], whole.diagnostics["time"], rtol=0, atol=1e-12)
+    for key in ("front_position", "front_velocity", "kinetic_energy"):
+        np.testing.assert_allclose(res.diagnostics[key], whole.diagnostics[key], rtol=1e-9, err_msg=key)
+    assert jslug.load(path).scene.solver.max_cg_iter == 1000
+    with h5py.File(path, "r") as f:
+        rec = json.loads(f.attrs["resumed_with"])
+    assert rec[0]["solver_changes"] == {"max_cg_iter": [4, 1000]} and rec[0]["time"] == 0.0
+    # the command line: a preset and one field over it, both recorded
+    assert jslug.cli.main(["run", "--resume", str(path), "--t-end", "0.0075", "--solver", "fast",
+                           "--solver-option", "pressure_corrections=2", "--no-progress"]) == 0
+    assert "solver preset 'fast', solver pressure_corrections = 2" in capsys.readouterr().out
+    with h5py.File(path, "r") as f:
+        rec = json.loads(f.attrs["resumed_with"])
+    assert rec[1]["solver_changes"] == {"cg_tol": [1e-8, 1e-4]} and rec[1]["t_end"] == 0.0075
+    again = jslug.load(path)
+    assert again.scene.solver.cg_tol == 1e-4 and again.scene.t_end == 0.0075
+    assert again.diagnostics["time"][-1] == pytest.approx(0.0075)
+
+
 def test_resumed_hybrid_run_reproduces_the_uninterrupted_one(tmp_path):
     """A hybrid run stopped while the model is engaged resumes with its inner part parked
     again and follows the uninterrupted run."""
