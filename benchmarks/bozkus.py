@@ -77,7 +77,8 @@ def trusted_until(r):
     return t_last - 0.002 if r.status != "completed" else t_last
 
 
-def summarize(r, L0, wall, tag=""):
+def summarize(r, L0, wall, tag="", out=OUT, stem=None):
+    """Elbow, monitor and 1D numbers of one run; draws <out>/<stem>.png (default bozkus_L0=<L0><tag>)."""
     sc = r.scene
     marks = jslug.scenes.bozkus_marks(sc.conduit)
     n = len(sc.particles()[0])
@@ -128,7 +129,8 @@ def summarize(r, L0, wall, tag=""):
            "hybrid_engaged": [float(engaged.min()), float(engaged.max())] if len(engaged) else None,
            "volume_change_max": float(np.max(np.abs(vol / vol[0] - 1))), "layout": marks}
     res["nu"] = sc.nu
-    plot.pipe_figure(r, OUT / f"bozkus_L0={L0:g}{tag}.png", times=[0.0, 0.1, at.get("time", t[-1]) - 0.1,
+    stem = stem or f"bozkus_L0={L0:g}{tag}"
+    plot.pipe_figure(r, Path(out) / f"{stem}.png", times=[0.0, 0.1, at.get("time", t[-1]) - 0.1,
                                                              min(at.get("time", t[-1]) + 0.03, t_ok)])
     return res
 

@@ -123,7 +123,7 @@ def scaling(d, lengths, n_steps, repeats):
     return out
 
 
-def figures(runs, scale_rows, tag=""):
+def figures(runs, scale_rows, tag="", out=OUT):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -146,7 +146,7 @@ def figures(runs, scale_rows, tag=""):
         axes[1, 0].set_ylabel("y (m)")
     axes[0, 1].legend(loc="upper right", fontsize=7, markerscale=4)
     fig.tight_layout()
-    fig.savefig(OUT / f"hybrid_shapes{tag}.png", dpi=130)
+    fig.savefig(Path(out) / f"hybrid_shapes{tag}.png", dpi=130)
     plt.close(fig)
     if not scale_rows:
         return
@@ -160,7 +160,7 @@ def figures(runs, scale_rows, tag=""):
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(OUT / f"hybrid_scaling{tag}.png", dpi=130)
+    fig.savefig(Path(out) / f"hybrid_scaling{tag}.png", dpi=130)
     plt.close(fig)
 
 
