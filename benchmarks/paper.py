@@ -500,13 +500,18 @@ def curve_figures(S, out):
                 if "fit" in ls else None
             plot_inner_length(axes[0], s["curves"]["travel"], s["curves"]["inner_length"],
                               est if P == 1e6 else None)
+            axes[0].lines[-2 if est is not None and P == 1e6 else -1].set(
+                label=f"SPH inner length, P = {P:.0e} Pa", color="0.3" if P == 1e6 else "tab:blue")
+            axes[0].legend(fontsize=7)
             if P == 1e6:
                 le = NS(x_mid=ls["x_mid"], beta_series=ls["beta"], beta=ls["fit"]) if "fit" in ls else None
                 ts = s.get("tail_series", {})
                 te = NS(x=ts["x"], beta=ts["beta"]) if "x" in ts else None
                 v = [num(x) for x in (s["estimates"].get("velocity fit") or [None])]
                 plot_beta_estimates(axes[1], le, te, NS(beta=v[0]) if math.isfinite(v[0]) else None)
-        axes[0].set_title("Fig. 6a: inner length (both P)")
+        if sec4[1][1] is None:
+            axes[1].text(0.5, 0.5, "P = 1e6 Pa: not run", ha="center", transform=axes[1].transAxes)
+        axes[0].set_title("Fig. 6a: inner length")
         axes[1].set_title("Fig. 6b: beta at P = 1e6 Pa")
         fig.tight_layout()
         fig.savefig(out / "paper_fig6.png", dpi=110)

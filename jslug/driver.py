@@ -56,9 +56,11 @@ class FixedDt:
         """``run(state, prm) -> (state, StepInfo stacked over the steps)``.
 
         ``masked``: ``run(state, prm, n_take)`` takes the first ``n_take`` (traced, at most
-        ``n_steps``) of its ``n_steps`` steps; the rest leave the state as it is (a
-        ``lax.cond``, so they cost nothing) and their StepInfo rows repeat its time with
-        ``dt = 0``, which the records drop like a frozen step's. A run's shorter last chunk
+        ``n_steps``) of its ``n_steps`` steps, and none after a step that failed (its
+        status bits set); the rest leave the state as it is (a ``lax.cond``, so they cost
+        nothing: before, every step after a failure solved the failed step again, to its
+        iteration cap when the pressure solve had failed) and their StepInfo rows repeat
+        its time with ``dt = 0``, which the records drop like a frozen step's. A run's shorter last chunk
         (``t_end`` off the output grid) then reuses the program of its full chunks instead
         of compiling its own. The step is traced once (``jax.make_jaxpr``); its jaxpr is the
         taken branch.
@@ -82,7 +84,7 @@ class FixedDt:
                 return s, info._replace(t=s.t)
 
             def body(s, i):
-                return jax.lax.cond(i < n_take, take, idle, s)
+                return jax.lax.cond((i < n_take) & (s.status == 0), take, idle, s)
             return jax.lax.scan(body, state, jnp.arange(n_steps))
         return run_masked
 

@@ -76,6 +76,15 @@ def test_a_run_failed_at_its_iteration_cap_resumes_with_a_raised_cap(tmp_path, c
         jslug.simulate(sc.replace(solver=dict(max_cg_iter=4)), out=path)
     kept = jslug.load(path)
     assert kept.status == "failed" and list(kept.diagnostics["time"]) == [0.0]  # stored once, not twice
+    # the chunk stops at the failed step: the steps after it are idle, they do not solve it again
+    import jax.numpy as jnp
+    from jslug.driver import runner_for
+    cfg, prm, x, v, act = sc.replace(solver=dict(max_cg_iter=4)).build()
+    runner = runner_for(cfg)
+    n = int(round(sc.output_interval / sc.dt))  # simulate's chunk: its compiled program again
+    new, info = runner.fixed(n, masked=True)(runner.init(x, v, act, prm), prm, jnp.int32(n))
+    iters = np.asarray(info.cg_iters)
+    assert int(new.status) != 0 and iters[0] >= 4 and np.all(iters[1:] == 0), iters
     with pytest.raises(jslug.SceneError, match="max_cg_iter must be a positive integer"):
         jslug.resume(path, solver={"max_cg_iter": 0})
     res = jslug.resume(path, solver={"max_cg_iter": 1000})
