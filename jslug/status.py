@@ -59,6 +59,14 @@ def is_overflow(code) -> bool:
     return bool(int(code) & OVERFLOW)
 
 
+def _grid_across(scene) -> int:
+    """Nodes across the conduit of the scene's coarse space (1: axial hats only)."""
+    try:
+        return int(scene.coarse_grid()[1])
+    except Exception:  # a scene that cannot say (no particles, a bare conduit): no advice
+        return 1
+
+
 def describe_fault(fault, scene=None, cfl=None) -> str:
     """Human-readable diagnosis of ``State.fault`` (step, particle, bit | quantity << 16).
 
@@ -138,8 +146,12 @@ def fault_fix(bit: int, scene, cfl=None) -> str:
         return fix + ("; in float32 try solver.dtype = 'float64'" if s.dtype == "float32" else "")
     if bit == Status.CG_NOT_CONVERGED:
         fix = (f"raise solver.max_cg_iter (now {s.max_cg_iter}) or loosen solver.cg_tol (now {s.cg_tol:g})"
-               + ("; set solver.coarse_nodes = 'auto' (the coarse-space preconditioner)" if s.coarse_nodes == 0 else ""))
-        return fix + "; a solve that fails after a particle ran away points at the run-away instead"
+               + ("; set solver.coarse_nodes = 'auto' (the coarse-space preconditioner)" if s.coarse_nodes == 0 else "")
+               + ("; a solve that stalls (more iterations do not help) may converge with solver.coarse_nodes_across"
+                  " = 1 (axial hats only, not the grid across the conduit)"
+                  if _grid_across(scene) > 1 else ""))
+        return (fix + "; a solve that fails after a particle ran away points at the run-away instead; a failed run "
+                "continues with changed solver settings: jslug run --resume FILE --solver-option KEY=VALUE")
     if bit == Status.WALL_CROSSED:
         return (f"a particle moved through a wall in one step: {smaller}; raise solver.wall_gap (now "
                 f"{s.wall_gap}: particles closer than wall_gap d moving towards a wall collide)")

@@ -72,8 +72,10 @@ def test_a_run_failed_at_its_iteration_cap_resumes_with_a_raised_cap(tmp_path, c
     import h5py
     sc = _scene(t_end=0.005)
     path = tmp_path / "cap.h5"
-    with pytest.raises(jslug.SimulationError, match="raise solver.max_cg_iter"):
+    with pytest.raises(jslug.SimulationError, match="raise solver.max_cg_iter") as err:
         jslug.simulate(sc.replace(solver=dict(max_cg_iter=4)), out=path)
+    assert "continues with changed solver settings: jslug run --resume FILE --solver-option" in str(err.value)
+    assert "coarse_nodes_across = 1" not in str(err.value)  # this narrow pipe has axial hats already
     kept = jslug.load(path)
     assert kept.status == "failed" and list(kept.diagnostics["time"]) == [0.0]  # stored once, not twice
     # the chunk stops at the failed step: the steps after it are idle, they do not solve it again
@@ -125,3 +127,19 @@ def test_resumed_hybrid_run_reproduces_the_uninterrupted_one(tmp_path):
     np.testing.assert_allclose(d["time"], w["time"], rtol=0, atol=1e-12)
     for key in ("front_position", "tail_position", "front_velocity", "kinetic_energy", "fluid_volume", "n_parked"):
         np.testing.assert_allclose(d[key], w[key], rtol=1e-6, err_msg=key)
+
+
+def test_a_stalled_solve_on_a_grid_of_hats_is_told_about_axial_hats():
+    """A pressure solve that stalls with the coarse grid across the conduit (a D/d = 20 Sec. 4 run
+    at t = 0.1065 s: more iterations and a looser tolerance did not help, axial hats did) gets that
+    advice, and where the coarse space already has axial hats only it does not."""
+    import numpy as np
+
+    from jslug.status import Status, describe_fault
+    wide = jslug.scenes.horizontal_slug("sec4-p1e5", L0=0.05, d=0.0005)
+    assert wide.coarse_grid()[1] == 3
+    fault = np.array([25435, 0, int(Status.CG_NOT_CONVERGED)])
+    assert "solver.coarse_nodes_across = 1" in describe_fault(fault, wide)
+    assert "--solver-option KEY=VALUE" in describe_fault(fault, wide)
+    axial = wide.replace(solver={"coarse_nodes_across": 1})
+    assert "coarse_nodes_across" not in describe_fault(fault, axial)
