@@ -123,7 +123,9 @@ def scaling(d, lengths, n_steps, repeats):
     return out
 
 
-def figures(runs, scale_rows, tag="", out=OUT):
+def figures(runs, scale_rows, tag="", out=OUT, tail_half=None):
+    """Figs. 2-3 (tail and front of both runs at the last output) and the scaling plot; the tail
+    panel spans the liquid's rear end to 0.4 m past x_t, or x_t +- ``tail_half`` (m) if given."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -132,7 +134,9 @@ def figures(runs, scale_rows, tag="", out=OUT):
     for col, (res, label) in enumerate(((f, "full"), (h, "hybrid"))):
         sn = res.snapshots
         x, surf, parked = sn["x"][-1], sn["surface"][-1], sn["parked"][-1]
-        for row, (lo, hi) in enumerate(((res["tail_position"][-1] - 0.02, res["x_t"][-1] + 0.4),
+        tail = ((res["tail_position"][-1] - 0.02, res["x_t"][-1] + 0.4) if tail_half is None
+                else (res["x_t"][-1] - tail_half, res["x_t"][-1] + tail_half))
+        for row, (lo, hi) in enumerate((tail,
                                         (res["x_f"][-1] - 0.4, res["front_position"][-1] + 0.02))):
             ax = axes[row, col]
             m = (x[:, 0] > lo) & (x[:, 0] < hi)

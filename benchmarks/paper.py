@@ -6,8 +6,10 @@ ways) and Sec. 5 (the Bozkus pipe, d = 6 mm, through the elbow). Each run is a s
 benchmarks/paper/, run by ``jslug run`` and continued by ``jslug run --resume`` across sittings;
 the repository keeps one small JSON summary per run (benchmarks/results/paper/<name>.json) and
 the figures, never the HDF5 files. The Sec. 4 runs are the D/d = 20 inviscid runs of
-benchmarks/holdup_convergence.py, read in place (its result files, extended towards the
-paper's 22 m of travel with ``--resume --t-end``).
+benchmarks/holdup_convergence.py, read in place from benchmarks/holdup/out/ (extend them
+towards the paper's 22 m of travel with ``jslug run --resume <file> --t-end T``, T the
+t_end of benchmarks/paper/sec4_*.toml); a fresh Sec. 4 run from those scene files must be
+written to that holdup file's folder to be summarised.
 
     python benchmarks/paper.py --write                      # the scene files, benchmarks/paper/*.toml
     jslug run benchmarks/paper/<name>.toml --out benchmarks/paper/out/<name>     # each run
@@ -36,8 +38,8 @@ SUMMARIES = RESULTS / "paper"
 SCHEMA = 1
 #: points kept per stored curve
 CURVE_POINTS = 400
-#: the (B2) slug of beta = 0.04 reaches the paper's 22 m of travel (Fig. 6b) at this time, s
-#: (``jslug.oned.integrate``), plus 5 %
+#: the Sec. 4 runs' travel, m: the paper's Fig. 6b reaches 22 m (:func:`sec4_t_end` is the time
+#: the (B2) slug of beta = 0.04 needs for it)
 SEC4_TRAVEL = 22.0
 
 
@@ -139,22 +141,31 @@ def curves(**arrays):
     return {k: [float(x) for x in np.asarray(v, float)[idx]] for k, v in arrays.items()}
 
 
-def wall_of(res):
-    """Wall time of every sitting, s: the chunks' own times plus each sitting's set-up, compile and
-    first chunk where the file holds them (the last sitting's)."""
-    wall = float(np.nansum(np.asarray(res.chunks["wall_s"]))) if "wall_s" in res.chunks else math.nan
+def wall_of(res, path):
+    """Wall time of a run, s. One sitting: its whole time (set-up and compile, first chunk,
+    stepping, reallocations with their discarded chunks: ``Result.timing``). Resumed: every
+    sitting's good chunks (``chunks/wall_s``) plus the last sitting's set-up and compile;
+    the earlier sittings' set-up and discarded chunks are not stored, so it is a lower bound."""
+    import h5py
     t = res.timing or {}
-    return wall + float(t.get("setup_and_compile_s", 0.0)) + float(t.get("reallocation_s", 0.0))
+    with h5py.File(path, "r") as f:
+        resumed = "resumed_with" in f.attrs
+    if not resumed and t:
+        return float(sum(float(t.get(k) or 0.0) for k in ("setup_and_compile_s", "first_chunk_s", "run_s",
+                                                            "reallocation_s")))
+    chunks = float(np.nansum(np.asarray(res.chunks["wall_s"], float))) if "wall_s" in res.chunks else math.nan
+    return chunks + float(t.get("setup_and_compile_s") or 0.0)
 
 
 def base_summary(name, run, res):
+    """The fields every summary has (its schema, status, spacing, counts, wall time)."""
     dg = res.diagnostics
     status = "stopped (resumable)" if res.status == "running" else res.status
     return {"schema": SCHEMA, "name": name, "section": run.section, "label": run.label, "status": status,
             "fault": res.fault, "t_end": float(res.scene.t_end), "t_last": float(dg["time"][-1]),
             "d": float(res.scene.d), "dt": float(res.scene.dt), "particles": int(res.snapshots["x"].shape[1]),
             "n_active_start": int(dg["n_active"][0]) if "n_active" in dg else None,
-            "wall_s": wall_of(res), "steps": int(round(float(dg["steps"][-1]))) if "steps" in dg else None,
+            "wall_s": wall_of(res, run.path), "steps": int(round(float(dg["steps"][-1]))) if "steps" in dg else None,
             "reallocations": len(res.reallocations)}
 
 
@@ -172,15 +183,23 @@ def summarise_sec32(name, run, res):
 def sec32_pair(full, hyb):
     """Hausdorff distance between the two runs' free surfaces at every common output, m, and Figs. 2-3."""
     hybrid, _, _ = _modules()
-    n = min(len(full.times), len(hyb.times))
-    out = []
-    for k in range(n):
-        sf, sh = full.snapshots, hyb.snapshots
-        a = sf["x"][k][sf["surface"][k] & sf["active"][k]]
-        b = sh["x"][k][sh["surface"][k] & sh["active"][k]]
-        out.append(hybrid.hausdorff(a, b))
-    hybrid.figures({"full": {"result": full}, "hybrid": {"result": hyb}}, [], tag="_paper", out=SUMMARIES)
-    return {"t": [float(t) for t in full.times[:n]], "hausdorff": [float(v) for v in out]}
+    from scipy.spatial import cKDTree
+    sf, sh = full.snapshots, hyb.snapshots
+    times, out, p95 = [], [], []
+    for k, t in enumerate(full.times[:len(sf["x"])]):  # outputs at the same time in both runs
+        j = np.flatnonzero(np.isclose(hyb.times[:len(sh["x"])], t, rtol=0, atol=1e-9))
+        if len(j):
+            a = sf["x"][k][sf["surface"][k] & sf["active"][k]]
+            b = sh["x"][j[0]][sh["surface"][j[0]] & sh["active"][j[0]]]
+            times.append(float(t))
+            out.append(hybrid.hausdorff(a, b))
+            # the symmetric distances' 95th percentile: the Hausdorff distance is one stray particle's
+            both = (np.concatenate([cKDTree(b).query(a)[0], cKDTree(a).query(b)[0]])
+                    if len(a) and len(b) else np.array([np.nan]))
+            p95.append(float(np.percentile(both, 95)))
+    hybrid.figures({"full": {"result": full}, "hybrid": {"result": hyb}}, [], tag="_paper", out=SUMMARIES,
+                   tail_half=0.3)
+    return {"t": times, "hausdorff": [float(v) for v in out], "p95": p95}
 
 
 def summarise_sec4(name, run, res, P):
@@ -198,8 +217,9 @@ def summarise_sec4(name, run, res, P):
     with np.errstate(divide="ignore", invalid="ignore"):
         rel = np.asarray(dg["front_velocity"]) / u_b1 - 1.0
     ok = np.isfinite(rel) & (travel > 0)
-    s["b1_difference"] = {"at_2L0": float(np.interp(2.0, travel[ok], rel[ok])) if travel[ok].max() >= 2.0 else None,
-                          "at_reached": float(np.mean(rel[ok][-3:]))}
+    reached = travel[ok].max() if ok.any() else 0.0
+    s["b1_difference"] = {"at_2L0": float(np.interp(2.0, travel[ok], rel[ok])) if reached >= 2.0 else None,
+                          "at_reached": float(np.mean(rel[ok][-3:])) if ok.any() else None}
     window = (0.5, max(float(np.nanmax(travel)), 0.6))
     try:
         ln = jslug.holdup.beta_from_length(travel, np.asarray(dg["inner_length"]), window=window)
@@ -277,8 +297,9 @@ def summarise(names=None):
             s = summarise_sec4(name, run, res, run.params["P"])
         else:
             s = summarise_bozkus(name, run, res)
-        if name == "sec32_hybrid" and "sec32_full" in loaded:
-            s["surface_distance"] = sec32_pair(loaded["sec32_full"], res)
+        if name == "sec32_hybrid" and ("sec32_full" in loaded or all_runs["sec32_full"].path.exists()):
+            full = loaded.get("sec32_full") or jslug.load(all_runs["sec32_full"].path)
+            s["surface_distance"] = sec32_pair(full, res)
         (SUMMARIES / f"{name}.json").write_text(dumps(s))
         print(f"{name}: {s['status']} at t = {s['t_last']:.4g} s -> {SUMMARIES / (name + '.json')}")
 
@@ -299,7 +320,12 @@ def load_summaries(folder):
 
 def num(v):
     """A stored number as a float (NaN for null or a missing one)."""
-    return float(v) if isinstance(v, (int, float)) and v is not None else math.nan
+    return float(v) if isinstance(v, (int, float)) else math.nan
+
+
+def pct(v):
+    """A stored ratio as a signed percentage, "-" for null."""
+    return f"{100 * num(v):+.1f} %" if math.isfinite(num(v)) else "-"
 
 
 def fmt(v, unit="", digits=3):
@@ -361,28 +387,33 @@ def sec32_rows(tab, S):
     tab.row("Sec. 3.2: particles in the 2D solve at the start, hybrid", "1564",
             hyb and hyb["n_active_start"], 1564, hyb)
     both = full is not None and hyb is not None
-    ratio = full["wall_s"] / hyb["wall_s"] if both else None
+    ratio = num(full["wall_s"]) / num(hyb["wall_s"]) if both and num(hyb["wall_s"]) > 0 else math.nan
     tab.row("Sec. 3.2: wall-time ratio full / hybrid, whole run (compile and reallocations included)", "5",
             ratio, 5.0, hyb if both else None)
     if both:
         cf, ch = full["curves"], hyb["curves"]
-        n = min(len(cf["t"]), len(ch["t"]))
-        t_cmp = cf["t"][n - 1]
+        tf, th = np.asarray(cf["t"], float), np.asarray(ch["t"], float)
+        t_cmp = min(tf[-1], th[-1])  # the last time both runs reached, each curve interpolated there
         for key, label in (("front_position", "front position"), ("tail_position", "tail position"),
                            ("x_t", "tail separation point x_t"), ("x_f", "front separation point x_f")):
+            dv = 1e3 * (np.interp(t_cmp, th, np.asarray(ch[key], float)) - np.interp(t_cmp, tf, np.asarray(cf[key], float)))
             tab.row(f"Sec. 3.2: {label}, hybrid - full at t = {t_cmp:.3g} s", "nearly the same (Figs. 2-3)",
-                    f"{1e3 * (ch[key][n - 1] - cf[key][n - 1]):+.2f} mm", s=hyb)
+                    f"{dv:+.2f} mm" if math.isfinite(dv) else "-", s=hyb)
         sd = hyb.get("surface_distance")
         if sd:
             tab.row(f"Sec. 3.2: free-surface distance hybrid - full at t = {sd['t'][-1]:.3g} s (Hausdorff)",
-                    "practically identical (Fig. 2)", 1e3 * sd["hausdorff"][-1], s=hyb, unit="mm")
+                    "practically identical (Fig. 2)", 1e3 * num(sd["hausdorff"][-1]), s=hyb, unit="mm")
+            if "p95" in sd:
+                tab.row(f"Sec. 3.2: free-surface distance hybrid - full at t = {sd['t'][-1]:.3g} s, 95th percentile "
+                        "of the particles' distances", "practically identical (Fig. 2)", 1e3 * num(sd["p95"][-1]),
+                        s=hyb, unit="mm")
     else:
         tab.row("Sec. 3.2: front, tail and separation points, hybrid - full", "nearly the same (Figs. 2-3)", None)
     for s, label in ((full, "full"), (hyb, "hybrid")):
         if s is None:
             tab.row(f"Sec. 3.2: volume change, {label}", "satisfactorily preserved (App. A)", None)
             continue
-        v = np.asarray(s["curves"]["fluid_volume"])
+        v = np.asarray(s["curves"]["fluid_volume"], float)
         tab.row(f"Sec. 3.2: volume change, {label} (kernel sum, largest)", "satisfactorily preserved (App. A)",
                 f"{100 * np.max(np.abs(v / v[0] - 1)):.2f} %", s=s, note=_reach(s))
 
@@ -397,18 +428,19 @@ def sec4_rows(tab, S):
         est = (s or {}).get("estimates", {})
         if P == 1e5:
             tab.row(f"{tag}: particles / in the 2D solve at the start", "46,023 / 1564",
-                    s and f"{s['particles']:,} / {s['n_active_start']:,}", s=s)
+                    s and f"{fmt(s['particles'])} / {fmt(s['n_active_start'])}", s=s)
         reached = s and f"{num(est.get('travel')):.2f} m" + (f", {_reach(s)}" if _reach(s) else "")
         tab.row(f"{tag}: travel reached", "22 m (Fig. 6b)" if P == 1e6 else "not stated (Fig. 4a)", reached, s=s)
         dfc = (s or {}).get("b1_difference") or {}
         tab.row(f"{tag}: front velocity against (B1) at 2 L0 of travel / at the travel reached",
                 "difference visible from about 2 L0 (Sec. 4.1)",
-                s and f"{100 * num(dfc.get('at_2L0')):+.1f} % / {100 * num(dfc.get('at_reached')):+.1f} %", s=s)
+                s and f"{pct(dfc.get('at_2L0'))} / {pct(dfc.get('at_reached'))}", s=s)
 
         def beta(key, paper_text, paper_value, label):
             v = est.get(key) or [None, None]
             b, e = num(v[0]), num(v[1])
-            text = f"{b:.4f} +- {e:.1g}" if math.isfinite(b) else est.get(key + " error", "no estimate")
+            text = (f"{b:.4f} +- {fmt(e, digits=1)}" if math.isfinite(b)
+                    else est.get(key + " error", "no estimate"))
             tab.row(f"{tag}: beta, {label}", paper_text, text, paper_value, s, value=b)
         beta("velocity fit", *PAPER_BETA[P], "(B2) velocity fit")
         beta("length slope", *(("0.044 (Fig. 6a-b)", 0.044) if P == 1e6 else ("curve only (Fig. 6a)", None)),
@@ -442,7 +474,7 @@ def sec5_rows(tab, S):
         tab.row(f"{tag}: peak of the Eq. (15) average / rho u^2 at the elbow", "graph only (Fig. 12)",
                 s and f"{fmt(mon.get('p_avg_max'), 'Pa')} / {fmt(mon.get('rho_u2_at_elbow'), 'Pa')}", s=s)
         tab.row(f"{tag}: time the tail has passed the elbow", "(the whole passage, Fig. 12)",
-                s and (fmt(s.get("tail_past_elbow"), "s") if s.get("tail_past_elbow") else
+                s and (fmt(s.get("tail_past_elbow"), "s") if s.get("tail_past_elbow") is not None else
                        f"not passed ({_reach(s) or 'the run ends first'})"), s=s)
     for key, label in (("bozkus_L3_f0.01", "f = 0.01"), ("bozkus_L3", "f = 0.02"), ("bozkus_L3_f0.03", "f = 0.03"),
                        ("bozkus_L3_R0.15", "elbow radius 0.15 m (default 0.2 m)")):
@@ -481,7 +513,7 @@ def curve_figures(S, out):
             if s is None:
                 ax.set_title(f"P = {P:.0e} Pa: not run")
                 continue
-            c = s["curves"]
+            c = {k: np.asarray(v, float) for k, v in s["curves"].items()}
             v = [num(x) for x in (s["estimates"].get("velocity fit") or [None, None])]
             fit = NS(beta=v[0], beta_stderr=v[1], P=P, f=0.02) if math.isfinite(v[0]) else None
             plot_velocity_vs_travel(ax, c["travel"], c["u"], P=P, L0=1.0, f=0.02, D=0.01,
@@ -498,15 +530,17 @@ def curve_figures(S, out):
             ls = s.get("length_series", {})
             est = NS(window=ls["window"], intercept=ls["intercept"], slope=ls["slope"], beta=ls["fit"]) \
                 if "fit" in ls else None
-            plot_inner_length(axes[0], s["curves"]["travel"], s["curves"]["inner_length"],
+            plot_inner_length(axes[0], np.asarray(s["curves"]["travel"], float),
+                              np.asarray(s["curves"]["inner_length"], float),
                               est if P == 1e6 else None)
             axes[0].lines[-2 if est is not None and P == 1e6 else -1].set(
                 label=f"SPH inner length, P = {P:.0e} Pa", color="0.3" if P == 1e6 else "tab:blue")
             axes[0].legend(fontsize=7)
             if P == 1e6:
-                le = NS(x_mid=ls["x_mid"], beta_series=ls["beta"], beta=ls["fit"]) if "fit" in ls else None
+                le = (NS(x_mid=np.asarray(ls["x_mid"], float), beta_series=np.asarray(ls["beta"], float),
+                         beta=ls["fit"]) if "fit" in ls else None)
                 ts = s.get("tail_series", {})
-                te = NS(x=ts["x"], beta=ts["beta"]) if "x" in ts else None
+                te = NS(x=np.asarray(ts["x"], float), beta=np.asarray(ts["beta"], float)) if "x" in ts else None
                 v = [num(x) for x in (s["estimates"].get("velocity fit") or [None])]
                 plot_beta_estimates(axes[1], le, te, NS(beta=v[0]) if math.isfinite(v[0]) else None)
         if sec4[1][1] is None:
@@ -525,9 +559,10 @@ def curve_figures(S, out):
                 ax.set_title(f"L0 = {L0} m: not run")
                 continue
             m = s["monitor_curves"]
-            ax.plot(m["t"], np.asarray(m["p"]) / 1e5, lw=0.6, color="0.6", label="Eq. (14) pressure")
-            ax.plot(m["t_avg"], np.asarray(m["p_avg"]) / 1e5, lw=1.5, color="tab:red", label="Eq. (15) average")
-            ax.plot(m["t"], np.asarray(m["rho_u2"]) / 1e5, lw=1.0, ls="--", color="k", label="rho u_avg^2")
+            m = {k: np.asarray(v, float) for k, v in m.items()}  # null (no value) -> NaN, a gap in the line
+            ax.plot(m["t"], m["p"] / 1e5, lw=0.6, color="0.6", label="Eq. (14) pressure")
+            ax.plot(m["t_avg"], m["p_avg"] / 1e5, lw=1.5, color="tab:red", label="Eq. (15) average")
+            ax.plot(m["t"], m["rho_u2"] / 1e5, lw=1.0, ls="--", color="k", label="rho u_avg^2")
             ax.set_xlabel("t (s)")
             ax.set_ylabel("pressure (bar)")
             ax.set_title(f"Fig. 12: L0 = {L0} m, d = {_mm(s['d'])}")

@@ -127,6 +127,7 @@ def _solver_options(items) -> dict:
     for item in items:
         key, eq, text = item.partition("=")
         key = key.strip()
+        key = key[len("solver."):] if key.startswith("solver.") else key  # as the messages name them
         if not eq or not key:
             raise _BadInput(f"--solver-option {item!r}: give KEY=VALUE, for example --solver-option max_cg_iter=4000")
         try:

@@ -60,7 +60,9 @@ class FixedDt:
         status bits set); the rest leave the state as it is (a ``lax.cond``, so they cost
         nothing: before, every step after a failure solved the failed step again, to its
         iteration cap when the pressure solve had failed) and their StepInfo rows repeat
-        its time with ``dt = 0``, which the records drop like a frozen step's. A run's shorter last chunk
+        its time with ``dt = 0``, which the records drop like a frozen step's. Under a
+        sweep's vmap the status test is per member, so it becomes a select and saves
+        nothing there; the steps past ``n_take`` are skipped for all members alike. A run's shorter last chunk
         (``t_end`` off the output grid) then reuses the program of its full chunks instead
         of compiling its own. The step is traced once (``jax.make_jaxpr``); its jaxpr is the
         taken branch.
@@ -83,8 +85,11 @@ class FixedDt:
                 info = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), info_shape)
                 return s, info._replace(t=s.t)
 
-            def body(s, i):
-                return jax.lax.cond((i < n_take) & (s.status == 0), take, idle, s)
+            def live(s):  # a member's own status: under a sweep's vmap this cond becomes a select
+                return jax.lax.cond(s.status == 0, take, idle, s)
+
+            def body(s, i):  # i < n_take is the same for every member, so it stays a branch
+                return jax.lax.cond(i < n_take, live, idle, s)
             return jax.lax.scan(body, state, jnp.arange(n_steps))
         return run_masked
 

@@ -154,35 +154,22 @@ def resume(path, *, t_end: float | None = None, solver=None, progress: bool = Fa
     a = raw["attrs"]
     scene = Scene.from_dict(tomllib.loads(a["scene_toml"]))
     snaps, diags = raw["snapshots"], raw["diagnostics"]
-    if not snaps or len(snaps.get("x", [])) == 0:
-        raise ValueError(f"{path}: the file holds no particle snapshots (run with snapshots=True to be able to resume)")
-    n = min(len(snaps["x"]), len(diags["time"]))
-    while n >= 2 and float(diags["time"][n - 1]) <= float(diags["time"][n - 2]):
-        n -= 1  # a failed run of an older jslug stored its last good state twice: resume from the first
+    n = _restart_output(path, snaps, diags)
     last = {k: np.asarray(v[n - 1]) for k, v in snaps.items()}
     t_last = float(diags["time"][n - 1])
     t_end = scene.t_end if t_end is None else float(t_end)
     if not (math.isfinite(t_end) and t_end > 0):
         raise ValueError(f"t_end must be a positive time in s, got {t_end}")
-    before = scene
-    if t_end > scene.t_end:
-        scene = scene.replace(t_end=t_end)
-    if solver is not None:
-        try:
-            scene = scene.replace(solver=solver)
-            scene.validate()
-        except SceneError as e:
-            raise SceneError(f"resume(solver=...): {e}") from None
-    changed = {f.name: [getattr(before.solver, f.name), getattr(scene.solver, f.name)]
-               for f in fields(Solver) if getattr(before.solver, f.name) != getattr(scene.solver, f.name)}
+    scene, changed = _continuing_scene(scene, t_end, solver)
     if t_last >= t_end * (1 - 1e-12):
+        if changed:
+            raise ValueError(f"{path}: the run is complete to t = {t_last:.6g} s, so the changed solver settings "
+                             f"({', '.join(changed)}) would not be used: give a later t_end to continue with them")
         return load(path)
     # outputs beyond the last complete one (an interrupted write) are dropped from the file
     io.truncate(path, n)
     reallocs = json.loads(a["reallocations"]) if "reallocations" in a else []
-    grow = None
-    for r in reallocs:
-        grow = {k: v for k, v in r.items() if k not in ("time", "shrink") and k not in changed}
+    grow = _resumed_capacities(reallocs, changed, t_last)
     if "sigma_ref" in a:
         sigma_ref = float(a["sigma_ref"])
     else:  # an interrupted run (killed before its last attributes): the scene's initial state
@@ -207,6 +194,51 @@ def resume(path, *, t_end: float | None = None, solver=None, progress: bool = Fa
                     _resume={"path": str(path), "grow": grow, "sigma_ref": sigma_ref, "make_state": make_state,
                              "next_output": out_k, "reallocations": reallocs,
                              "record": {"time": t_last, "t_end": t_end, "solver_changes": changed}})
+
+
+def _restart_output(path, snaps, diags) -> int:
+    """How many of a result file's outputs a resume keeps: the last one with a snapshot, and of
+    two at one time (an older jslug stored a failed run's last good state twice) the first."""
+    if not snaps or len(snaps.get("x", [])) == 0:
+        raise ValueError(f"{path}: the file holds no particle snapshots (run with snapshots=True to be able to resume)")
+    n = min(len(snaps["x"]), len(diags["time"]))
+    while n >= 2 and float(diags["time"][n - 1]) <= float(diags["time"][n - 2]):
+        n -= 1
+    return n
+
+
+def _continuing_scene(scene, t_end, solver):
+    """(the scene a resume continues with: ``t_end`` extended, ``solver`` set over its own;
+    the solver fields it changes, {name: [old, new]})."""
+    before = scene
+    if t_end > scene.t_end:
+        scene = scene.replace(t_end=t_end)
+    if solver is not None:
+        try:
+            scene = scene.replace(solver=solver)
+        except SceneError as e:
+            raise SceneError(f"resume(solver=...): {e}") from None
+        scene.validate()
+    changed = {f.name: [getattr(before.solver, f.name), getattr(scene.solver, f.name)]
+               for f in fields(Solver) if getattr(before.solver, f.name) != getattr(scene.solver, f.name)}
+    return scene, changed
+
+
+def _resumed_capacities(reallocs: list, changed: dict, t_last: float):
+    """The capacities a resume starts from: the last reallocation's, with those the resume sets
+    (a changed capacity field) in their place. A changed capacity is appended to ``reallocs``
+    as a record of its own, so a later resume starts from it too (0, 'auto', drops the grown
+    value: the scene's rule sizes it again)."""
+    grow = None
+    for r in reallocs:
+        grow = {k: v for k, v in r.items() if k not in ("time", "shrink", "resumed")}
+    caps = {k: new for k, (_, new) in changed.items() if k.endswith("capacity") or k == "max_neighbors"}
+    if not caps:
+        return grow
+    grow = {k: v for k, v in (grow or {}).items() if k not in caps}
+    grow.update({k: v for k, v in caps.items() if v})
+    reallocs.append({"time": t_last, "resumed": True, **grow})
+    return grow
 
 
 class Recorder:

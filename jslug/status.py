@@ -150,8 +150,9 @@ def fault_fix(bit: int, scene, cfl=None) -> str:
                + ("; a solve that stalls (more iterations do not help) may converge with solver.coarse_nodes_across"
                   " = 1 (axial hats only, not the grid across the conduit)"
                   if _grid_across(scene) > 1 else ""))
-        return (fix + "; a solve that fails after a particle ran away points at the run-away instead; a failed run "
-                "continues with changed solver settings: jslug run --resume FILE --solver-option KEY=VALUE")
+        return (fix + "; a solve that fails after a particle ran away points at the run-away instead; a run "
+                "written to a file continues with changed solver settings: jslug run --resume FILE "
+                "--solver-option KEY=VALUE, or jslug.resume(path, solver={...})")
     if bit == Status.WALL_CROSSED:
         return (f"a particle moved through a wall in one step: {smaller}; raise solver.wall_gap (now "
                 f"{s.wall_gap}: particles closer than wall_gap d moving towards a wall collide)")

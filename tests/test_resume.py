@@ -99,16 +99,23 @@ def test_a_run_failed_at_its_iteration_cap_resumes_with_a_raised_cap(tmp_path, c
     with h5py.File(path, "r") as f:
         rec = json.loads(f.attrs["resumed_with"])
     assert rec[0]["solver_changes"] == {"max_cg_iter": [4, 1000]} and rec[0]["time"] == 0.0
-    # the command line: a preset and one field over it, both recorded
+    # the command line: a preset and a field it does not set, both recorded; a capacity set on a
+    # resume is kept by the next resume (it is the run's last reallocation record)
     assert jslug.cli.main(["run", "--resume", str(path), "--t-end", "0.0075", "--solver", "fast",
-                           "--solver-option", "pressure_corrections=2", "--no-progress"]) == 0
-    assert "solver preset 'fast', solver pressure_corrections = 2" in capsys.readouterr().out
+                           "--solver-option", "solver.max_neighbors=40", "--no-progress"]) == 0
+    assert "solver preset 'fast', solver max_neighbors = 40" in capsys.readouterr().out
     with h5py.File(path, "r") as f:
         rec = json.loads(f.attrs["resumed_with"])
-    assert rec[1]["solver_changes"] == {"cg_tol": [1e-8, 1e-4]} and rec[1]["t_end"] == 0.0075
+        reallocs = json.loads(f.attrs["reallocations"])
+    assert rec[1]["solver_changes"] == {"cg_tol": [1e-8, 1e-4], "pressure_corrections": [2, 1],
+                                        "max_neighbors": [0, 40]} and rec[1]["t_end"] == 0.0075
+    assert reallocs[-1]["max_neighbors"] == 40 and reallocs[-1]["time"] == pytest.approx(0.005)
     again = jslug.load(path)
     assert again.scene.solver.cg_tol == 1e-4 and again.scene.t_end == 0.0075
     assert again.diagnostics["time"][-1] == pytest.approx(0.0075)
+    # a complete run refuses settings it would not use
+    with pytest.raises(ValueError, match="complete to t = 0.0075 s, so the changed solver settings"):
+        jslug.resume(path, solver={"max_cg_iter": 50})
 
 
 def test_resumed_hybrid_run_reproduces_the_uninterrupted_one(tmp_path):
