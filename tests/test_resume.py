@@ -150,3 +150,23 @@ def test_a_stalled_solve_on_a_grid_of_hats_is_told_about_axial_hats():
     assert "--solver-option KEY=VALUE" in describe_fault(fault, wide)
     axial = wide.replace(solver={"coarse_nodes_across": 1})
     assert "coarse_nodes_across" not in describe_fault(fault, axial)
+
+
+def test_a_file_holding_its_last_good_state_twice_resumes_from_the_first(tmp_path):
+    """An older jslug stored a failed run's last good state a second time when the failure came in
+    the first step after an output (two outputs at one time); a resume drops the copy and its
+    outputs' times rise strictly."""
+    import h5py
+    path = tmp_path / "dup.h5"
+    jslug.simulate(_scene(), t_end=0.005, out=path)
+    with h5py.File(path, "a") as f:  # the older file: its last output once more
+        for group in ("snapshots", "diagnostics"):
+            for ds in f[group].values():
+                ds.resize(ds.shape[0] + 1, axis=0)
+                ds[-1] = ds[-2]
+    last = jslug.load(path).diagnostics["time"][-2:]
+    assert last[0] == last[1] == pytest.approx(0.005)
+    res = jslug.resume(path, t_end=0.0075)
+    t = res.diagnostics["time"]
+    assert res.status == "completed" and np.all(np.diff(t) > 0) and t[-1] == pytest.approx(0.0075)
+    assert len(t) == 4 and len(res.snapshots["x"]) == 4
