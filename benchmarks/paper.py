@@ -52,7 +52,9 @@ class Run(NamedTuple):
 
 
 def _modules():
-    sys.path.insert(0, str(HERE))
+    """The sibling benchmark scripts paper.py builds on (hybrid, holdup_convergence, bozkus)."""
+    if str(HERE) not in sys.path:
+        sys.path.insert(0, str(HERE))
     import bozkus
     import holdup_convergence as hc
     import hybrid
@@ -123,12 +125,15 @@ def write():
 
 # ----------------------------------------------------------------------------- summaries
 
+def kept(m, n=CURVE_POINTS):
+    """Indices of at most ``n`` evenly spaced entries of ``m`` (the first and last kept)."""
+    return np.arange(m) if m <= n else np.unique(np.linspace(0, m - 1, n).round().astype(int))
+
+
 def thin(a, n=CURVE_POINTS):
     """At most ``n`` evenly spaced entries of ``a`` (first and last kept), as a list of floats."""
     a = np.asarray(a, float)
-    if len(a) <= n:
-        return [float(v) for v in a]
-    return [float(v) for v in a[np.unique(np.linspace(0, len(a) - 1, n).round().astype(int))]]
+    return [float(v) for v in a[kept(len(a), n)]]
 
 
 def curves(**arrays):
@@ -136,8 +141,7 @@ def curves(**arrays):
     n = {len(np.asarray(v)) for v in arrays.values()}
     if len(n) != 1:
         raise ValueError(f"curves of unequal lengths {sorted(n)}: {list(arrays)}")
-    m = n.pop()
-    idx = np.arange(m) if m <= CURVE_POINTS else np.unique(np.linspace(0, m - 1, CURVE_POINTS).round().astype(int))
+    idx = kept(n.pop())
     return {k: [float(x) for x in np.asarray(v, float)[idx]] for k, v in arrays.items()}
 
 
@@ -498,80 +502,95 @@ CHOICES = """| choice | ours | paper |
 | hybrid cut faces | moved with the inner slug ('block') | solved in 2D |"""
 
 
+def _saved(fig, out, name):
+    """Lay out, write ``out/name`` and close ``fig``; returns ``name``."""
+    import matplotlib.pyplot as plt
+    fig.tight_layout()
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return name
+
+
+def _fig4(sec4, out, plt, NS):
+    """Fig. 4: front velocity against travel with (B1), (B2) at the paper's beta and the fit."""
+    from jslug.plot import plot_velocity_vs_travel
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ax, (P, s) in zip(axes, sec4):
+        if s is None:
+            ax.set_title(f"P = {P:.0e} Pa: not run")
+            continue
+        c = {k: np.asarray(v, float) for k, v in s["curves"].items()}
+        v = [num(x) for x in (s["estimates"].get("velocity fit") or [None, None])]
+        fit = NS(beta=v[0], beta_stderr=v[1], P=P, f=0.02) if math.isfinite(v[0]) else None
+        plot_velocity_vs_travel(ax, c["travel"], c["u"], P=P, L0=1.0, f=0.02, D=0.01,
+                                betas=(PAPER_BETA[P][1],), fit=fit)
+        ax.set_title(f"Fig. 4: P = {P:.0e} Pa, d = {_mm(s['d'])}")
+    return _saved(fig, out, "paper_fig4.png")
+
+
+def _fig6(sec4, out, plt, NS):
+    """Fig. 6: the inner length against travel (both P, the Eq. 13 fit at 1e6 Pa) and beta over
+    travel at 1e6 Pa (Eq. 13's series and fit, the tail depth, the velocity fit)."""
+    from jslug.plot import plot_beta_estimates, plot_inner_length
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for P, s in sec4:
+        if s is None:
+            continue
+        ls = s.get("length_series", {})
+        est = (NS(window=ls["window"], intercept=ls["intercept"], slope=ls["slope"], beta=ls["fit"])
+               if "fit" in ls and P == 1e6 else None)
+        plot_inner_length(axes[0], np.asarray(s["curves"]["travel"], float),
+                          np.asarray(s["curves"]["inner_length"], float), est)
+        axes[0].lines[-2 if est is not None else -1].set(
+            label=f"SPH inner length, P = {P:.0e} Pa", color="0.3" if P == 1e6 else "tab:blue")
+        axes[0].legend(fontsize=7)
+        if P == 1e6:
+            le = (NS(x_mid=np.asarray(ls["x_mid"], float), beta_series=np.asarray(ls["beta"], float),
+                     beta=ls["fit"]) if "fit" in ls else None)
+            ts = s.get("tail_series", {})
+            te = NS(x=np.asarray(ts["x"], float), beta=np.asarray(ts["beta"], float)) if "x" in ts else None
+            v = [num(x) for x in (s["estimates"].get("velocity fit") or [None])]
+            plot_beta_estimates(axes[1], le, te, NS(beta=v[0]) if math.isfinite(v[0]) else None)
+    if sec4[1][1] is None:
+        axes[1].text(0.5, 0.5, "P = 1e6 Pa: not run", ha="center", transform=axes[1].transAxes)
+    axes[0].set_title("Fig. 6a: inner length")
+    axes[1].set_title("Fig. 6b: beta at P = 1e6 Pa")
+    return _saved(fig, out, "paper_fig6.png")
+
+
+def _fig12(pipes, out, plt):
+    """Fig. 12: the monitor pressure (Eq. 14), its average (Eq. 15) and rho u^2 of the inner slug."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ax, (L0, s) in zip(axes, pipes):
+        if s is None:
+            ax.set_title(f"L0 = {L0} m: not run")
+            continue
+        m = {k: np.asarray(v, float) for k, v in s["monitor_curves"].items()}  # null -> NaN, a gap
+        ax.plot(m["t"], m["p"] / 1e5, lw=0.6, color="0.6", label="Eq. (14) pressure")
+        ax.plot(m["t_avg"], m["p_avg"] / 1e5, lw=1.5, color="tab:red", label="Eq. (15) average")
+        ax.plot(m["t"], m["rho_u2"] / 1e5, lw=1.0, ls="--", color="k", label="rho u_avg^2")
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("pressure (bar)")
+        ax.set_title(f"Fig. 12: L0 = {L0} m, d = {_mm(s['d'])}")
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+    return _saved(fig, out, "paper_fig12.png")
+
+
 def curve_figures(S, out):
     """Figs. 4, 6 and 12 from the summaries' curves; returns {figure: file name} of those drawn."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from jslug.plot import plot_beta_estimates, plot_inner_length, plot_velocity_vs_travel
     from types import SimpleNamespace as NS
     drawn = {}
     sec4 = [(P, S.get(f"sec4_P{P:.0e}".replace("+0", ""))) for P in (1e5, 1e6)]
     if any(s for _, s in sec4):
-        fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-        for ax, (P, s) in zip(axes, sec4):
-            if s is None:
-                ax.set_title(f"P = {P:.0e} Pa: not run")
-                continue
-            c = {k: np.asarray(v, float) for k, v in s["curves"].items()}
-            v = [num(x) for x in (s["estimates"].get("velocity fit") or [None, None])]
-            fit = NS(beta=v[0], beta_stderr=v[1], P=P, f=0.02) if math.isfinite(v[0]) else None
-            plot_velocity_vs_travel(ax, c["travel"], c["u"], P=P, L0=1.0, f=0.02, D=0.01,
-                                    betas=(PAPER_BETA[P][1],), fit=fit)
-            ax.set_title(f"Fig. 4: P = {P:.0e} Pa, d = {_mm(s['d'])}")
-        fig.tight_layout()
-        fig.savefig(out / "paper_fig4.png", dpi=110)
-        plt.close(fig)
-        drawn["Fig. 4"] = "paper_fig4.png"
-        fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-        for P, s in sec4:
-            if s is None:
-                continue
-            ls = s.get("length_series", {})
-            est = NS(window=ls["window"], intercept=ls["intercept"], slope=ls["slope"], beta=ls["fit"]) \
-                if "fit" in ls else None
-            plot_inner_length(axes[0], np.asarray(s["curves"]["travel"], float),
-                              np.asarray(s["curves"]["inner_length"], float),
-                              est if P == 1e6 else None)
-            axes[0].lines[-2 if est is not None and P == 1e6 else -1].set(
-                label=f"SPH inner length, P = {P:.0e} Pa", color="0.3" if P == 1e6 else "tab:blue")
-            axes[0].legend(fontsize=7)
-            if P == 1e6:
-                le = (NS(x_mid=np.asarray(ls["x_mid"], float), beta_series=np.asarray(ls["beta"], float),
-                         beta=ls["fit"]) if "fit" in ls else None)
-                ts = s.get("tail_series", {})
-                te = NS(x=np.asarray(ts["x"], float), beta=np.asarray(ts["beta"], float)) if "x" in ts else None
-                v = [num(x) for x in (s["estimates"].get("velocity fit") or [None])]
-                plot_beta_estimates(axes[1], le, te, NS(beta=v[0]) if math.isfinite(v[0]) else None)
-        if sec4[1][1] is None:
-            axes[1].text(0.5, 0.5, "P = 1e6 Pa: not run", ha="center", transform=axes[1].transAxes)
-        axes[0].set_title("Fig. 6a: inner length")
-        axes[1].set_title("Fig. 6b: beta at P = 1e6 Pa")
-        fig.tight_layout()
-        fig.savefig(out / "paper_fig6.png", dpi=110)
-        plt.close(fig)
-        drawn["Fig. 6"] = "paper_fig6.png"
+        drawn["Fig. 4"] = _fig4(sec4, out, plt, NS)
+        drawn["Fig. 6"] = _fig6(sec4, out, plt, NS)
     pipes = [(L0, S.get(f"bozkus_L{L0}")) for L0 in (3, 5)]
     if any(s for _, s in pipes):
-        fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-        for ax, (L0, s) in zip(axes, pipes):
-            if s is None:
-                ax.set_title(f"L0 = {L0} m: not run")
-                continue
-            m = s["monitor_curves"]
-            m = {k: np.asarray(v, float) for k, v in m.items()}  # null (no value) -> NaN, a gap in the line
-            ax.plot(m["t"], m["p"] / 1e5, lw=0.6, color="0.6", label="Eq. (14) pressure")
-            ax.plot(m["t_avg"], m["p_avg"] / 1e5, lw=1.5, color="tab:red", label="Eq. (15) average")
-            ax.plot(m["t"], m["rho_u2"] / 1e5, lw=1.0, ls="--", color="k", label="rho u_avg^2")
-            ax.set_xlabel("t (s)")
-            ax.set_ylabel("pressure (bar)")
-            ax.set_title(f"Fig. 12: L0 = {L0} m, d = {_mm(s['d'])}")
-            ax.legend(fontsize=7)
-            ax.grid(alpha=0.3)
-        fig.tight_layout()
-        fig.savefig(out / "paper_fig12.png", dpi=110)
-        plt.close(fig)
-        drawn["Fig. 12"] = "paper_fig12.png"
+        drawn["Fig. 12"] = _fig12(pipes, out, plt)
     return drawn
 
 

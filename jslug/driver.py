@@ -62,9 +62,9 @@ class FixedDt:
         iteration cap when the pressure solve had failed) and their StepInfo rows repeat
         its time with ``dt = 0``, which the records drop like a frozen step's. Under a
         sweep's vmap the status test is per member, so it becomes a select and saves
-        nothing there; the steps past ``n_take`` are skipped for all members alike. A run's shorter last chunk
-        (``t_end`` off the output grid) then reuses the program of its full chunks instead
-        of compiling its own. The step is traced once (``jax.make_jaxpr``); its jaxpr is the
+        nothing there; the steps past ``n_take`` are skipped for all members alike. A run's
+        shorter last chunk (``t_end`` off the output grid) then reuses the program of its
+        full chunks instead of compiling its own. The step is traced once (``jax.make_jaxpr``); its jaxpr is the
         taken branch.
         """
         if not masked:

@@ -208,6 +208,11 @@ SOLVER_PRESETS = {
 }
 
 
+#: the Solver fields that size the neighbour search's buffers (0: sized automatically), and with
+#: the hybrid model's active buffer all the capacities a scene may set (a reallocation grows them)
+NEIGHBOR_CAPACITIES = ("max_neighbors", "candidate_capacity", "column_capacity", "ghost_capacity")
+CAPACITY_FIELDS = NEIGHBOR_CAPACITIES + ("hybrid_capacity",)
+
 DEFAULT_EFFECTS = ("gravity", "friction", "free_surface", "shifting", "drive")
 
 #: ``coarse_nodes = "auto"``: the fewest and the most axial coarse-space nodes. Past about 512 the
@@ -532,7 +537,7 @@ class Scene:
             raise SceneError(f"solver.neighbor_list must be 'two_level' (the default: a Verlet list of candidates "
                              f"compacted to the kernel support every step) or 'one_level' (one Verlet list), "
                              f"got {s.neighbor_list!r}")
-        for name in ("max_neighbors", "candidate_capacity", "column_capacity", "ghost_capacity"):
+        for name in NEIGHBOR_CAPACITIES:
             val = getattr(s, name)
             if not (isinstance(val, int) and not isinstance(val, bool) and val >= 0):
                 raise SceneError(f"solver.{name} must be a whole number >= 0 (0: sized automatically), got {val!r}")

@@ -27,7 +27,7 @@ from . import diagnostics as diag_mod
 from . import io
 from .driver import Driver, Progress, full_state, runner_for, shrink_capacities
 from .errors import SceneError
-from .scene import Scene, Solver, load_scene
+from .scene import CAPACITY_FIELDS, Scene, Solver, load_scene
 from .status import describe_fault
 
 
@@ -232,7 +232,7 @@ def _resumed_capacities(reallocs: list, changed: dict, t_last: float):
     grow = None
     for r in reallocs:
         grow = {k: v for k, v in r.items() if k not in ("time", "shrink", "resumed")}
-    caps = {k: new for k, (_, new) in changed.items() if k.endswith("capacity") or k == "max_neighbors"}
+    caps = {k: new for k, (_, new) in changed.items() if k in CAPACITY_FIELDS}
     if not caps:
         return grow
     grow = {k: v for k, v in (grow or {}).items() if k not in caps}

@@ -60,10 +60,12 @@ def is_overflow(code) -> bool:
 
 
 def _grid_across(scene) -> int:
-    """Nodes across the conduit of the scene's coarse space (1: axial hats only)."""
+    """Nodes across the conduit of the scene's coarse space (1: axial hats only, or no scene)."""
+    if scene is None:
+        return 1
     try:
         return int(scene.coarse_grid()[1])
-    except Exception:  # a scene that cannot say (no particles, a bare conduit): no advice
+    except ValueError:  # a scene whose coarse grid is itself invalid (a SceneError): no advice on it
         return 1
 
 

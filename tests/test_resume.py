@@ -93,8 +93,8 @@ def test_a_run_failed_at_its_iteration_cap_resumes_with_a_raised_cap(tmp_path, c
     assert res.status == "completed"
     whole = jslug.simulate(sc)  # max_cg_iter = 1000 from the start
     np.testing.assert_allclose(res.diagnostics["time"], whole.diagnostics["time"], rtol=0, atol=1e-12)
-    for key in ("front_position", "front_velocity", "kinetic_energy"):
-        np.testing.assert_allclose(res.diagnostics[key], whole.diagnostics[key], rtol=1e-9, err_msg=key)
+    for key in ("front_position", "front_velocity", "kinetic_energy"):  # measured identical: both start at t = 0
+        np.testing.assert_allclose(res.diagnostics[key], whole.diagnostics[key], rtol=1e-12, err_msg=key)
     assert jslug.load(path).scene.solver.max_cg_iter == 1000
     with h5py.File(path, "r") as f:
         rec = json.loads(f.attrs["resumed_with"])
@@ -140,8 +140,6 @@ def test_a_stalled_solve_on_a_grid_of_hats_is_told_about_axial_hats():
     """A pressure solve that stalls with the coarse grid across the conduit (a D/d = 20 Sec. 4 run
     at t = 0.1065 s: more iterations and a looser tolerance did not help, axial hats did) gets that
     advice, and where the coarse space already has axial hats only it does not."""
-    import numpy as np
-
     from jslug.status import Status, describe_fault
     wide = jslug.scenes.horizontal_slug("sec4-p1e5", L0=0.05, d=0.0005)
     assert wide.coarse_grid()[1] == 3
