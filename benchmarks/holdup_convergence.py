@@ -107,8 +107,8 @@ def estimates(result_path, P, end=None):
     travel = np.asarray(dg["front_position"]) - float(dg["front_position"][0])
     u = np.asarray(dg["front_velocity"])
     status = res.status
-    if status == "running":  # a run stopped by hand (or still writing): resumable
-        status = "stopped (resumable)"
+    if status == "running":  # a run stopped by hand (or still writing)
+        status = "stopped"
     out = {"status": status, "t_last": float(t[-1]), "travel": float(np.nanmax(travel)),
            # every sitting's chunks (a resumed run's timing holds its last sitting only)
            "wall_s": float(np.nansum(np.asarray(res.chunks["wall_s"]))) if "wall_s" in res.chunks else math.nan}

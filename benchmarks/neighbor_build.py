@@ -12,6 +12,10 @@ at 0.4 d), on the state after a 20-step chunk:
   table says whether they do).
 - ``step``: one step of a 20-step chunk without a rebuild (median over the repeats), so the
   table gives a rebuild's cost as a share of a step (the goal: at most a quarter).
+- ``rebuild step``: one step of the same chunk compiled with every step's rebuild forced
+  (the ``force`` flag of ``jslug.step.stages.neighbours`` set while the step is traced). Its
+  excess over ``step`` is what a rebuild adds to a run's step: the search alone for a
+  two-level list, whose compaction runs every step whether it rebuilds or not.
 
 Writes ``benchmarks/results/neighbor_build.{json,md}``.
 
@@ -70,7 +74,20 @@ def state_for(n_target, kind, skin):
     chunk = jax.jit(lambda s, p: jax.lax.scan(lambda c, _: step(c, p), s, None, length=20))
     st, _ = chunk(st, prm)  # compiles, and moves the slug off its lattice
     jax.block_until_ready(st)
-    return cfg, prm, st, chunk
+    return cfg, prm, st, chunk, forced_chunk(cfg, st, prm)
+
+
+def forced_chunk(cfg, st, prm):
+    """The 20-step chunk compiled with a rebuild forced in every step (traced while the
+    stage's ``force`` flag is set; the step is otherwise the same program)."""
+    from jslug.step import stages
+    plain = stages.neighbours
+    stages.neighbours = lambda c, nl, x, active, force: plain(c, nl, x, active, True)
+    try:
+        _, step = make_step(cfg)
+        return jax.jit(lambda s, p: jax.lax.scan(lambda c, _: step(c, p), s, None, length=20)).lower(st, prm).compile()
+    finally:
+        stages.neighbours = plain
 
 
 def same_lists(a, b):
@@ -81,7 +98,7 @@ def same_lists(a, b):
 
 
 def measure(n_target, kind, skin, old, repeats):
-    cfg, prm, st, chunk = state_for(n_target, kind, skin)
+    cfg, prm, st, chunk, forced = state_for(n_target, kind, skin)
     spec = cfg.neighbors
     fns = {"build": jax.jit(lambda x, a: neighbors.build(spec, x, a)),
            "search": jax.jit(lambda x, a: neighbors._search(spec, x, a))}
@@ -93,10 +110,11 @@ def measure(n_target, kind, skin, old, repeats):
         same = same_lists(fns["build"](st.x, st.active), fns["build_before"](st.x, st.active))
     calls = {k: (lambda f=f: f(st.x, st.active)) for k, f in fns.items()}
     calls["step"] = lambda: chunk(st, prm)
+    calls["rebuild_step"] = lambda: forced(st, prm)
     for c in calls.values():
         jax.block_until_ready(c())
     times = {k: [] for k in calls}
-    rebuilt = 0
+    rebuilt, forced_rebuilt = 0, 0
     for _ in range(repeats):  # round-robin: a drift of the machine's speed hits every call alike
         for k, c in calls.items():
             t0 = time.perf_counter()
@@ -105,12 +123,16 @@ def measure(n_target, kind, skin, old, repeats):
             times[k].append(time.perf_counter() - t0)
             if k == "step":
                 rebuilt = max(rebuilt, int(np.sum(np.asarray(out[1].rebuilt))))
-    ms = {k: 1e3 * statistics.median(v) / (20 if k == "step" else 1) for k, v in times.items()}
+            if k == "rebuild_step":
+                forced_rebuilt = int(np.sum(np.asarray(out[1].rebuilt)))
+    assert forced_rebuilt == 20, forced_rebuilt
+    ms = {k: 1e3 * statistics.median(v) / (20 if k.endswith("step") else 1) for k, v in times.items()}
     row = dict(particles=int(np.sum(np.asarray(st.active))), kind=kind, skin=skin, K=spec.max_neighbors,
                candidates=spec.candidates, column_capacity=spec.column_capacity,
                ghost_capacity=spec.ghost_capacity, ghosts=int(fns["build"](st.x, st.active).needed.ghosts),
                step_ms=ms["step"], rebuilds_in_chunks=rebuilt, build_ms=ms["build"], search_ms=ms["search"],
-               build_over_step=ms["build"] / ms["step"], identical=same)
+               build_over_step=ms["build"] / ms["step"], rebuild_step_ms=ms["rebuild_step"],
+               rebuild_excess_over_step=(ms["rebuild_step"] - ms["step"]) / ms["step"], identical=same)
     if old is not None:
         row.update(build_before_ms=ms["build_before"], search_before_ms=ms["search_before"],
                    speedup=ms["build_before"] / ms["build"])
@@ -129,16 +151,20 @@ def write(rows, against, repeats):
     cmp = against is not None
     lines = [head, "", "Slugs of the step-cost benchmark (D/d = 8, plug flow) after a 20-step chunk. Build: "
              "search plus, for a two-level list, compaction. Step: one step of a 20-step chunk with no "
-             "rebuild in it.", ""]
-    hdr = "| particles | list | skin (d) | ghosts / slots | step ms | build ms | search ms | build / step |"
-    sep = "|---|---|---|---|---|---|---|---|"
+             "rebuild in it. Rebuild step: one step of that chunk compiled with a rebuild forced in every step; "
+             "its excess over a step is what a rebuild adds to a run (a two-level list compacts every step "
+             "either way).", ""]
+    hdr = ("| particles | list | skin (d) | ghosts / slots | step ms | build ms | search ms | build / step "
+           "| rebuild step ms | (rebuild step - step) / step |")
+    sep = "|---|---|---|---|---|---|---|---|---|---|"
     if cmp:
         hdr += f" build ms at `{against}` | search ms at `{against}` | speed-up | lists identical |"
         sep += "---|---|---|---|"
     lines += [hdr, sep]
     for r in rows:
         line = (f"| {r['particles']} | {r['kind']} | {r['skin']} | {r['ghosts']} / {r['ghost_capacity']} | "
-                f"{r['step_ms']:.1f} | {r['build_ms']:.1f} | {r['search_ms']:.1f} | {r['build_over_step']:.2f} |")
+                f"{r['step_ms']:.1f} | {r['build_ms']:.1f} | {r['search_ms']:.1f} | {r['build_over_step']:.2f} | "
+                f"{r['rebuild_step_ms']:.1f} | {r['rebuild_excess_over_step']:.2f} |")
         if cmp:
             line += (f" {r['build_before_ms']:.1f} | {r['search_before_ms']:.1f} | {r['speedup']:.2f}x | "
                      f"{'yes' if r['identical'] else 'NO'} |")

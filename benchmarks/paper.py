@@ -104,7 +104,7 @@ def runs() -> dict[str, Run]:
                         {"L0": float(L0)})
     for f in (0.01, 0.03):
         name = f"bozkus_L3_f{f:g}"
-        out[name] = Run("5", pipe(3.0, name, f=f, t_end=round(elbow_arrival(3.0, f) + 0.05, 3)),
+        out[name] = Run("5", pipe(3.0, name, f=f, t_end=round(elbow_arrival(3.0, f) + 0.015, 3)),
                         SCENES / "out" / name / "result.h5", f"L0 = 3 m, f = {f:g}", {"L0": 3.0})
     name = "bozkus_L3_R0.15"
     out[name] = Run("5", pipe(3.0, name, layout={"R_elbow": 0.15}), SCENES / "out" / name / "result.h5",
@@ -164,7 +164,7 @@ def wall_of(res, path):
 def base_summary(name, run, res):
     """The fields every summary has (its schema, status, spacing, counts, wall time)."""
     dg = res.diagnostics
-    status = "stopped (resumable)" if res.status == "running" else res.status
+    status = "stopped" if res.status == "running" else res.status
     return {"schema": SCHEMA, "name": name, "section": run.section, "label": run.label, "status": status,
             "fault": res.fault, "t_end": float(res.scene.t_end), "t_last": float(dg["time"][-1]),
             "d": float(res.scene.d), "dt": float(res.scene.dt), "particles": int(res.snapshots["x"].shape[1]),
@@ -608,7 +608,9 @@ def report(summaries=SUMMARIES, out=RESULTS) -> str:
              "Korzilius et al. (2017) beside jslug, run at the paper's particle spacings. Rebuilt by "
              "`python benchmarks/paper.py --report` from the summaries in `benchmarks/results/paper/`; "
              "each run is a scene file in `benchmarks/paper/` (`jslug run`, resumable). \"not run\": no "
-             "summary yet. A run that has not reached its end says how far it got. Difference: jslug "
+             "summary yet. A run that has not reached its end says how far it got (\"stopped\": ended by hand; "
+             "its result file continues with `jslug run --resume` where it is kept, and result files are "
+             "not in the repository). Difference: jslug "
              "against the paper, where the paper gives a number. Wall time: all sittings on a 2-core CPU.", "",
              tab.markdown(), "", "## Figures", ""]
     if drawn:

@@ -52,7 +52,7 @@ def test_report_builds_the_table_from_the_summaries(tmp_path):
     assert fit[1:4] == ["0.0415 (Fig. 4a)", f"{b:.4f} +- {e:.1g}", f"{100 * (b / 0.0415 - 1):+.0f} %"]
     assert fit[4] == "0.5 mm"
     # a run that stopped says how far it got
-    assert "stopped (resumable) at t = 0.37 s" in _row(text, "Sec. 4, P = 1e5 Pa: travel reached")[2]
+    assert "stopped at t = 0.37 s" in _row(text, "Sec. 4, P = 1e5 Pa: travel reached")[2]
     ratio = _row(text, "Sec. 3.2: wall-time ratio full / hybrid, whole run (compile and reallocations included)")
     full, hyb = (json.loads((DATA / f"sec32_{k}.json").read_text()) for k in ("full", "hybrid"))
     assert ratio[1:3] == ["5", f"{full['wall_s'] / hyb['wall_s']:.3g}"]
