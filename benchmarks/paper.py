@@ -251,8 +251,10 @@ def summarise_bozkus(name, run, res):
                            "rho_u2": thin(m["rho_u2"]), "t_avg": thin(m["t_avg"]),
                            "p_avg": thin(m["p_avg"][:, 0] if np.ndim(m["p_avg"]) > 1 else m["p_avg"])}
     marks = s.get("layout") or {}
-    tail = np.asarray(res.diagnostics["tail_position"])
-    past = np.flatnonzero(tail >= marks.get("s_elbow1", math.inf))
+    # the inner slug's tail separation point (Appendix A), not the rearmost particle: the
+    # holdup film the slug leaves trails back along the main pipe and never passes the elbow
+    tail = np.asarray(res.diagnostics["x_t"])
+    past = np.flatnonzero(np.nan_to_num(tail, nan=-math.inf) >= marks.get("s_elbow1", math.inf))
     s["tail_past_elbow"] = float(res.diagnostics["time"][past[0]]) if len(past) else None
     return s
 
@@ -477,7 +479,7 @@ def sec5_rows(tab, S):
         mon = (s or {}).get("monitor") or {}
         tab.row(f"{tag}: peak of the Eq. (15) average / rho u^2 at the elbow", "graph only (Fig. 12)",
                 s and f"{fmt(mon.get('p_avg_max'), 'Pa')} / {fmt(mon.get('rho_u2_at_elbow'), 'Pa')}", s=s)
-        tab.row(f"{tag}: time the tail has passed the elbow", "(the whole passage, Fig. 12)",
+        tab.row(f"{tag}: time the inner slug's tail (x_t) has passed the elbow", "(the whole passage, Fig. 12)",
                 s and (fmt(s.get("tail_past_elbow"), "s") if s.get("tail_past_elbow") is not None else
                        f"not passed ({_reach(s) or 'the run ends first'})"), s=s)
     for key, label in (("bozkus_L3_f0.01", "f = 0.01"), ("bozkus_L3", "f = 0.02"), ("bozkus_L3_f0.03", "f = 0.03"),
