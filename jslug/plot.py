@@ -34,7 +34,7 @@ from matplotlib.figure import Figure  # noqa: E402
 
 __all__ = ["plot_particles", "plot_front_velocity", "slug_figure", "b1_parameters", "last_output",
            "plot_velocity_vs_travel", "plot_inner_length", "plot_beta_estimates", "holdup_figure",
-           "plot_monitor", "pipe_figure", "animate_pipe"]
+           "plot_monitor", "pipe_figure", "animate_pipe", "colour_range"]
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -488,6 +488,20 @@ def _zoom(ax, result, k, s_c, half, cmap, vmin, vmax, title):
     ax.set_title(title, fontsize="small")
 
 
+def colour_range(fields):
+    """(vmin, vmax) for one colour scale over several outputs' fields: the lowest of their 0.5th
+    percentiles and the median of their 99.5th. A failed run's last output may hold a run-away
+    pressure, and one output of a pressure surge (an impact) would otherwise leave every other
+    output in one colour; such an output saturates instead. (None, None) when nothing is finite."""
+    lo, hi = [], []
+    for f in fields:
+        f = f[np.isfinite(f)]
+        if len(f):
+            lo.append(float(np.percentile(f, 0.5)))
+            hi.append(float(np.percentile(f, 99.5)))
+    return (min(lo), float(np.median(hi))) if lo else (None, None)
+
+
 def pipe_figure(result, path, *, times=None, half=None, dpi=120, cmap="viridis"):
     """Picture of a run in a long (bent) pipe, saved as PNG; returns ``path``.
 
@@ -514,10 +528,7 @@ def pipe_figure(result, path, *, times=None, half=None, dpi=120, cmap="viridis")
     fig = Figure(figsize=(12, 2.6 + 2.6 * len(ks) + (3.2 if has_mon else 0)), dpi=dpi, layout="constrained")
     gs = fig.add_gridspec(rows, 2, height_ratios=[1.0] + [1.0] * len(ks) + ([1.2] if has_mon else []))
     snaps = result.snapshots
-    p_all = np.concatenate([np.asarray(snaps["p"][k], float)[np.asarray(snaps["active"][k], bool)] for k in ks])
-    p_all = p_all[np.isfinite(p_all)]
-    # robust colour range: a failed run's last output may hold a run-away pressure
-    vmin, vmax = (float(np.percentile(p_all, 0.5)), float(np.percentile(p_all, 99.5))) if len(p_all) else (None, None)
+    vmin, vmax = colour_range([np.asarray(snaps["p"][k], float)[np.asarray(snaps["active"][k], bool)] for k in ks])
     ax0 = fig.add_subplot(gs[0, :])
     x_k = np.asarray(snaps["x"][k_last], float)
     act = np.asarray(snaps["active"][k_last], bool)

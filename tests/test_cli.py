@@ -211,3 +211,14 @@ def test_fit_beta_bad_input(tmp_path, capsys):
     assert jslug.cli.main(["fit-beta", str(short)]) == 2
     err = capsys.readouterr().err
     assert "holds 2 outputs" in err and "at least 3 outputs" in err and "--t-end" in err
+
+
+def test_pipe_picture_colour_range_follows_the_typical_output():
+    """One output of a pressure surge saturates in the pipe picture instead of leaving every
+    other output in one colour; non-finite values are ignored."""
+    from jslug.plot import colour_range
+    calm = [np.linspace(0.0, 5e5, 1001) for _ in range(3)]
+    surge = np.linspace(0.0, 3e7, 1001)
+    lo, hi = colour_range(calm + [surge, np.array([np.nan, np.inf])])
+    assert lo == pytest.approx(np.percentile(calm[0], 0.5)) and hi == pytest.approx(np.percentile(calm[0], 99.5))
+    assert colour_range([np.array([np.nan])]) == (None, None)
