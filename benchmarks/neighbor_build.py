@@ -14,8 +14,8 @@ at 0.4 d), on the state after a 20-step chunk:
   table gives a rebuild's cost as a share of a step (the goal: at most a quarter).
 - ``rebuild step``: one step of the same chunk compiled with every step's rebuild forced
   (the ``force`` flag of ``jslug.step.stages.neighbours`` set while the step is traced). Its
-  excess over ``step`` is what a rebuild adds to a run's step: the search alone for a
-  two-level list, whose compaction runs every step whether it rebuilds or not.
+  excess over ``step`` is what a rebuild adds to a run's step (a two-level list compacts every
+  step either way, so the excess is the search and what the rebuild's branch costs).
 
 Writes ``benchmarks/results/neighbor_build.{json,md}``.
 

@@ -64,8 +64,8 @@ class FixedDt:
         sweep's vmap the status test is per member, so it becomes a select and saves
         nothing there; the steps past ``n_take`` are skipped for all members alike. A run's
         shorter last chunk (``t_end`` off the output grid) then reuses the program of its
-        full chunks instead of compiling its own. The step is traced once (``jax.make_jaxpr``); its jaxpr is the
-        taken branch.
+        full chunks instead of compiling its own. The step is traced once
+        (``jax.make_jaxpr``); its jaxpr is the taken branch.
         """
         if not masked:
             def run(state, prm):

@@ -489,17 +489,18 @@ def _zoom(ax, result, k, s_c, half, cmap, vmin, vmax, title):
 
 
 def colour_range(fields):
-    """(vmin, vmax) for one colour scale over several outputs' fields: the lowest of their 0.5th
-    percentiles and the median of their 99.5th. A failed run's last output may hold a run-away
-    pressure, and one output of a pressure surge (an impact) would otherwise leave every other
-    output in one colour; such an output saturates instead. (None, None) when nothing is finite."""
+    """(vmin, vmax) for one colour scale over several outputs' fields: the medians of their 0.5th
+    and of their 99.5th percentiles, the typical output's range. A failed run's last output may
+    hold a run-away pressure, and one output of a pressure surge (an impact) would otherwise
+    leave every other output in one colour; such an output saturates instead. (None, None) when
+    nothing is finite."""
     lo, hi = [], []
     for f in fields:
         f = f[np.isfinite(f)]
         if len(f):
             lo.append(float(np.percentile(f, 0.5)))
             hi.append(float(np.percentile(f, 99.5)))
-    return (min(lo), float(np.median(hi))) if lo else (None, None)
+    return (float(np.median(lo)), float(np.median(hi))) if lo else (None, None)
 
 
 def pipe_figure(result, path, *, times=None, half=None, dpi=120, cmap="viridis"):
