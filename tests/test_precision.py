@@ -36,3 +36,33 @@ def test_adaptive_dt_matches_fixed_dt(reference):
     assert np.all(r.chunks["cfl_max"] <= 0.25 + 1e-9)
     np.testing.assert_allclose(r.diagnostics["front_velocity"][1:], reference.diagnostics["front_velocity"][1:],
                                rtol=1e-2)
+
+
+def test_adaptive_steps_land_on_output_times_without_a_sliver():
+    """The time left to an output is split evenly: clipping the last step would leave a sliver,
+    and a divergence not removed with dt (a wall collision's) then spikes the pressure as 1/dt."""
+    from types import SimpleNamespace
+
+    from jslug.step import stages
+
+    cfg = SimpleNamespace(time=SimpleNamespace(adaptive_dt=True, cfl_target=0.25, dt_floor=1e-3), h=0.01)
+    prm = SimpleNamespace(dt=1e-3)
+    v = np.array([[10.0, 0.0], [0.0, -100.0]])  # fastest 100 m/s: CFL step 0.25 h / 100 = 2.5e-5 s
+    cfl = 0.25 * 0.01 / 100.0
+    dt, status = stages.time_step(cfg, prm, v, 0.0, None)
+    assert float(dt) == pytest.approx(cfl, rel=1e-14) and int(status) == 0
+    for left, steps in ((1e-3 + 0.3 * cfl, 41), (1.3 * cfl, 2), (0.4 * cfl, 1), (40 * cfl, 40), (1e-3, 40)):
+        dt, _ = stages.time_step(cfg, prm, v, 0.5, 0.5 + left)
+        assert float(dt) == pytest.approx(left / steps, rel=1e-12), (left / cfl, float(dt) / cfl)
+        assert float(dt) <= cfl * (1 + 1e-12)
+    # the steps of a chunk at a steady CFL step are all equal, so the last is not a sliver
+    t, t_stop, taken = 0.0, 1e-3 + 0.1 * cfl, []
+    while t < t_stop * (1 - 1e-12):
+        dt, _ = stages.time_step(cfg, prm, v, t, t_stop)
+        taken.append(float(dt))
+        t += float(dt)
+    assert len(taken) == 41 and t == pytest.approx(t_stop, rel=1e-12)
+    assert min(taken) > 0.97 * cfl
+    # a fixed-dt run takes its dt whatever t_stop says
+    fixed = SimpleNamespace(time=SimpleNamespace(adaptive_dt=False), h=0.01)
+    assert float(stages.time_step(fixed, prm, v, 0.0, 1e-9)[0]) == 1e-3

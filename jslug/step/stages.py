@@ -132,14 +132,23 @@ def neighbours(cfg, nl_prev, x, active, force):
 
 
 def time_step(cfg, prm, v, t, t_stop):
-    """(dt, status bits): the fixed dt, or the CFL step of an adaptive run (clipped to t_stop)."""
+    """(dt, status bits): the fixed dt, or the CFL step of an adaptive run, landing on t_stop.
+
+    The time left to ``t_stop`` is split evenly over the steps it needs at the CFL step (as
+    many steps as clipping the last one would take), so no step is a sliver. A sliver would
+    spike the pressure: a divergence a step does not remove with dt (a wall collision's
+    velocity jump, say) is removed by a pressure of size 1/dt, and the output written after
+    that step would show it (up to 600 bar on a 5 bar drive at the Bozkus elbow).
+    """
     if not cfg.time.adaptive_dt:
         return prm.dt, jnp.int32(0)
     vmax = operators.safe_sqrt(jnp.max(jnp.sum(v * v, axis=-1)))  # zero at rest
     dt = jnp.minimum(prm.dt, cfg.time.cfl_target * cfg.h / jnp.maximum(vmax, 1e-12))
     status = jnp.where(dt < cfg.time.dt_floor * prm.dt, Status.DT_COLLAPSED, 0)
     if t_stop is not None:
-        dt = jnp.minimum(dt, jnp.maximum(t_stop - t, 0.0))
+        left = jnp.maximum(t_stop - t, 0.0)
+        steps = jnp.maximum(jnp.ceil(left / dt * (1.0 - 1e-9)), 1.0)
+        dt = jnp.minimum(dt, left / steps)
     return dt, status
 
 
