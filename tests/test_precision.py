@@ -40,7 +40,7 @@ def test_adaptive_dt_matches_fixed_dt(reference):
 
 def test_adaptive_steps_land_on_output_times_without_a_sliver():
     """The time left to an output is split evenly: clipping the last step would leave a sliver,
-    and a divergence not removed with dt (a wall collision's) then spikes the pressure as 1/dt."""
+    and the divergence the step before left behind then spikes the pressure as 1/dt."""
     from types import SimpleNamespace
 
     from jslug.step import stages

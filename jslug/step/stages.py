@@ -136,9 +136,10 @@ def time_step(cfg, prm, v, t, t_stop):
 
     The time left to ``t_stop`` is split evenly over the steps it needs at the CFL step (as
     many steps as clipping the last one would take), so no step is a sliver. A sliver would
-    spike the pressure: a divergence a step does not remove with dt (a wall collision's
-    velocity jump, say) is removed by a pressure of size 1/dt, and the output written after
-    that step would show it (up to 600 bar on a 5 bar drive at the Bozkus elbow).
+    spike the pressure: the divergence the step before left behind (its wall collisions,
+    its move to the new configuration), sized by that step's length, is removed by a
+    pressure of size 1/dt, and the output written after the sliver would show it (up to
+    600 bar on a 5 bar drive at the Bozkus elbow).
     """
     if not cfg.time.adaptive_dt:
         return prm.dt, jnp.int32(0)
