@@ -42,21 +42,25 @@ def _value(text):
     return text
 
 
+def _scene_of(f):
+    text = f.attrs["scene_toml"]
+    return jslug.Scene.from_dict(tomllib.loads(text.decode() if isinstance(text, bytes) else text))
+
+
 def resume_window(path, index, T, solver):
     with tempfile.TemporaryDirectory() as tmp:
         copy = Path(tmp) / "window.h5"
         shutil.copy(path, copy)
         io.truncate(copy, index + 1)
         with h5py.File(copy, "r") as f:
-            t0, interval = float(f["diagnostics/time"][index]), float(f["chunks/time"][1] - f["chunks/time"][0])
+            t0 = float(f["diagnostics/time"][index])
         w = time.perf_counter()
         r = jslug.resume(copy, t_end=round(t0 + T, 9), solver=solver or None, throw=False)
         print(f"resumed from t = {t0:.4f} s: {r.status}, {time.perf_counter() - w:.0f} s of wall time")
         with h5py.File(copy, "r") as f:
             c, s = f["chunks"], f["snapshots"]
-            n = len(c["time"])
             mon = f["monitors/p"][:, 0] if "monitors/p" in f else None
-            for j in range(n - int(round(T / interval)), n):
+            for j in range(index, len(c["time"])):  # the window's outputs only (none if it failed at once)
                 p = s["p"][j + 1] / 1e5
                 m = f"monitor {mon[j] / 1e5:6.2f} bar  " if mon is not None else ""
                 print(f"t = {c['time'][j]:.4f} s  {c['steps'][j]:3d} steps, smallest {c['dt_min'][j]:.1e} s  "
@@ -65,23 +69,29 @@ def resume_window(path, index, T, solver):
 
 
 def fixed_dt_window(path, index, T, dt):
+    """The new scene starts at t = 0 (a constant drive makes that the same as t0)."""
     with h5py.File(path, "r") as f:
         s = f["snapshots"]
         x, v = s["x"][index], s["v"][index]
         active, parked = s["active"][index].astype(bool), s["parked"][index].astype(bool)
-        text = f.attrs["scene_toml"]
-    scene = jslug.Scene.from_dict(tomllib.loads(text.decode() if isinstance(text, bytes) else text))
+        scene = _scene_of(f)
     if not active.all() or parked.any():
         raise SystemExit(f"output {index}: {int((~active).sum())} inactive and {int(parked.sum())} parked particles; "
                          "pick an output where the hybrid model is disengaged")
-    # a running state may hold pairs closer than the d/2 a new scene is checked for:
-    # the check is skipped (monkeypatched here only)
-    setattr(jslug.scene, "_closest_pair", lambda x_, d: (d, 0, 1))
-    sc = dataclasses.replace(scene, positions=x, velocities=v, blocks=(), dt=dt, t_end=T, output_interval=T / 10,
+    n = max(1, int(round(T / dt)))
+    sc = dataclasses.replace(scene, positions=x, velocities=v, blocks=(), dt=dt, t_end=n * dt,
+                             output_interval=max(1, n // 10) * dt,
                              effects=tuple(e for e in scene.effects if e != "hybrid"),
                              solver=dataclasses.replace(scene.solver, adaptive_dt=False))
-    w = time.perf_counter()
-    r = jslug.simulate(sc, throw=False)
+    # a running state may hold pairs closer than the d/2 a new scene's particles are checked
+    # for: the check is switched off for this call only (a benchmark's patch, undone below)
+    check = jslug.scene._closest_pair
+    jslug.scene._closest_pair = lambda x_, d: (d, 0, 1)
+    try:
+        w = time.perf_counter()
+        r = jslug.simulate(sc, throw=False)
+    finally:
+        jslug.scene._closest_pair = check
     mp, dts = np.asarray(r.monitors["p"])[:, 0], np.asarray(r.steps["dt"])
     print(f"dt = {dt:.3g} s, {len(mp)} steps: {r.status}, {time.perf_counter() - w:.0f} s of wall time")
     print(f"first monitor: largest {mp.max() / 1e5:.1f} bar, mean {mp.mean() / 1e5:.2f} bar, "

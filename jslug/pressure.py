@@ -261,6 +261,35 @@ def coupling_in_unknowns(sys, cpl, p_known):
     return cpl._replace(rhs=cpl.rhs - shift)
 
 
+# share of the unknown rows that may lie beyond the axial end nodes at each end (then on the
+# end node's hat): a few interior particles of a holdup film trailing metres behind a slug
+# would otherwise stretch the nodes over the film (the 6 mm Bozkus run in the elbow: 8.2 m of
+# unknown rows, 2.8 m without the outer thousandth at each end)
+HAT_TRIM = 1e-3
+HAT_RANGE_BINS = 1024
+
+
+def hat_range(c, unknown, trim):
+    """(lo, hi): the range of the unknown rows' coordinate c (N,), less up to a share ``trim``
+    of them at each end, to the resolution of a histogram of HAT_RANGE_BINS bins over the full
+    range (which it returns unchanged where nothing is left out: fewer than 1 / trim rows)."""
+    big = jnp.asarray(jnp.finfo(c.dtype).max / 4, c.dtype)
+    lo = jnp.min(jnp.where(unknown, c, big))
+    hi = jnp.max(jnp.where(unknown, c, -big))
+    if trim <= 0:
+        return lo, hi
+    nb = HAT_RANGE_BINS
+    span = jnp.maximum(hi - lo, jnp.finfo(c.dtype).eps)
+    k = jnp.clip(jnp.floor((c - lo) / span * nb), 0, nb - 1).astype(jnp.int32)
+    cum = jnp.cumsum(jax.ops.segment_sum(unknown.astype(c.dtype), k, num_segments=nb))
+    cut = jnp.floor(trim * cum[-1])
+    i_lo = jnp.argmax(cum > cut)             # the bin of the first row kept
+    i_hi = jnp.argmax(cum >= cum[-1] - cut)  # the bin of the last row kept
+    lo_t = jnp.where(i_lo == 0, lo, lo + i_lo * (span / nb))
+    hi_t = jnp.where(i_hi == nb - 1, hi, lo + (i_hi + 1) * (span / nb))
+    return lo_t, hi_t
+
+
 def coarse_space(sys: PoissonSystem, s, n_nodes: int, min_width=0.0, invert=True):
     """Hat-function coarse space in the axial coordinate s (N,) and its Galerkin matrix.
 
@@ -269,9 +298,7 @@ def coarse_space(sys: PoissonSystem, s, n_nodes: int, min_width=0.0, invert=True
     """
     n = s.shape[0]
     m = n_nodes
-    big = jnp.asarray(jnp.finfo(s.dtype).max / 4, s.dtype)
-    lo = jnp.min(jnp.where(sys.unknown, s, big))
-    hi = jnp.max(jnp.where(sys.unknown, s, -big))
+    lo, hi = hat_range(s, sys.unknown, HAT_TRIM)
     # nodes closer than min_width would hold too few particles (a near-singular coarse matrix);
     # nodes at least half the widest coupling apart keep every coupling within two nodes
     jn = jnp.minimum(sys.nb_src, n - 1)
@@ -373,15 +400,14 @@ def _sweep_inverse(E, floor):
     return -jax.lax.fori_loop(0, m, sweep, E)
 
 
-def _hat_axis(c, unknown, coupled, jn, m: int, min_width):
+def _hat_axis(c, unknown, coupled, jn, m: int, min_width, trim=0.0):
     """One axis of a tensor-product hat space: (u (N,) in node widths, base node a (N,), weight
-    w of node a + 1 (N,), zero off the unknown rows). The nodes span the unknown rows' range,
+    w of node a + 1 (N,), zero off the unknown rows). The nodes span the unknown rows' range
+    (less a share ``trim`` at each end, :func:`hat_range`),
     at least ``min_width`` and a little more than the widest list entry (``coupled`` (N, K),
     neighbour index ``jn``) apart, so a neighbour's hats lie within a_i - 1 .. a_i + 2 and the
     base nodes of two neighbours differ by at most one, round-off included."""
-    big = jnp.asarray(jnp.finfo(c.dtype).max / 4, c.dtype)
-    lo = jnp.min(jnp.where(unknown, c, big))
-    hi = jnp.max(jnp.where(unknown, c, -big))
+    lo, hi = hat_range(c, unknown, trim)
     reach = jnp.max(jnp.where(coupled, jnp.abs(c[jn] - c[:, None]), 0.0)) * (1.0 + 1e-4)
     width = jnp.maximum(jnp.maximum(hi - lo, jnp.finfo(c.dtype).eps) / (m - 1), jnp.maximum(min_width, reach))
     u = jnp.clip((c - lo) / width, 0.0, m - 1 - 1e-9)
@@ -406,7 +432,7 @@ def plane_hats(sys: PoissonSystem, st, m_s: int, m_q: int, min_width=0.0) -> Pla
     n = st.shape[0]
     jn = jnp.minimum(sys.nb_src, n - 1)
     coupled = (sys.nb_src < n) & sys.unknown[:, None]
-    us, a_s, ws = _hat_axis(st[:, 0], sys.unknown, coupled, jn, m_s, min_width)
+    us, a_s, ws = _hat_axis(st[:, 0], sys.unknown, coupled, jn, m_s, min_width, HAT_TRIM)
     uq, a_q, wq = _hat_axis(st[:, 1], sys.unknown, coupled, jn, m_q, 0.0)
     zs = (jnp.where(sys.unknown, 1.0 - ws, 0.0), ws)
     zq = (jnp.where(sys.unknown, 1.0 - wq, 0.0), wq)

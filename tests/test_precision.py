@@ -39,8 +39,9 @@ def test_adaptive_dt_matches_fixed_dt(reference):
 
 
 def test_adaptive_steps_land_on_output_times_without_a_sliver():
-    """The time left to an output is split evenly: clipping the last step would leave a sliver,
-    and the divergence the step before left behind then spikes the pressure as 1/dt."""
+    """Within eight CFL steps of an output its remaining time is split evenly: clipping the last
+    step would leave a sliver, and the divergence the step before left behind then spikes the
+    pressure as 1/dt."""
     from types import SimpleNamespace
 
     from jslug.step import stages
@@ -51,18 +52,27 @@ def test_adaptive_steps_land_on_output_times_without_a_sliver():
     cfl = 0.25 * 0.01 / 100.0
     dt, status = stages.time_step(cfg, prm, v, 0.0, None)
     assert float(dt) == pytest.approx(cfl, rel=1e-14) and int(status) == 0
-    for left, steps in ((1e-3 + 0.3 * cfl, 41), (1.3 * cfl, 2), (0.4 * cfl, 1), (40 * cfl, 40), (1e-3, 40)):
+    n_land = stages.LANDING_STEPS
+    for left, steps in ((7.3 * cfl, 8), (1.3 * cfl, 2), (0.4 * cfl, 1), (n_land * cfl, n_land),
+                        (3 * cfl * (1 + 1e-15), 3)):
         dt, _ = stages.time_step(cfg, prm, v, 0.5, 0.5 + left)
         assert float(dt) == pytest.approx(left / steps, rel=1e-12), (left / cfl, float(dt) / cfl)
-        assert float(dt) <= cfl * (1 + 1e-12)
-    # the steps of a chunk at a steady CFL step are all equal, so the last is not a sliver
-    t, t_stop, taken = 0.0, 1e-3 + 0.1 * cfl, []
-    while t < t_stop * (1 - 1e-12):
-        dt, _ = stages.time_step(cfg, prm, v, t, t_stop)
-        taken.append(float(dt))
-        t += float(dt)
-    assert len(taken) == 41 and t == pytest.approx(t_stop, rel=1e-12)
-    assert min(taken) > 0.97 * cfl
+    # far from the output: the CFL step
+    assert float(stages.time_step(cfg, prm, v, 0.5, 0.5 + 8.5 * cfl)[0]) == pytest.approx(cfl, rel=1e-14)
+    # a chunk at a steady CFL step: as many steps as clipping would take, none below 7/8 of the
+    # CFL step, and the output time is hit
+    for extra in (0.1, 0.5, 0.99):
+        t, t_stop, taken = 0.0, (40 + extra) * cfl, []
+        while t < t_stop * (1 - 1e-12):
+            dt, _ = stages.time_step(cfg, prm, v, t, t_stop)
+            taken.append(float(dt))
+            t += float(dt)
+        assert len(taken) == 41 and t == pytest.approx(t_stop, rel=1e-12)
+        assert min(taken) >= (1 - 1 / n_land) * cfl * (1 - 1e-12) and max(taken) <= cfl * (1 + 1e-12)
+    # float32: the same split
+    t32, stop32 = np.float32(0.5), np.float32(0.5 + 1.3 * cfl)
+    dt32, _ = stages.time_step(cfg, prm, v.astype(np.float32), t32, stop32)
+    assert float(dt32) == pytest.approx(float(stop32 - t32) / 2, rel=1e-6)
     # a fixed-dt run takes its dt whatever t_stop says
     fixed = SimpleNamespace(time=SimpleNamespace(adaptive_dt=False), h=0.01)
     assert float(stages.time_step(fixed, prm, v, 0.0, 1e-9)[0]) == 1e-3

@@ -489,3 +489,30 @@ def test_gmres_right_preconditioning_lucky_breakdown_and_bad_restart():
         pressure.gmres(op, b, jnp.zeros(n), jac, 1e-8, 50, restart=0)
     with pytest.raises(ValueError, match="method = 'cg'"):
         pressure.solve_coupled(None, None, b, b, 1e-8, 50, method="cg")
+
+
+def test_hat_range_leaves_out_a_trailing_film_and_nothing_else():
+    """The axial coarse nodes span the unknown rows less a thousandth at each end: interior
+    particles of a film trailing metres behind the slug do not stretch the nodes over it."""
+    from jslug.pressure import HAT_RANGE_BINS, HAT_TRIM, hat_range
+
+    rng = np.random.default_rng(3)
+    slug = rng.uniform(13.5, 16.3, 8000)
+    film = rng.uniform(8.3, 13.4, 7)          # fewer than a thousandth of the rows
+    far = np.array([30.0, -5.0])              # not unknown rows: ignored
+    c = jnp.asarray(np.concatenate([slug, film, far]))
+    unknown = jnp.asarray(np.r_[np.ones(8007, bool), False, False])
+    lo, hi = hat_range(c, unknown, HAT_TRIM)
+    span = 16.3 - 8.3
+    assert float(slug.min()) - span / HAT_RANGE_BINS <= float(lo) <= float(slug.min()) + 1e-12
+    assert float(hi) == pytest.approx(float(slug.max()), abs=span / HAT_RANGE_BINS)
+    # without the trim, and below 1 / trim rows: the full range, exactly
+    lo0, hi0 = hat_range(c, unknown, 0.0)
+    assert float(lo0) == float(film.min()) and float(hi0) == float(slug.max())
+    few = jnp.asarray(np.concatenate([slug[:900], film]))
+    lo1, hi1 = hat_range(few, jnp.ones(907, bool), HAT_TRIM)
+    assert float(lo1) == float(film.min()) and float(hi1) == float(slug[:900].max())
+    # a film of more than a thousandth stays in the range (the trim is a share, not a gap rule)
+    thick = jnp.asarray(np.concatenate([slug, rng.uniform(8.3, 13.4, 100)]))
+    lo2, _ = hat_range(thick, jnp.ones(8100, bool), HAT_TRIM)
+    assert float(lo2) < 13.4

@@ -131,15 +131,20 @@ def neighbours(cfg, nl_prev, x, active, force):
     return neighbors.rebuilt_if(spec, rebuild, nl_prev, x, active), rebuild
 
 
+# the last steps before an output that share its remaining time evenly
+LANDING_STEPS = 8
+
+
 def time_step(cfg, prm, v, t, t_stop):
     """(dt, status bits): the fixed dt, or the CFL step of an adaptive run, landing on t_stop.
 
-    The time left to ``t_stop`` is split evenly over the steps it needs at the CFL step (as
-    many steps as clipping the last one would take), so no step is a sliver. A sliver would
-    spike the pressure: the divergence the step before left behind (its wall collisions,
-    its move to the new configuration), sized by that step's length, is removed by a
-    pressure of size 1/dt, and the output written after the sliver would show it (up to
-    600 bar on a 5 bar drive at the Bozkus elbow).
+    Within LANDING_STEPS CFL steps of ``t_stop`` the time left is split evenly over the steps
+    it needs (as many as clipping the last one would take, at a steady CFL step), so the last
+    step is at least 7/8 of the one before, not a sliver. A sliver would spike the pressure:
+    the divergence the step before left behind (its wall collisions, its move to the new
+    configuration), sized by that step's length, is removed by a pressure of size 1/dt, and
+    the output written after the sliver would show it (up to 600 bar on a 5 bar drive at the
+    Bozkus elbow).
     """
     if not cfg.time.adaptive_dt:
         return prm.dt, jnp.int32(0)
@@ -148,8 +153,11 @@ def time_step(cfg, prm, v, t, t_stop):
     status = jnp.where(dt < cfg.time.dt_floor * prm.dt, Status.DT_COLLAPSED, 0)
     if t_stop is not None:
         left = jnp.maximum(t_stop - t, 0.0)
-        steps = jnp.maximum(jnp.ceil(left / dt * (1.0 - 1e-9)), 1.0)
-        dt = jnp.minimum(dt, left / steps)
+        # t_stop - t carries the round-off of t_stop: above a whole number of steps by that
+        # much is not a step more (the split then exceeds the CFL step by the round-off)
+        slack = 8.0 * jnp.finfo(jnp.result_type(left)).eps * jnp.abs(t_stop)
+        steps = jnp.ceil(jnp.maximum(left - slack, 0.0) / dt)
+        dt = jnp.where(steps <= LANDING_STEPS, left / jnp.maximum(steps, 1.0), dt)
     return dt, status
 
 
