@@ -241,16 +241,16 @@ def test_slug_travelling_twenty_lengths_sheds_holdup_and_breaks_up():
     """A 3 cm slug (7 rows) pushed by 2 kPa with wall friction travels 20 times its length.
 
     It leaves a holdup film behind it; by Sec. 4.3 the slug shortens by beta/(1-beta) per
-    unit travel, with beta about 0.04 in the paper. Here the loss rate is checked against
-    the measured 0.0517 per unit travel (below); the liquid left behind breaks up into droplets
-    (detached particles) without blowing up; the step adapts to the accelerating slug (it
-    gets faster as it gets shorter). The particle count is exact (no particle is dropped
-    or made) and no particle leaves the pipe.
+    unit travel, with beta about 0.04 in the paper. Here the loss rate over the first 15
+    lengths is checked against the measured 0.054 (below); the liquid left behind breaks up
+    into droplets (detached particles) without blowing up; the step adapts to the
+    accelerating slug (it gets faster as it gets shorter). The particle count is exact (no
+    particle is dropped or made) and no particle leaves the pipe.
 
     At that rate the slug is mostly used up after about 20 lengths (measured with the compatible
-    scheme: slope 0.052, 77 % of the particles detached and 16 % still moving with the front at
-    25.1 lengths; with the paper's scheme slope 0.039-0.041, 78 % and 14-19 % at 21.2-21.6
-    lengths, varying between code versions). Before the projection guard (jslug/free_surface.py)
+    scheme: 77 % of the particles detached and 16 % still moving with the front at 25.1
+    lengths; with the paper's scheme 78 % and 14-19 % at 21.2-21.6 lengths, varying between
+    code versions). Before the projection guard (jslug/free_surface.py)
     this run stopped at about 16 lengths: the worn-down slug's ragged tail carried a mode the projection amplified
     every step, and a particle ran away.
     """
@@ -275,14 +275,15 @@ def test_slug_travelling_twenty_lengths_sheds_holdup_and_breaks_up():
     area = liquid_area_change(r, whole)
     assert np.max(np.abs(area)) < 7.5e-2, np.max(np.abs(area))
     length = _moving_length(r)
-    fit = (travel > 0) & (travel <= 20 * L0)
+    fit = (travel > 0) & (travel <= 15 * L0)
     slope = -np.polyfit(travel[fit], length[fit], 1)[0]
-    # measured 0.0517 with the compatible scheme (the default; ending the fit at 15 or 18 L0
-    # instead of 20 gives 0.0542 and 0.0538); the paper's scheme gave 0.0413, and 0.0388 with
-    # the shifting carry weighted at the surface. Asserted within 15 % of 0.0517: about 4 times
-    # the fit's standard error (4 %, 22 outputs), as code changes that move round-off move the
-    # ragged shedding
-    assert slope == pytest.approx(0.0517, rel=0.15), slope
+    # the rate is path-sensitive: a change of round-off, the CFL number (0.24, 0.25, 0.26) or the
+    # output interval (4, 5, 6 ms) moves the ragged shedding. Over those five variants, with the
+    # output-landing step clipped (before 2026-12-25) and split evenly (now): 0.0508-0.0585 and
+    # 0.0498-0.0555 fitted to 15 lengths, mean 0.054; fitted to 20 lengths, where the slug is
+    # mostly used up, 0.033-0.053 and 0.034-0.054, too scattered to check. Asserted within 15 %
+    # of 0.054
+    assert slope == pytest.approx(0.054, rel=0.15), slope
     # at that rate the slug is mostly used up after about 1 / slope lengths. The particles that
     # still move with the front (faster than 0.8 of its speed), counted: measured 21 of 133
     # (18 and 25 with the paper's scheme), asserted below a quarter; and the largest connected
