@@ -47,7 +47,7 @@ def replay(path, index, outputs, trim):
             io.truncate(copy, index + 1)
             with h5py.File(copy, "r") as f:
                 t0 = float(f["diagnostics/time"][index])
-                interval = float(f["chunks/time"][index] - f["chunks/time"][index - 1])
+                interval = float(f["diagnostics/time"][index] - f["diagnostics/time"][index - 1])
             # the variants differ in a constant read while tracing: trace and compile each afresh
             driver.clear_runners()
             jax.clear_caches()
@@ -64,6 +64,15 @@ def replay(path, index, outputs, trim):
     return {"cg_per_step": float(np.sum(cg * steps) / np.sum(steps)),
             "ms_per_step": float(1e3 * np.sum(wall[later]) / np.sum(steps[later])),
             "steps": int(np.sum(steps)), "t0": t0}
+
+
+def _shown(path):
+    """The path relative to the repository where it lies inside it."""
+    p = Path(path).resolve()
+    try:
+        return p.relative_to(HERE.parent.resolve()).as_posix()
+    except ValueError:
+        return p.as_posix()
 
 
 def main():
@@ -97,7 +106,7 @@ def main():
         "",
         f"{res['machine']}, jax {res['jax']} on {res['backend']}, float64; one invocation: "
         f"`python benchmarks/elbow_cg.py --output {a.output} --outputs {a.outputs} --repeats {a.repeats}` "
-        f"on `{Path(a.file).as_posix()}`, resumed from t = {b['t0']:.3f} s for {a.outputs} outputs; "
+        f"on `{_shown(a.file)}`, resumed from t = {b['t0']:.3f} s for {a.outputs} outputs; "
         "medians of the repeats, alternating; ms a step over the outputs after the first (compiled in it).",
         "",
         "| axial coarse nodes span | CG iterations a step | ms a step | steps |",

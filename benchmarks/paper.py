@@ -489,6 +489,12 @@ def sec5_rows(tab, S):
         tab.row(f"Sec. 5, L0 = 3 m, {label}: inner velocity / length at the elbow",
                 "f not stated" if "f =" in label else "radius not stated",
                 s and f"{fmt(at.get('inner_velocity'), 'm/s')} / {fmt(at.get('inner_length'), 'm')}", s=s)
+    s = S.get("bozkus_L3_R0.15")
+    mon = (s or {}).get("monitor") or {}
+    tab.row("Sec. 5, L0 = 3 m, elbow radius 0.15 m: peak of the Eq. (15) average / rho u^2 at the elbow / "
+            "x_t past the elbow", "radius not stated",
+            s and (f"{fmt(mon.get('p_avg_max'), 'Pa')} / {fmt(mon.get('rho_u2_at_elbow'), 'Pa')} / "
+                   f"{fmt(s.get('tail_past_elbow'), 's')}"), s=s)
 
 
 CHOICES = """| choice | ours | paper |
