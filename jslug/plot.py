@@ -544,8 +544,9 @@ def pipe_figure(result, path, *, times=None, half=None, dpi=120, cmap="viridis")
         ax0.set_ylim(xy[:, 1].min() - D, xy[:, 1].max() + D)
     for m in (sc.monitors or []):
         ax0.plot([m[0]], [m[1]], "rx")
-    ax0.set_title(f"{sc.name}: t = {tk[k_last]:.4g} s" + (f"  [{result.status}: {result.fault}]"
-                                                         if result.status != "completed" else ""))
+    state = "" if result.status == "completed" else \
+        f"  [{result.status}: {result.fault}]" if result.fault else f"  [{result.status}]"
+    ax0.set_title(f"{sc.name}: t = {tk[k_last]:.4g} s{state}")
     for r, k in enumerate(ks, start=1):
         for c, (name, what, fallback) in enumerate((("x_t", "tail", "tail_position"),
                                                     ("x_f", "front", "front_position"))):
