@@ -18,19 +18,21 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import shutil
 import statistics
-import tempfile
+import sys
 from pathlib import Path
 
 import h5py
 import jax
 import numpy as np
 
-import jslug
-from jslug import driver, io, pressure
-
 HERE = Path(__file__).parent
+sys.path.insert(0, str(HERE))
+
+import jslug  # noqa: E402
+from jslug import driver, pressure  # noqa: E402
+from replay_window import window_copy  # noqa: E402
+
 OUT = HERE / "results"
 DEFAULT_FILE = HERE / "paper" / "out" / "bozkus_L3" / "result.h5"
 
@@ -41,13 +43,7 @@ def replay(path, index, outputs, trim):
     saved = pressure.HAT_TRIM
     pressure.HAT_TRIM = trim
     try:
-        with tempfile.TemporaryDirectory() as tmp:
-            copy = Path(tmp) / "window.h5"
-            shutil.copy(path, copy)
-            io.truncate(copy, index + 1)
-            with h5py.File(copy, "r") as f:
-                t0 = float(f["diagnostics/time"][index])
-                interval = float(f["diagnostics/time"][index] - f["diagnostics/time"][index - 1])
+        with window_copy(path, index) as (copy, t0, interval):
             # the variants differ in a constant read while tracing: trace and compile each afresh
             driver.clear_runners()
             jax.clear_caches()

@@ -19,6 +19,7 @@ Used for the pressure spikes after the 6 mm Bozkus elbow impact
     python benchmarks/replay_window.py benchmarks/paper/out/bozkus_L3/result.h5 452 5e-4 --fixed-dt 2.5e-6
 """
 import argparse
+import contextlib
 import dataclasses
 import shutil
 import tempfile
@@ -47,13 +48,22 @@ def _scene_of(f):
     return jslug.Scene.from_dict(tomllib.loads(text.decode() if isinstance(text, bytes) else text))
 
 
-def resume_window(path, index, T, solver):
+@contextlib.contextmanager
+def window_copy(path, index):
+    """(copy, t0, output interval): a temporary copy of a run's file cut after output ``index``
+    (removed on exit), that output's time and the run's output interval, s."""
     with tempfile.TemporaryDirectory() as tmp:
         copy = Path(tmp) / "window.h5"
         shutil.copy(path, copy)
         io.truncate(copy, index + 1)
         with h5py.File(copy, "r") as f:
             t0 = float(f["diagnostics/time"][index])
+            interval = float(_scene_of(f).output_interval)
+        yield copy, t0, interval
+
+
+def resume_window(path, index, T, solver):
+    with window_copy(path, index) as (copy, t0, _):
         w = time.perf_counter()
         r = jslug.resume(copy, t_end=round(t0 + T, 9), solver=solver or None, throw=False)
         print(f"resumed from t = {t0:.4f} s: {r.status}, {time.perf_counter() - w:.0f} s of wall time")
