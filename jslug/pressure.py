@@ -539,6 +539,74 @@ def _apply_jacobi(minv, r):
     return minv * r
 
 
+def jacobi_only(minv):
+    """The Jacobi preconditioner r -> minv r (a Partial)."""
+    return Partial(_apply_jacobi, minv)
+
+
+def jacobi(sys: PoissonSystem):
+    """(N,) the Jacobi part of :func:`make_preconditioner`: 1 / diag on the unknown rows, 1 elsewhere."""
+    return jnp.where(sys.unknown, 1.0 / jnp.where(sys.unknown, sys.diag, 1.0), 1.0)
+
+
+class Coarse(NamedTuple):
+    """A preconditioner's coarse part: the hats of its coarse space (``(a, w, z0)`` of
+    :func:`coarse_space`, or :class:`PlaneHats`) and the inverses of its coarse matrices
+    (one for a plain system; the compact one and the increment's for a compatible pair)."""
+
+    hats: object
+    inverses: tuple
+
+
+def coarse_part(sys, s, n_nodes: int, min_width=0.0, n_across: int = 1, increment: bool = False) -> Coarse:
+    """The :class:`Coarse` part of :func:`make_preconditioner` (of ``sys.compact`` for a
+    compatible system) and, with ``increment``, also of the compatible increment's
+    (:func:`make_compatible_preconditioners`); needs ``n_nodes`` > 1 and ``s``."""
+    c = sys.compact if isinstance(sys, CompatibleSystem) else sys
+    if n_across > 1:
+        with jax.named_scope("coarse_space"):
+            hz = plane_hats(c, s, n_nodes, n_across, min_width)
+        with jax.named_scope("coarse_matrix"):
+            Ec = plane_coarse_matrix(c, hz, n_nodes, n_across)
+            mats = (Ec,) + ((plane_compatible_coarse_matrix(sys, hz, n_nodes, n_across) + sys.eps * Ec,)
+                            if increment else ())
+        hats = hz
+    else:
+        with jax.named_scope("coarse_space"):
+            a, w, z0, Ec = coarse_space(c, s, n_nodes, min_width, invert=False)
+        with jax.named_scope("coarse_matrix"):
+            mats = (Ec,) + ((compatible_coarse_matrix(sys, a, w, z0, n_nodes) + sys.eps * Ec,) if increment else ())
+        hats = (a, w, z0)
+    with jax.named_scope("coarse_inverse"):
+        return Coarse(hats, tuple(_coarse_inverse(E, s.dtype) for E in mats))
+
+
+def coarse_placeholder(n: int, n_nodes: int, n_across: int, increment: bool, dtype) -> Coarse:
+    """A :class:`Coarse` of zeros with the shapes of :func:`coarse_part`'s for ``n`` rows (a
+    step's cache before its first build)."""
+    m = n_nodes * max(n_across, 1)
+    zi = lambda *sh: jnp.zeros(sh, jnp.int32)
+    zf = lambda *sh: jnp.zeros(sh, dtype)
+    hats = (PlaneHats(zf(n, 2), zi(n, 2), zi(n, 4), zf(n, 4)) if n_across > 1 else (zi(n), zf(n), zf(n)))
+    return Coarse(hats, tuple(zf(m, m) for _ in range(2 if increment else 1)))
+
+
+def two_level(minv, coarse: Coarse, k: int, unknown=None):
+    """The preconditioner r -> minv r + Z E_k^-1 Z^T r of the coarse part ``coarse`` with its
+    k-th coarse inverse (a Partial). ``unknown``: this step's unknown rows, where ``coarse``
+    was built on an earlier step's; its hats are then cut to them, which keeps the
+    preconditioner symmetric positive definite on this step's system."""
+    hats, Einv = coarse.hats, coarse.inverses[k]
+    if isinstance(hats, PlaneHats):
+        if unknown is not None:
+            hats = hats._replace(z=jnp.where(unknown[:, None], hats.z, 0.0))
+        return _two_level_plane(minv, hats, Einv)
+    a, w, z0 = hats
+    if unknown is not None:
+        w, z0 = jnp.where(unknown, w, 0.0), jnp.where(unknown, z0, 0.0)
+    return _two_level(minv, a, w, z0, Einv)
+
+
 def make_preconditioner(sys: PoissonSystem, s=None, n_nodes: int = 0, min_width=0.0, n_across: int = 1):
     """Jacobi (n_nodes = 0) or two-level Jacobi + axial coarse correction; returns r -> M^-1 r.
     With ``n_across`` > 1, s is (N, 2) (axial, across) and the coarse space is the bilinear
@@ -547,14 +615,10 @@ def make_preconditioner(sys: PoissonSystem, s=None, n_nodes: int = 0, min_width=
     Every preconditioner of this module is a ``jax.tree_util.Partial``: a pytree of its arrays
     with a static function, which :func:`krylov_solve` passes through its derivative rule as
     data (a closure's arrays would leak from one trace into another)."""
-    minv = jnp.where(sys.unknown, 1.0 / jnp.where(sys.unknown, sys.diag, 1.0), 1.0)
+    minv = jacobi(sys)
     if n_nodes <= 1 or s is None:
-        return Partial(_apply_jacobi, minv)
-    if n_across > 1:
-        hz = plane_hats(sys, s, n_nodes, n_across, min_width)
-        return _two_level_plane(minv, hz, _coarse_inverse(plane_coarse_matrix(sys, hz, n_nodes, n_across), s.dtype))
-    a, w, z0, Einv = coarse_space(sys, s, n_nodes, min_width)
-    return _two_level(minv, a, w, z0, Einv)
+        return jacobi_only(minv)
+    return two_level(minv, coarse_part(sys, s, n_nodes, min_width, n_across), 0)
 
 
 def _two_level(minv, a, w, z0, Einv):
@@ -571,6 +635,7 @@ def _apply_two_level(minv, a, w, z0, Einv, r):
     return minv * r + z0 * y[a] + w * y[a + 1]
 
 
+@jax.named_scope("diagonal")
 def compatible_diagonal(sys: CompatibleSystem):
     """(N,) the diagonal of D D^T + eps L_c on the rows, up to repeated sources.
 
@@ -619,6 +684,18 @@ def compatible_coarse_matrix(sys: CompatibleSystem, a, w, z0, m: int):
     return jax.ops.segment_sum(prod.ravel(), idx.ravel(), num_segments=m * m).reshape(m, m)
 
 
+def jacobi_of(dg, unknown):
+    """(N,) 1 / dg on the unknown rows where dg > 0, 1 elsewhere."""
+    ok = unknown & (dg > 0)
+    return jnp.where(ok, 1.0 / jnp.where(ok, dg, 1.0), 1.0)
+
+
+def compatible_jacobi(sys: CompatibleSystem):
+    """(N,) the Jacobi part of the compatible increment's preconditioner: 1 / the diagonal of
+    D D^T + eps L_c (:func:`compatible_diagonal`) on its unknown rows, 1 elsewhere."""
+    return jacobi_of(compatible_diagonal(sys), sys.unknown)
+
+
 def make_compatible_preconditioners(sys: CompatibleSystem, s=None, n_nodes: int = 0, min_width=0.0,
                                     n_across: int = 1):
     """The two preconditioners of a compatible step, on one coarse space: the compact
@@ -626,23 +703,11 @@ def make_compatible_preconditioners(sys: CompatibleSystem, s=None, n_nodes: int 
     increment's, on D D^T + eps L_c itself: Jacobi on its own diagonal
     (:func:`compatible_diagonal`) plus, with ``n_nodes`` > 1, the axial coarse correction with
     its own Galerkin matrix Z^T (D D^T + eps L_c) Z. Returns (compact, increment), each r -> M^-1 r."""
-    c = sys.compact
-    minv_c = jnp.where(c.unknown, 1.0 / jnp.where(c.unknown, c.diag, 1.0), 1.0)
-    dg = compatible_diagonal(sys)
-    ok = sys.unknown & (dg > 0)
-    minv = jnp.where(ok, 1.0 / jnp.where(ok, dg, 1.0), 1.0)
+    minv_c, minv = jacobi(sys.compact), compatible_jacobi(sys)
     if n_nodes <= 1 or s is None:
-        return Partial(_apply_jacobi, minv_c), Partial(_apply_jacobi, minv)
-    if n_across > 1:
-        hz = plane_hats(c, s, n_nodes, n_across, min_width)
-        Ec = plane_coarse_matrix(c, hz, n_nodes, n_across)
-        E = plane_compatible_coarse_matrix(sys, hz, n_nodes, n_across) + sys.eps * Ec
-        return (_two_level_plane(minv_c, hz, _coarse_inverse(Ec, s.dtype)),
-                _two_level_plane(minv, hz, _coarse_inverse(E, s.dtype)))
-    a, w, z0, Ec = coarse_space(c, s, n_nodes, min_width, invert=False)
-    E = compatible_coarse_matrix(sys, a, w, z0, n_nodes) + sys.eps * Ec
-    return (_two_level(minv_c, a, w, z0, _coarse_inverse(Ec, s.dtype)),
-            _two_level(minv, a, w, z0, _coarse_inverse(E, s.dtype)))
+        return jacobi_only(minv_c), jacobi_only(minv)
+    coarse = coarse_part(sys, s, n_nodes, min_width, n_across, increment=True)
+    return two_level(minv_c, coarse, 0), two_level(minv, coarse, 1)
 
 
 BICGSTAB_RESTARTS = 4  # restarts of a BiCGStab solve after a breakdown or residual drift
@@ -674,12 +739,14 @@ def pcg(A, b, x0, precond, tol, max_iter, bnorm=None):
 
     def body(c):
         x, r, d, rz, k = c
-        Ad = A(d)
+        with jax.named_scope("matvec"):
+            Ad = A(d)
         dAd = jnp.sum(d * Ad)
         alpha = jnp.where(dAd > 0, rz / jnp.where(dAd > 0, dAd, 1.0), 0.0)
         x = x + alpha * d
         r = r - alpha * Ad
-        z = precond(r)
+        with jax.named_scope("precond"):
+            z = precond(r)
         rz_new = jnp.sum(r * z)
         beta = jnp.where(rz > 0, rz_new / jnp.where(rz > 0, rz, 1.0), 0.0)
         return x, r, z + beta * d, rz_new, k + 1
@@ -734,10 +801,14 @@ def solve(sys: PoissonSystem, rhs, p_guess, tol, max_iter, s=None, coarse_nodes:
     A_c = lambda q: matvec(sys_c, q)
     x0 = jnp.where(sys_c.unknown, jax.lax.stop_gradient(p_guess), rhs_c)
     if drop_worse_guess:
-        x0 = _drop_worse_guess(A_c, rhs_c, x0, jnp.where(sys_c.unknown, 0.0, rhs_c))
+        with jax.named_scope("guess"):
+            x0 = _drop_worse_guess(A_c, rhs_c, x0, jnp.where(sys_c.unknown, 0.0, rhs_c))
     bn = None if rhs_norm is None else jax.lax.stop_gradient(rhs_norm)
-    p, iters = krylov_solve(matvec, pcg, sys, rhs, x0, minv, tol, max_iter, bn, symmetric=True)
-    return p, iters, _relative_residual(rhs_c - A_c(jax.lax.stop_gradient(p)), rhs_c, bn)
+    with jax.named_scope("krylov"):
+        p, iters = krylov_solve(matvec, pcg, sys, rhs, x0, minv, tol, max_iter, bn, symmetric=True)
+    with jax.named_scope("residual"):
+        res = _relative_residual(rhs_c - A_c(jax.lax.stop_gradient(p)), rhs_c, bn)
+    return p, iters, res
 
 
 def krylov_solve(matvec_fn, krylov, ops, rhs, x0, precond, tol, max_iter: int, bnorm=None, symmetric=False):

@@ -144,6 +144,7 @@ class Solver:
     max_cg_iter: int = 1000
     coarse_nodes: int | str = "auto"
     coarse_nodes_across: int | str = "auto"
+    coarse_refresh: int = 1
     pressure_corrections: int = 2
     projection_guard: bool | str = "auto"
     scheme: str = "compatible"
@@ -220,6 +221,8 @@ DEFAULT_EFFECTS = ("gravity", "friction", "free_surface", "shifting", "drive")
 COARSE_NODES_MIN, COARSE_NODES_MAX = 16, 512
 #: ``coarse_nodes_across``: the most nodes across (an explicit value; 'auto' keeps to the same bound)
 COARSE_ACROSS_MAX = 32
+#: ``coarse_refresh``: the most steps between two builds of the preconditioner's coarse part
+COARSE_REFRESH_MAX = 64
 
 #: the artificial viscosity's coefficient: nu = NU_ALPHA h sqrt(2 |P| / rho) (``nu = "auto"``)
 NU_ALPHA = 0.02
@@ -577,6 +580,10 @@ class Scene:
         if not (ca == "auto" or (isinstance(ca, int) and not isinstance(ca, bool) and 1 <= ca <= COARSE_ACROSS_MAX)):
             raise SceneError(f"solver.coarse_nodes_across must be 'auto' or an integer from 1 (axial hats only) "
                              f"to {COARSE_ACROSS_MAX}, got {ca!r}")
+        if not (isinstance(s.coarse_refresh, int) and not isinstance(s.coarse_refresh, bool)
+                and 1 <= s.coarse_refresh <= COARSE_REFRESH_MAX):
+            raise SceneError(f"solver.coarse_refresh must be an integer from 1 (the preconditioner's coarse part "
+                             f"built every step) to {COARSE_REFRESH_MAX}, got {s.coarse_refresh!r}; e.g. 8")
         if not (isinstance(s.pressure_corrections, int) and 0 <= s.pressure_corrections <= 5):
             raise SceneError(f"solver.pressure_corrections must be an integer from 0 to 5, got {s.pressure_corrections!r}")
         if not (isinstance(s.max_cg_iter, int) and s.max_cg_iter >= 1):
@@ -720,6 +727,7 @@ class Scene:
         cfg = StepConfig(neighbors=spec, conduit=conduit, d=self.d, h=self.h, H=self.H, V=V,
                          effects=frozenset(self.effects),
                          pressure=PressureSettings(max_cg_iter=s.max_cg_iter, coarse_nodes=m_s, coarse_across=m_q,
+                                                   coarse_refresh=s.coarse_refresh,
                                                    pressure_corrections=s.pressure_corrections,
                                                    projection_guard=s.guard_on,
                                                    scheme=s.scheme, stabilization=float(s.stabilization),

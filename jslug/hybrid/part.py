@@ -26,7 +26,7 @@ import jax.numpy as jnp
 from .. import neighbors, pressure
 from ..effects import scope, scoped
 from ..status import NEIGHBOR_OVERFLOW, Status
-from ..step.core import Begin, warm_starts
+from ..step.core import Begin, coarse_cache, linear_system, warm_starts
 from ..step.stages import pick
 from ..step.surface import classify
 from ..step.types import State, StepConfig
@@ -110,7 +110,8 @@ class HybridModel:
         status = (nl.overflow | full_status | jnp.where(n_out > n, Status.HYBRID_OVERFLOW, 0)).astype(jnp.int32)
         nl = nl._replace(needed=nl.needed.max(full_needed), overflow=status & NEIGHBOR_OVERFLOW)
         return State(xa, vaa, p_known, act, surface, upstream, jnp.zeros((), x.dtype), z, nl, status,
-                     jnp.full((3,), -1, jnp.int32), z, hs, warm_starts(cfg, p_known))
+                     jnp.full((3,), -1, jnp.int32), z, hs, warm_starts(cfg, p_known),
+                     coarse_cache(cfg, self.linear, n, x.dtype))
 
     @scoped("hybrid")
     def begin(self, state: State, prm) -> Begin:
@@ -157,8 +158,9 @@ class HybridModel:
             return jnp.where(ctx.engaged & (n_park > 0), a_h, a_fric)
 
     # ------------------------------------------------------------ (A4)-(A6)
-    def solve(self, ctx: Split, fr, prm, nl, s_ax, nb_off, passes):
-        """The PPE passes with the boundary layers' rows of Eq. (A6) while engaged."""
+    def solve(self, ctx: Split, fr, prm, nl, s_ax, nb_off, passes, coarse=None):
+        """The PPE passes with the boundary layers' rows of Eq. (A6) while engaged (returns as
+        :meth:`jslug.step.core.FullModel.solve`)."""
         cfg, spec = self.cfg, self.spec
         unknown = fr.active & ~fr.surface
         probes, strip_n = hm.strips(spec, cfg.conduit, fr.x, s_ax, unknown, ctx.x_t, ctx.x_f, cfg.H,
@@ -172,7 +174,8 @@ class HybridModel:
         # empty otherwise), and each solve picks its Krylov method, so the passes are traced
         # once, not once a branch of a cond
         cut = ctx.bt | ctx.bf
-        sys0, parts, pc = self.linear.system(cfg, self.scheme.poisson(cfg, fr, nb_off, unknown & ~cut, cut), s_ax, fr.x)
+        (sys0, parts, pc), part = linear_system(self.linear, cfg, self.scheme.poisson(cfg, fr, nb_off, unknown & ~cut, cut),
+                                                s_ax, fr.x, coarse)
         _, _, plain = self.linear.solver(cfg, prm, (sys0, parts, pc))
 
         def coupled(system, b, x0, rhs_norm, p_known, drop_worse_guess):
@@ -195,7 +198,7 @@ class HybridModel:
                                                                          jnp.where(engaged, support_n, 0).astype(jnp.int32))))
         status = jnp.where(engaged & over_b, Status.HYBRID_OVERFLOW, 0)
         sol = passes((sys0, parts, solve))
-        return sol, nl, status, ctx._replace(counts=(layer_n, strip_n, band_n))
+        return sol, nl, status, ctx._replace(counts=(layer_n, strip_n, band_n)), part
 
     def frozen(self, ctx: Split):
         # a cut face is not a surface: its one-sided support would shift it into the gap

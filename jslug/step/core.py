@@ -32,9 +32,16 @@ from . import stages
 from .stages import PCG, Frame, scheme_for
 from .pairs import turned_weights
 from .surface import classify
-from .types import Params, State, StepConfig, StepInfo
+from .types import CoarseCache, Params, State, StepConfig, StepInfo
 
 TRACES = {"step": 0}
+STAGE_PREFIX = "jslug.stage."
+
+
+def stage(name: str):
+    """Context manager: the operations traced inside belong to the step's stage ``name``
+    (a JAX name scope ``jslug.stage.<name>``, seen in a profiler's op names)."""
+    return jax.named_scope(STAGE_PREFIX + name)
 
 
 class Begin(NamedTuple):
@@ -50,10 +57,30 @@ class Begin(NamedTuple):
     ctx: object                # the model's data for its later hooks (None: full model)
 
 
+def coarse_cache(cfg, linear_solver, n: int, dtype):
+    """The preconditioner cache of a fresh state (built at its first step), or None where every
+    step builds its own (``cfg.pressure.coarse_refresh`` = 1, no coarse space, or a linear
+    solver part without one)."""
+    k = cfg.pressure.coarse_refresh
+    make = getattr(linear_solver, "coarse_placeholder", None)
+    part = make(cfg, n, dtype) if (k > 1 and make is not None) else None
+    if part is None or all(leaf is None for leaf in part):
+        return None
+    return CoarseCache(jnp.int32(k), part)
+
+
 def warm_starts(cfg, p0):
     """(C, N) the correction passes' first warm starts (None without passes)."""
     c = cfg.pressure.pressure_corrections
     return jnp.broadcast_to(p0, (c,) + p0.shape) if c else None
+
+
+def linear_system(linear_solver, cfg, op, s_ax, x, coarse):
+    """(system, coarse part) from the linear-solver part: ``coarse`` None builds the system as
+    it always has (part None), else the cached part and whether to build it anew."""
+    if coarse is None:
+        return linear_solver.system(cfg, op, s_ax, x), None
+    return linear_solver.system(cfg, op, s_ax, x, coarse)
 
 
 class FullModel:
@@ -71,7 +98,8 @@ class FullModel:
         pd = self.scheme.pair_data(cfg, nl, x)
         surface, upstream, p_known, _, _ = classify(cfg, pd, x, active, prm.P, nl=nl)
         return State(x, v, p_known, active, surface, upstream, jnp.zeros((), x.dtype), z, nl, nl.overflow,
-                     jnp.full((3,), -1, jnp.int32), z, None, warm_starts(cfg, p_known))
+                     jnp.full((3,), -1, jnp.int32), z, None, warm_starts(cfg, p_known),
+                     coarse_cache(cfg, self.linear, x.shape[0], x.dtype))
 
     def begin(self, state: State, prm) -> Begin:
         return Begin(state.x, state.v, state.p, state.active, state.p_aux, jnp.array(False), jnp.int32(0), None)
@@ -82,11 +110,13 @@ class FullModel:
     def friction(self, ctx, fr, prm, tangent, a_fric):
         return a_fric
 
-    def solve(self, ctx, fr, prm, nl, s_ax, nb_off, passes):
-        """(PressureSolution, neighbour list, status bits, ctx) of the step's PPE passes."""
-        system = self.linear.system(self.cfg, self.scheme.poisson(self.cfg, fr, nb_off, fr.active & ~fr.surface, None),
-                                    s_ax, fr.x)
-        return passes(self.linear.solver(self.cfg, prm, system)), nl, jnp.int32(0), ctx
+    def solve(self, ctx, fr, prm, nl, s_ax, nb_off, passes, coarse=None):
+        """(PressureSolution, neighbour list, status bits, ctx, coarse part) of the step's PPE
+        passes; ``coarse``: (the cached coarse part, refresh) or None (:meth:`PCG.system`)."""
+        with jax.named_scope("system"):
+            op = self.scheme.poisson(self.cfg, fr, nb_off, fr.active & ~fr.surface, None)
+        system, part = linear_system(self.linear, self.cfg, op, s_ax, fr.x, coarse)
+        return passes(self.linear.solver(self.cfg, prm, system)), nl, jnp.int32(0), ctx, part
 
     def frozen(self, ctx):
         return None
@@ -164,42 +194,61 @@ def make_step(cfg: StepConfig, *, scheme=None, linear_solver=None, model=None):
             return _step(state, prm, t_stop)
 
     def _step(state: State, prm: Params, t_stop=None):
-        b = model.begin(state, prm)                                        # (A1) with the hybrid model
-        nl, rebuilt = stages.neighbours(cfg, state.nbr, b.x, b.active, b.force_rebuild)
-        pd = scheme.pair_data(cfg, nl, b.x)                                # kernel data, Gamma (9)
-        coef = scheme.laplacian(cfg, pd)
-        surface, upstream, p_known, lam, normal, extra = classify(         # free surface, P at the tail
-            cfg, pd, b.x, b.active, prm.P, return_extra=True, nl=nl, coef=coef, **model.classify_kw(b.ctx))
-        dt, dt_status = stages.time_step(cfg, prm, b.v, state.t, t_stop)
-        pd = turned_weights(cfg, nl, b.x, pd, b.v, dt)                     # curved walls (compatible)
+        with stage("begin"):
+            b = model.begin(state, prm)                                    # (A1) with the hybrid model
+        with stage("neighbours"):
+            nl, rebuilt = stages.neighbours(cfg, state.nbr, b.x, b.active, b.force_rebuild)
+        with stage("pair_data"):
+            pd = scheme.pair_data(cfg, nl, b.x)                            # kernel data, Gamma (9)
+            coef = scheme.laplacian(cfg, pd)
+        with stage("classify"):
+            surface, upstream, p_known, lam, normal, extra = classify(     # free surface, P at the tail
+                cfg, pd, b.x, b.active, prm.P, return_extra=True, nl=nl, coef=coef, **model.classify_kw(b.ctx))
+        with stage("time_step"):
+            dt, dt_status = stages.time_step(cfg, prm, b.v, state.t, t_stop)
+            pd = turned_weights(cfg, nl, b.x, pd, b.v, dt)                 # curved walls (compatible)
         fr = Frame(b.x, b.v, b.active, nl, pd, coef, surface, upstream, p_known, lam, normal, extra, dt, b.ctx)
-        v_star = stages.auxiliary_velocity(cfg, forces, fr, prm, model)   # (4) with the body forces
-        source, nb_off = stages.pressure_source(cfg, scheme, fr, v_star, prm)
-        s_ax = cfg.conduit.axial(b.x)
-        corr = stages.correction_terms(cfg, fr)
+        with stage("auxiliary_velocity"):
+            v_star = stages.auxiliary_velocity(cfg, forces, fr, prm, model)   # (4) with the body forces
+        with stage("pressure_source"):
+            source, nb_off = stages.pressure_source(cfg, scheme, fr, v_star, prm)
+            s_ax = cfg.conduit.axial(b.x)
+            corr = stages.correction_terms(cfg, fr)
         warm = [b.p_aux[k] for k in range(cfg.pressure.pressure_corrections)] + [b.p_prev]
-        sol, nl, solve_status, ctx = model.solve(                               # (5) and its correction passes
-            b.ctx, fr, prm, nl, s_ax, nb_off,
-            lambda solver: scheme.passes(cfg, scheme, fr, source, nb_off, corr, warm, solver, prm))
-        x_new, v_new = stages.correct(cfg, scheme, fr, v_star, sol, nb_off, prm)   # (6)-(8)
+        cache = state.coarse
+        if cache is not None:   # the preconditioner's coarse part: anew after moves, else every K steps
+            refresh = rebuilt | b.force_rebuild | (cache.age + 1 >= cfg.pressure.coarse_refresh)
+        with stage("solve"):
+            sol, nl, solve_status, ctx, part = model.solve(                     # (5) and its correction passes
+                b.ctx, fr, prm, nl, s_ax, nb_off,
+                lambda solver: scheme.passes(cfg, scheme, fr, source, nb_off, corr, warm, solver, prm),
+                None if cache is None else (cache.part, refresh))
+        if cache is not None:
+            cache = CoarseCache(jnp.where(refresh, 0, cache.age + 1).astype(jnp.int32), part)
+        with stage("correct"):
+            x_new, v_new = stages.correct(cfg, scheme, fr, v_star, sol, nb_off, prm)   # (6)-(8)
         rec = {"shift_limited": jnp.int32(0), "monitor_p": jnp.zeros((0,), b.x.dtype),
                "inner_u": jnp.zeros((), b.x.dtype)}
         for name, post in after_correction:                                # shifting
             with scope(name):
                 x_new, v_new, r = post(cfg, scheme, fr, x_new, v_new, prm, model.frozen(ctx))
             rec.update(r)
-        x_new, v_new, collisions = stages.walls(cfg, x_new, v_new, b.active)
-        x_new, v_new, hs, end_status, bad_outside, parked, hs_rec = model.end(
-            ctx, state, fr, x_new, v_new, sol.p, prm, s_ax)
+        with stage("walls"):
+            x_new, v_new, collisions = stages.walls(cfg, x_new, v_new, b.active)
+        with stage("end"):
+            x_new, v_new, hs, end_status, bad_outside, parked, hs_rec = model.end(
+                ctx, state, fr, x_new, v_new, sol.p, prm, s_ax)
         for name, record in recorders:                                     # Eq. (14)
             with scope(name):
                 rec.update(record(cfg, fr, sol.p, v_new, parked, hs_rec, prm))
-        cfl = dt * operators.safe_sqrt(jnp.max(jnp.sum(v_new * v_new, axis=-1))) / cfg.h
-        status, fault = stages.check(cfg, state, nl, x_new, v_new, sol.p, b.active, stages.pressure_failed(sol, prm),
-                                     cfl, b.status | dt_status | solve_status | end_status, bad_outside)
-        new = State(x_new, v_new, sol.p, b.active, surface, upstream, state.t + dt, state.step + 1, nl,
-                    status, fault, state.rebuilds + rebuilt.astype(jnp.int32), hs, sol.p_aux)
-        out = model.finish(stages.commit(state, new, status, fault), new)
+        with stage("check"):
+            cfl = dt * operators.safe_sqrt(jnp.max(jnp.sum(v_new * v_new, axis=-1))) / cfg.h
+            status, fault = stages.check(cfg, state, nl, x_new, v_new, sol.p, b.active,
+                                         stages.pressure_failed(sol, prm), cfl,
+                                         b.status | dt_status | solve_status | end_status, bad_outside)
+            new = State(x_new, v_new, sol.p, b.active, surface, upstream, state.t + dt, state.step + 1, nl,
+                        status, fault, state.rebuilds + rebuilt.astype(jnp.int32), hs, sol.p_aux, cache)
+            out = model.finish(stages.commit(state, new, status, fault), new)
         return out, StepInfo(out.t, dt, sol.iters, sol.residual, cfl, rebuilt, rec["shift_limited"], collisions,
                              rec["monitor_p"], rec["inner_u"])
 

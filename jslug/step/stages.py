@@ -60,19 +60,55 @@ class PCG:
     def __init__(self, matched: bool = True):
         self.matched = matched
 
-    def system(self, cfg, op, s, x):
+    def system(self, cfg, op, s, x, coarse=None):
         """(operator, right-hand-side parts, preconditioner) of one step's Poisson rows; ``op`` is
         the scheme's (system, rhs parts) (:attr:`Scheme.poisson`), ``s`` the axial coordinate,
-        ``x`` the positions (for the across coordinate of a plane coarse space)."""
+        ``x`` the positions (for the across coordinate of a plane coarse space).
+
+        ``coarse``: None builds the whole preconditioner now. Otherwise (the part an earlier
+        step built, refresh): a step with ``refresh`` builds it anew, the others take the
+        earlier one (``cfg.pressure.coarse_refresh``): its coarse space, coarse inverses and
+        the increment's diagonal, cut to this step's unknown rows, with this step's compact
+        diagonal; the return is then ((operator, parts, preconditioner), this step's part)."""
         sys0, parts = op
-        if cfg.pressure.coarse_across > 1:
-            s = jnp.stack([s, cfg.conduit.across(x)], axis=-1)
-        kw = dict(s=s, coarse_nodes=cfg.pressure.coarse_nodes, coarse_min_width=4.0 * cfg.H,
-                  coarse_across=cfg.pressure.coarse_across)
-        if isinstance(sys0, pressure.CompatibleSystem) and self.matched:
-            return sys0, parts, pressure.compatible_preconditioners(sys0, **kw)
-        pc = pressure.preconditioner(sys0, **kw)
-        return sys0, parts, (pc, pc)
+        pcfg = cfg.pressure
+        compatible = isinstance(sys0, pressure.CompatibleSystem)
+        increment = compatible and self.matched
+        with jax.named_scope("preconditioner"):
+            sys_c = jax.lax.stop_gradient(sys0)   # a preconditioner only steers the solve
+            unknown = sys_c.unknown
+            minv_c = pressure.jacobi(sys_c.compact if compatible else sys_c)
+            if pcfg.coarse_across > 1:
+                s = jnp.stack([s, cfg.conduit.across(x)], axis=-1)
+            with_coarse = pcfg.coarse_nodes > 1
+
+            def build():
+                return (pressure.coarse_part(sys_c, jax.lax.stop_gradient(s), pcfg.coarse_nodes, 4.0 * cfg.H,
+                                             pcfg.coarse_across, increment) if with_coarse else None,
+                        pressure.compatible_diagonal(sys_c) if increment else None)
+
+            if coarse is None:
+                part = build()
+            else:
+                part = jax.lax.cond(coarse[1], build, lambda: coarse[0])
+            crs, dg = part
+            minv = pressure.jacobi_of(dg, unknown) if increment else minv_c
+            cut = None if coarse is None else unknown
+            pc_c = pressure.two_level(minv_c, crs, 0, cut) if with_coarse else pressure.jacobi_only(minv_c)
+            if not increment:
+                pc = (pc_c, pc_c)
+            else:
+                pc = (pc_c, pressure.two_level(minv, crs, 1, cut) if with_coarse else pressure.jacobi_only(minv))
+        return (sys0, parts, pc) if coarse is None else ((sys0, parts, pc), part)
+
+    def coarse_placeholder(self, cfg, n: int, dtype):
+        """The part :meth:`system` returns for ``n`` rows, as zeros (a state's cache before its
+        first step builds it)."""
+        pcfg = cfg.pressure
+        increment = pcfg.scheme == "compatible" and self.matched
+        crs = (pressure.coarse_placeholder(n, pcfg.coarse_nodes, pcfg.coarse_across, increment, dtype)
+               if pcfg.coarse_nodes > 1 else None)
+        return crs, (jnp.zeros((n,), dtype) if increment else None)
 
     def solver(self, cfg, prm, system):
         """(system, rhs parts, solve) with solve(system, rhs, x0, rhs_norm=None, p_known=None,
@@ -313,10 +349,12 @@ def compatible_passes(cfg, scheme: Scheme, fr: Frame, source, nb_off, corr, warm
         b = pressure.rhs(compact, parts, pk, src)
         return solve(compact, b, guess, None, pk, drop_worse_guess=True)
 
-    lift, seen, iters, cap, _, pk = _pass_loop(cfg, scheme, fr, nb_off, corr, zero, src0, warm, lift_pass)
-    sys_ = pressure.with_lift(sys0, lift)
-    b, ref = pressure.compatible_rhs(sys_, pk, source, with_norm=True)
-    dp, it_k, res = solve(sys_, b, pressure.unknowns_of(sys_, warm[-1], pk), ref, pk, drop_worse_guess=True)
+    with jax.named_scope("lift"):
+        lift, seen, iters, cap, _, pk = _pass_loop(cfg, scheme, fr, nb_off, corr, zero, src0, warm, lift_pass)
+    with jax.named_scope("increment"):
+        sys_ = pressure.with_lift(sys0, lift)
+        b, ref = pressure.compatible_rhs(sys_, pk, source, with_norm=True)
+        dp, it_k, res = solve(sys_, b, pressure.unknowns_of(sys_, warm[-1], pk), ref, pk, drop_worse_guess=True)
     cap = cap | (it_k >= cfg.pressure.max_cg_iter)
     return PressureSolution(pressure.pressure_of(sys_, dp, pk), seen, iters + it_k, res, cap, dp, sys_.cut)
 

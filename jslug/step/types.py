@@ -47,6 +47,10 @@ class PressureSettings:
             each source ends the step (the 'bends' effect's ``mirror_turn``) and the interior
             source dt tr(grad v grad v) (:func:`jslug.step.stages.pressure_source`); False
             (default): D v = 0 on the start configuration.
+        coarse_refresh: the preconditioner's coarse part (its hats and coarse inverses) is
+            built every this many steps and on every neighbour rebuild; the steps between take
+            the last one with their own Jacobi diagonals, carried in ``State.coarse`` (1: built
+            every step, no cache).
     """
 
     max_cg_iter: int = 1000
@@ -59,6 +63,7 @@ class PressureSettings:
     scheme: str = "compatible"
     stabilization: float = 0.1
     end_of_step: bool = False
+    coarse_refresh: int = 1
 
 
 @dataclass(frozen=True)
@@ -188,6 +193,14 @@ class State(NamedTuple):
     hyb: Optional[HybridState] = None  # the parked buffer when the 'hybrid' effect is declared
     p_aux: Optional[jax.Array] = None  # (C, N) pressure after each of the step's first C PPE solves, Pa
     #                                    (C = pressure_corrections): the next step's warm starts
+    coarse: Optional["CoarseCache"] = None  # the preconditioner's coarse part (coarse_refresh > 1)
+
+
+class CoarseCache(NamedTuple):
+    """The PPE preconditioner's coarse part carried from the step that built it."""
+
+    age: jax.Array   # int32 steps since it was built (coarse_refresh: build at the next step)
+    part: object     # jslug.pressure.Coarse
 
 
 class StepInfo(NamedTuple):
