@@ -84,6 +84,11 @@ class Solver:
         extent across, plus 1 (bilinear hats on a grid), or 1 where that gives fewer than 3
         (a pipe at D/d of 12 or less); 'auto' keeps the grid to COARSE_NODES_MAX nodes by fewer
         nodes across (a long slug falls back to axial hats; :meth:`Scene.coarse_grid`).
+    coarse_refresh: the preconditioner's coarse part (its hats, coarse inverses and the compatible
+        increment's diagonal) is built every coarse_refresh steps (default 8) and on every move
+        of particles between buffer slots (the hybrid model); the steps between reuse it with
+        their own unknown rows and compact diagonal. It only steers CG, which stops at the same
+        tolerance; 1 builds it every step.
     pressure_corrections: extra PPE passes (surface depth, Laplacian defect); 0: plain scheme.
     projection_guard: an interior particle next to the free surface with a truncated support
         (lambda <= 0.75) and a wrong-signed projection self-coupling (D G)_ii becomes a
@@ -144,7 +149,7 @@ class Solver:
     max_cg_iter: int = 1000
     coarse_nodes: int | str = "auto"
     coarse_nodes_across: int | str = "auto"
-    coarse_refresh: int = 1
+    coarse_refresh: int = 8
     pressure_corrections: int = 2
     projection_guard: bool | str = "auto"
     scheme: str = "compatible"

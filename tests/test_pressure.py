@@ -516,3 +516,48 @@ def test_hat_range_leaves_out_a_trailing_film_and_nothing_else():
     thick = jnp.asarray(np.concatenate([slug, rng.uniform(8.3, 13.4, 100)]))
     lo2, _ = hat_range(thick, jnp.ones(8100, bool), HAT_TRIM)
     assert float(lo2) < 13.4
+
+
+@pytest.fixture(scope="module")
+def dam_pair():
+    """A small dam break (a / d = 12, adaptive dt), 48 steps from the same start with the
+    preconditioner's coarse part built every step and every 4 steps (``coarse_refresh``)."""
+    scene = jslug.scenes.dam_break(a=0.1, a_over_d=12, T_end=1.0, T_out=0.5)
+    cfg, prm, x, v, act = scene.build()
+    assert cfg.pressure.coarse_nodes > 1 and cfg.pressure.coarse_refresh == scene.solver.coarse_refresh
+    out = {}
+    for k in (1, 4):
+        init, step = step_mod.make_step(cfg.replace(coarse_refresh=k))
+
+        def run(x, v, act, prm, init=init, step=step):
+            def one(st, _):
+                st, info = step(st, prm)
+                return st, (info, -1 if st.coarse is None else st.coarse.age)
+            return jax.lax.scan(one, init(x, v, act, prm), None, length=48)
+        out[k] = jax.tree_util.tree_map(np.asarray, jax.jit(run)(x, v, act, prm))
+    return cfg, out
+
+
+def test_coarse_refresh_reuses_the_coarse_part_and_reaches_the_same_flow(dam_pair):
+    """With ``coarse_refresh = 4`` the coarse part is built on the first step and then every
+    4th step (its age runs 0, 1, 2, 3 between builds, across neighbour rebuilds, which do not
+    move particles between slots), and the flow is the one built every step to the solver's
+    tolerance: the stale coarse part only steers CG, which stops at the same relative residual."""
+    cfg, out = dam_pair
+    (s1, (i1, age1)), (s4, (i4, age4)) = out[1], out[4]
+    assert int(s1.status) == 0 and int(s4.status) == 0
+    assert np.all(age1 == -1)                                   # no cache: built every step
+    np.testing.assert_array_equal(age4, np.arange(48) % 4)
+    assert i4.rebuilt[age4 > 0].sum() >= 5                      # reused across neighbour rebuilds
+    # CG stops at 1e-8 of the residual's reference: positions and pressures agree to the
+    # solve's tolerance (measured 1.4e-10 d and 1.0e-9 of the largest pressure)
+    assert np.max(np.abs(s4.x - s1.x)) < 1e-7 * cfg.d, np.max(np.abs(s4.x - s1.x))
+    np.testing.assert_allclose(s4.p, s1.p, rtol=0, atol=1e-7 * np.max(np.abs(s1.p)))
+    # a stale coarse part costs few iterations (measured 4,550 against 4,555 over the 48 steps)
+    assert i4.cg_iters.sum() <= 1.15 * i1.cg_iters.sum(), (i4.cg_iters.sum(), i1.cg_iters.sum())
+
+
+@pytest.mark.parametrize("bad", [0, -1, 2.5, "8", True, 65])
+def test_coarse_refresh_refuses_a_bad_value(bad):
+    with pytest.raises(jslug.SceneError, match="coarse_refresh"):
+        jslug.scenes.dam_break(a=0.1, a_over_d=12, solver=jslug.Solver(coarse_refresh=bad)).build()

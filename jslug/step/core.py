@@ -216,8 +216,8 @@ def make_step(cfg: StepConfig, *, scheme=None, linear_solver=None, model=None):
             corr = stages.correction_terms(cfg, fr)
         warm = [b.p_aux[k] for k in range(cfg.pressure.pressure_corrections)] + [b.p_prev]
         cache = state.coarse
-        if cache is not None:   # the preconditioner's coarse part: anew after moves, else every K steps
-            refresh = rebuilt | b.force_rebuild | (cache.age + 1 >= cfg.pressure.coarse_refresh)
+        if cache is not None:   # the preconditioner's coarse part: every K steps, and anew when slots moved
+            refresh = b.force_rebuild | (cache.age + 1 >= cfg.pressure.coarse_refresh)
         with stage("solve"):
             sol, nl, solve_status, ctx, part = model.solve(                     # (5) and its correction passes
                 b.ctx, fr, prm, nl, s_ax, nb_off,
