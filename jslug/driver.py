@@ -27,7 +27,7 @@ from jax.extend import core as jax_core
 
 from . import diagnostics as diag_mod
 from .status import OVERFLOW, is_overflow
-from .step import StepConfig, default_model, make_step
+from .step import StepConfig, default_model, make_step, stages
 
 
 # ---------------------------------------------------------------- dt controllers
@@ -179,12 +179,28 @@ class Runner:
                 return jax.jit(jax.vmap(self.init))
             if kind == "diag":
                 return jax.jit(jax.vmap(diag_mod.make_diagnostics(self.cfg, arg)))
+            # the chunks are traced inside members_axis, under a named vmap axis, so a choice the
+            # members share (the preconditioner's refresh) stays a cond; the adaptive chunk is
+            # not the jitted self.adaptive(), whose trace must not carry the axis
             if kind == "fixed":  # masked: chunk(state, prm, n_take), n_take shared by the members
-                return jax.jit(jax.vmap(FixedDt().chunk(self.step, arg, masked=True), in_axes=(0, 0, None)))
+                return jax.jit(jax.vmap(_members(FixedDt().chunk(self.step, arg, masked=True)),
+                                        in_axes=(0, 0, None), axis_name=MEMBERS))
             if kind == "adaptive":
-                return jax.jit(jax.vmap(self.adaptive(), in_axes=(0, 0, None)))
+                return jax.jit(jax.vmap(_members(controller(self.cfg).chunk(self.step)), in_axes=(0, 0, None),
+                                        axis_name=MEMBERS))
             raise ValueError(f"unknown batched kind {kind!r}")
         return self._cached(("batched", kind, arg), make)
+
+
+MEMBERS = "members"  # the vmap axis name of a sweep's batched chunks
+
+
+def _members(fn):
+    """``fn`` traced inside :func:`jslug.step.stages.members_axis` (the sweep's vmap axis)."""
+    def traced(*args):
+        with stages.members_axis(MEMBERS):
+            return fn(*args)
+    return traced
 
 
 _RUNNERS: dict = {}

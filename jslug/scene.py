@@ -222,7 +222,7 @@ CAPACITY_FIELDS = NEIGHBOR_CAPACITIES + ("hybrid_capacity",)
 DEFAULT_EFFECTS = ("gravity", "friction", "free_surface", "shifting", "drive")
 
 #: ``coarse_nodes = "auto"``: the fewest and the most axial coarse-space nodes. Past about 512 the
-#: dense coarse inverse (two a step) and its products (one an iteration) cost more than they save.
+#: dense coarse inverse (two a build, every solver.coarse_refresh steps) and its products (one an iteration) cost more than they save.
 COARSE_NODES_MIN, COARSE_NODES_MAX = 16, 512
 #: ``coarse_nodes_across``: the most nodes across (an explicit value; 'auto' keeps to the same bound)
 COARSE_ACROSS_MAX = 32
@@ -676,7 +676,7 @@ class Scene:
         elif m_s * ca > COARSE_NODES_MAX:
             raise SceneError(f"solver.coarse_nodes_across = {ca} with {m_s} axial coarse nodes makes a grid of "
                              f"{m_s * ca} nodes, more than {COARSE_NODES_MAX} (its coarse matrix is dense and "
-                             f"inverted every step): set coarse_nodes_across = 'auto' or at most "
+                             f"inverted at every build): set coarse_nodes_across = 'auto' or at most "
                              f"{max(1, COARSE_NODES_MAX // m_s)}, or fewer solver.coarse_nodes")
         return m_s, int(ca)
 

@@ -151,7 +151,8 @@ def test_coarse_preconditioner_same_pressure(tank):
     # the scene default 'auto', resolved at build from the tank's extent, used by the fixture's step
     assert cfg.pressure.coarse_nodes == tank["scene"].coarse_node_count() >= 16
     c0 = cfg.replace(coarse_nodes=0)
-    _, step0 = step_mod.make_step(c0)
+    init0, step0 = step_mod.make_step(c0)
+    s0 = s0._replace(coarse=jax.jit(init0)(tank["x"], tank["v"], tank["act"], prm).coarse)  # c0's cache
     out0, info0 = jax.jit(step0)(s0, prm)
     assert int(out0.status) == 0
     assert int(info0.cg_iters) < c0.pressure.max_cg_iter and int(info.cg_iters) < cfg.pressure.max_cg_iter
@@ -376,7 +377,9 @@ def test_step_calls_no_lapack_kernel_and_the_coarse_inverse_is_exact(short_slug)
     assert "lapack" not in text.lower(), [ln.strip()[:120] for ln in text.splitlines() if "lapack" in ln.lower()][:3]
     # with 128 nodes the two preconditioners invert by halves (batched matrix products): the
     # vmapped step runs to the end (it hung with LAPACK) and completes for both members
-    _, step128 = step_mod.make_step(cfg.replace(coarse_nodes=128))
+    init128, step128 = step_mod.make_step(cfg.replace(coarse_nodes=128))
+    s128 = s0._replace(coarse=jax.jit(init128)(s0.x, s0.v, s0.active, prm).coarse)   # its own cache's shapes
+    batch = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), (s128, prm))
     out = jax.jit(jax.vmap(lambda s, p: step128(s, p)[0]))(*batch)
     assert np.all(np.asarray(out.status) == 0) and np.all(np.isfinite(np.asarray(out.x)))
     rng = np.random.default_rng(3)
@@ -532,7 +535,11 @@ def dam_pair():
         def run(x, v, act, prm, init=init, step=step):
             def one(st, _):
                 st, info = step(st, prm)
-                return st, (info, -1 if st.coarse is None else st.coarse.age)
+                if st.coarse is None:
+                    return st, (info, -1, 0.0)
+                # a fingerprint of the kept coarse inverse: equal while reused, new at a build
+                inv = st.coarse.part[0].inverses[0]
+                return st, (info, st.coarse.age, jnp.sum(inv * jnp.arange(1.0, inv.size + 1).reshape(inv.shape)))
             return jax.lax.scan(one, init(x, v, act, prm), None, length=48)
         out[k] = jax.tree_util.tree_map(np.asarray, jax.jit(run)(x, v, act, prm))
     return cfg, out
@@ -544,11 +551,13 @@ def test_coarse_refresh_reuses_the_coarse_part_and_reaches_the_same_flow(dam_pai
     move particles between slots), and the flow is the one built every step to the solver's
     tolerance: the stale coarse part only steers CG, which stops at the same relative residual."""
     cfg, out = dam_pair
-    (s1, (i1, age1)), (s4, (i4, age4)) = out[1], out[4]
+    (s1, (i1, age1, _)), (s4, (i4, age4, mark)) = out[1], out[4]
     assert int(s1.status) == 0 and int(s4.status) == 0
     assert np.all(age1 == -1)                                   # no cache: built every step
     np.testing.assert_array_equal(age4, np.arange(48) % 4)
     assert i4.rebuilt[age4 > 0].sum() >= 5                      # reused across neighbour rebuilds
+    same = mark[1:] == mark[:-1]
+    assert np.all(same[age4[1:] > 0]) and not np.any(same[age4[1:] == 0])   # kept, then built anew
     # CG stops at 1e-8 of the residual's reference: positions and pressures agree to the
     # solve's tolerance (measured 1.4e-10 d and 1.0e-9 of the largest pressure)
     assert np.max(np.abs(s4.x - s1.x)) < 1e-7 * cfg.d, np.max(np.abs(s4.x - s1.x))
@@ -561,3 +570,17 @@ def test_coarse_refresh_reuses_the_coarse_part_and_reaches_the_same_flow(dam_pai
 def test_coarse_refresh_refuses_a_bad_value(bad):
     with pytest.raises(jslug.SceneError, match="coarse_refresh"):
         jslug.scenes.dam_break(a=0.1, a_over_d=12, solver=jslug.Solver(coarse_refresh=bad)).build()
+
+
+def test_a_preconditioner_cache_of_another_scheme_is_refused(tank):
+    """A state whose cache was made by the paper scheme's init (no increment parts) cannot be
+    stepped by the compatible scheme: the error names the cache and the way out (traced only)."""
+    cfg, prm, s0 = tank["cfg"], tank["prm"], tank["s0"]
+    assert cfg.pressure.scheme == "paper" and s0.coarse is not None and s0.coarse.part[1] is None
+    _, step_c = step_mod.make_step(cfg.replace(scheme="compatible"))
+    with pytest.raises(ValueError, match="coarse_refresh = 1"):
+        jax.eval_shape(step_c, s0, prm)
+    assert cfg.pressure.coarse_nodes != 64
+    _, step_64 = step_mod.make_step(cfg.replace(coarse_nodes=64))   # another coarse space: refused too
+    with pytest.raises(ValueError, match="made for another scheme or coarse space"):
+        jax.eval_shape(step_64, s0, prm)

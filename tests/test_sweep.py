@@ -228,3 +228,28 @@ def test_a_farmed_out_slug_length_sweep_keeps_the_longest_members_slots():
             np.testing.assert_allclose(res.diagnostics[key], ref.diagnostics[key], rtol=1e-14, atol=0)
         else:
             np.testing.assert_array_equal(res.diagnostics[key], ref.diagnostics[key], err_msg=key)
+
+
+def test_a_choice_shared_by_the_members_stays_a_cond_under_vmap():
+    """Inside a sweep's vmap (``members_axis``), ``shared_across_members`` makes a per-member flag
+    the members' common one, so a ``lax.cond`` on it runs one branch (the preconditioner's
+    refresh); a batched flag alone turns the cond into a select, which runs both."""
+    import jax
+    import jax.numpy as jnp
+    from jslug.step import stages
+
+    def chunk(flag, x):
+        with stages.members_axis("m"):
+            pred = stages.shared_across_members(flag)
+        return jax.lax.cond(pred, lambda: x * 2.0, lambda: x + 1.0)
+
+    def plain(flag, x):
+        return jax.lax.cond(flag, lambda: x * 2.0, lambda: x + 1.0)
+
+    flags, x = jnp.array([False, True, False]), jnp.arange(3.0)
+    prims = lambda f: {e.primitive.name for e in jax.make_jaxpr(jax.vmap(f, axis_name="m"))(flags, x).jaxpr.eqns}
+    assert "cond" in prims(chunk) and "select_n" not in prims(chunk)
+    assert "cond" not in prims(plain)
+    np.testing.assert_array_equal(jax.vmap(chunk, axis_name="m")(flags, x), 2.0 * x)   # any member: all
+    np.testing.assert_array_equal(jax.vmap(chunk, axis_name="m")(~jnp.ones(3, bool), x), x + 1.0)
+    assert stages.shared_across_members(flags) is flags   # outside the context: unchanged

@@ -111,7 +111,7 @@ class HybridModel:
         nl = nl._replace(needed=nl.needed.max(full_needed), overflow=status & NEIGHBOR_OVERFLOW)
         return State(xa, vaa, p_known, act, surface, upstream, jnp.zeros((), x.dtype), z, nl, status,
                      jnp.full((3,), -1, jnp.int32), z, hs, warm_starts(cfg, p_known),
-                     coarse_cache(cfg, self.linear, n, x.dtype))
+                     coarse_cache(cfg, self.linear, n, x.dtype, self.scheme))
 
     @scoped("hybrid")
     def begin(self, state: State, prm) -> Begin:

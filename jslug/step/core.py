@@ -57,13 +57,16 @@ class Begin(NamedTuple):
     ctx: object                # the model's data for its later hooks (None: full model)
 
 
-def coarse_cache(cfg, linear_solver, n: int, dtype):
+def coarse_cache(cfg, linear_solver, n: int, dtype, scheme=None):
     """The preconditioner cache of a fresh state (built at its first step), or None where every
-    step builds its own (``cfg.pressure.coarse_refresh`` = 1, no coarse space, or a linear
-    solver part without one)."""
+    step builds its whole preconditioner (``cfg.pressure.coarse_refresh`` = 1, neither a coarse
+    space nor the compatible increment's diagonal to keep, or a linear-solver part without
+    :meth:`PCG.coarse_placeholder`). ``scheme``: the step's :class:`Scheme` (its name decides
+    whether the increment's parts are kept; default: the one ``cfg`` names)."""
     k = cfg.pressure.coarse_refresh
     make = getattr(linear_solver, "coarse_placeholder", None)
-    part = make(cfg, n, dtype) if (k > 1 and make is not None) else None
+    name = cfg.pressure.scheme if scheme is None else scheme.name
+    part = make(cfg, n, dtype, name) if (k > 1 and make is not None) else None
     if part is None or all(leaf is None for leaf in part):
         return None
     return CoarseCache(jnp.int32(k), part)
@@ -99,7 +102,7 @@ class FullModel:
         surface, upstream, p_known, _, _ = classify(cfg, pd, x, active, prm.P, nl=nl)
         return State(x, v, p_known, active, surface, upstream, jnp.zeros((), x.dtype), z, nl, nl.overflow,
                      jnp.full((3,), -1, jnp.int32), z, None, warm_starts(cfg, p_known),
-                     coarse_cache(cfg, self.linear, x.shape[0], x.dtype))
+                     coarse_cache(cfg, self.linear, x.shape[0], x.dtype, self.scheme))
 
     def begin(self, state: State, prm) -> Begin:
         return Begin(state.x, state.v, state.p, state.active, state.p_aux, jnp.array(False), jnp.int32(0), None)
@@ -217,14 +220,16 @@ def make_step(cfg: StepConfig, *, scheme=None, linear_solver=None, model=None):
         warm = [b.p_aux[k] for k in range(cfg.pressure.pressure_corrections)] + [b.p_prev]
         cache = state.coarse
         if cache is not None:   # the preconditioner's coarse part: every K steps, and anew when slots moved
-            refresh = b.force_rebuild | (cache.age + 1 >= cfg.pressure.coarse_refresh)
+            refresh = stages.shared_across_members(b.force_rebuild | (cache.age + 1 >= cfg.pressure.coarse_refresh))
         with stage("solve"):
-            sol, nl, solve_status, ctx, part = model.solve(                     # (5) and its correction passes
-                b.ctx, fr, prm, nl, s_ax, nb_off,
-                lambda solver: scheme.passes(cfg, scheme, fr, source, nb_off, corr, warm, solver, prm),
-                None if cache is None else (cache.part, refresh))
+            # the cache only where the state has one: a model written to the earlier hooks
+            # (solve without ``coarse``, four results) runs unchanged without it
+            out = model.solve(b.ctx, fr, prm, nl, s_ax, nb_off,                 # (5) and its correction passes
+                              lambda solver: scheme.passes(cfg, scheme, fr, source, nb_off, corr, warm, solver, prm),
+                              **({} if cache is None else {"coarse": (cache.part, refresh)}))
+            sol, nl, solve_status, ctx = out[:4]
         if cache is not None:
-            cache = CoarseCache(jnp.where(refresh, 0, cache.age + 1).astype(jnp.int32), part)
+            cache = CoarseCache(jnp.where(refresh, 0, cache.age + 1).astype(jnp.int32), out[4])
         with stage("correct"):
             x_new, v_new = stages.correct(cfg, scheme, fr, v_star, sol, nb_off, prm)   # (6)-(8)
         rec = {"shift_limited": jnp.int32(0), "monitor_p": jnp.zeros((0,), b.x.dtype),

@@ -8,6 +8,7 @@ step is built, so another scheme or preconditioner plugs in without a branch her
 """
 from __future__ import annotations
 
+import contextlib
 from typing import Callable, NamedTuple
 
 import jax
@@ -45,6 +46,29 @@ class Scheme(NamedTuple):
     poisson: Callable
     pressure_gradient: Callable
     passes: Callable
+
+
+_MEMBERS_AXIS: list = []   # the vmap axis name of a sweep's members while its step is traced
+
+
+@contextlib.contextmanager
+def members_axis(name: str):
+    """While tracing inside, the step runs under ``jax.vmap(..., axis_name=name)`` (a sweep):
+    :func:`shared_across_members` then makes a step's choices the members' common one."""
+    _MEMBERS_AXIS.append(name)
+    try:
+        yield
+    finally:
+        _MEMBERS_AXIS.pop()
+
+
+def shared_across_members(flag):
+    """``flag`` (bool), or inside :func:`members_axis` true for every member where it is true for
+    any: an unbatched predicate, so that a ``lax.cond`` on it runs one branch (a batched one
+    is a select, which runs both)."""
+    if not _MEMBERS_AXIS:
+        return flag
+    return jax.lax.pmax(flag.astype(jnp.int32), _MEMBERS_AXIS[-1]) > 0
 
 
 class PCG:
@@ -90,7 +114,16 @@ class PCG:
             if coarse is None:
                 part = build()
             else:
-                part = jax.lax.cond(coarse[1], build, lambda: coarse[0])
+                kept = coarse[0]
+                want = jax.eval_shape(lambda: self.coarse_placeholder(cfg, unknown.shape[0], minv_c.dtype,
+                                                                      "compatible" if compatible else "paper"))
+                if _shapes(kept) != _shapes(want):
+                    raise ValueError(
+                        "the state's preconditioner cache (State.coarse) was made for another scheme or coarse "
+                        f"space than this step's ({'compatible' if compatible else 'paper'} scheme, "
+                        f"coarse_nodes = {pcfg.coarse_nodes} x {pcfg.coarse_across}): make the state with this "
+                        "step's init, or set solver.coarse_refresh = 1")
+                part = jax.lax.cond(coarse[1], build, lambda: kept)
             crs, dg = part
             minv = pressure.jacobi_of(dg, unknown) if increment else minv_c
             cut = None if coarse is None else unknown
@@ -101,11 +134,11 @@ class PCG:
                 pc = (pc_c, pressure.two_level(minv, crs, 1, cut) if with_coarse else pressure.jacobi_only(minv))
         return (sys0, parts, pc) if coarse is None else ((sys0, parts, pc), part)
 
-    def coarse_placeholder(self, cfg, n: int, dtype):
+    def coarse_placeholder(self, cfg, n: int, dtype, scheme: str | None = None):
         """The part :meth:`system` returns for ``n`` rows, as zeros (a state's cache before its
-        first step builds it)."""
+        first step builds it); ``scheme``: the name of the step's scheme (default ``cfg``'s)."""
         pcfg = cfg.pressure
-        increment = pcfg.scheme == "compatible" and self.matched
+        increment = (pcfg.scheme if scheme is None else scheme) == "compatible" and self.matched
         crs = (pressure.coarse_placeholder(n, pcfg.coarse_nodes, pcfg.coarse_across, increment, dtype)
                if pcfg.coarse_nodes > 1 else None)
         return crs, (jnp.zeros((n,), dtype) if increment else None)
@@ -121,6 +154,12 @@ class PCG:
             return pressure.solve(system_, b, x0, prm.cg_tol, cfg.pressure.max_cg_iter, precond=pick(pc, system_),
                                   rhs_norm=rhs_norm, drop_worse_guess=drop_worse_guess)
         return sys0, parts, solve
+
+
+def _shapes(tree):
+    """(structure, the leaves' shapes and dtypes) of a pytree."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    return treedef, [(tuple(a.shape), str(a.dtype)) for a in leaves]
 
 
 def pick(pc, system):

@@ -47,10 +47,13 @@ class PressureSettings:
             each source ends the step (the 'bends' effect's ``mirror_turn``) and the interior
             source dt tr(grad v grad v) (:func:`jslug.step.stages.pressure_source`); False
             (default): D v = 0 on the start configuration.
-        coarse_refresh: the preconditioner's coarse part (its hats and coarse inverses) is
-            built every this many steps and on every neighbour rebuild; the steps between take
-            the last one with their own Jacobi diagonals, carried in ``State.coarse`` (1: built
-            every step, no cache).
+        coarse_refresh: the preconditioner's coarse part (its hats, coarse inverses and the
+            compatible increment's diagonal) is built every this many steps and whenever the
+            hybrid model moves particles between buffer slots; the steps between take the last
+            one, carried in ``State.coarse``, cut to their own unknown rows, with their own
+            compact diagonal (1, this dataclass's default: built every step, no cache; a
+            scene's ``solver.coarse_refresh`` defaults to 8). A sweep's members refresh together
+            (:func:`jslug.step.stages.shared_across_members`), so the choice stays a cond there.
     """
 
     max_cg_iter: int = 1000
