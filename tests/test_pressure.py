@@ -151,8 +151,8 @@ def test_coarse_preconditioner_same_pressure(tank):
     # the scene default 'auto', resolved at build from the tank's extent, used by the fixture's step
     assert cfg.pressure.coarse_nodes == tank["scene"].coarse_node_count() >= 16
     c0 = cfg.replace(coarse_nodes=0)
-    init0, step0 = step_mod.make_step(c0)
-    s0 = s0._replace(coarse=jax.jit(init0)(tank["x"], tank["v"], tank["act"], prm).coarse)  # c0's cache
+    _, step0 = step_mod.make_step(c0)
+    s0 = s0._replace(coarse=None)   # Jacobi alone (the paper's scheme): nothing to keep between steps
     out0, info0 = jax.jit(step0)(s0, prm)
     assert int(out0.status) == 0
     assert int(info0.cg_iters) < c0.pressure.max_cg_iter and int(info.cg_iters) < cfg.pressure.max_cg_iter
