@@ -85,9 +85,14 @@ def variants(base):
         yield across, base.replace(solver=dataclasses.replace(base.solver, coarse_nodes_across=across))
 
 
-def measure(base, repeats):
+def round_robin(scenes, repeats):
+    """Each scene of ``{key: scene}`` compiled as a STEPS-step chunk from its start (run once:
+    compile_s; it also moves the particles off their lattice), then ``repeats`` round-robin
+    chunks of all from that state, so a drift of the machine's speed hits every variant alike.
+    Returns {key: dict(times, cg (mean CG it/step a chunk), x (the last chunk's positions),
+    compile_s, grid, particles)}."""
     runs = {}
-    for key, sc in variants(base):
+    for key, sc in scenes.items():
         cfg, prm, x, v, act = sc.build()
         init, step = make_step(cfg)
         st = jax.jit(init)(x, v, act, prm)
@@ -98,14 +103,20 @@ def measure(base, repeats):
         runs[key] = dict(chunk=chunk, st=st, prm=prm, times=[], cg=[], compile_s=time.perf_counter() - t0,
                          grid=(cfg.pressure.coarse_nodes, cfg.pressure.coarse_across),
                          particles=int(np.sum(np.asarray(act))))
-    for _ in range(repeats):  # round-robin: a drift of the machine's speed hits both alike
+    for _ in range(repeats):
         for r in runs.values():
             t0 = time.perf_counter()
             out, info = r["chunk"](r["st"], r["prm"])
             jax.block_until_ready(out)
             r["times"].append(time.perf_counter() - t0)
             r["cg"].append(float(np.mean(np.asarray(info.cg_iters))))
+            r["x"] = np.asarray(out.x)
             assert int(out.status) == 0, describe_fault(out.fault)
+    return runs
+
+
+def measure(base, repeats):
+    runs = round_robin(dict(variants(base)), repeats)
     ax, gr = runs[1], runs["auto"]
     return dict(particles=ax["particles"], grid_axial=list(ax["grid"]), grid_auto=list(gr["grid"]),
                 cg_axial=statistics.mean(ax["cg"]), cg_auto=statistics.mean(gr["cg"]),

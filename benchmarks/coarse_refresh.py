@@ -27,53 +27,32 @@ import json
 import platform
 import statistics
 import sys
-import time
 from pathlib import Path
 
 import jax
 import numpy as np
 
-from jslug.step import describe_fault, make_step
+HERE = Path(__file__).parent
+sys.path.insert(0, str(HERE))
+from coarse_grid import STEPS, round_robin  # noqa: E402 (benchmarks/coarse_grid.py)
+from coarse_grid import cases as grid_cases  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
-HERE = Path(__file__).parent
 OUT = HERE / "results"
-STEPS = 20
 CASES = ("step-cost slug, 10k", "Sec. 3.2 slug, d = 5 mm, full", "Sec. 3.2 slug, d = 5 mm, hybrid",
          "dam break, a/d = 40", "free-surface patch, 5k")
 
 
 def cases():
-    sys.path.insert(0, str(HERE))
-    from coarse_grid import cases as grid_cases  # benchmarks/coarse_grid.py
     for name, sc in grid_cases():
         if name in CASES:
             yield name, sc
 
 
 def measure(base, refresh, repeats):
-    runs = {}
-    for k in refresh:
-        sc = base.replace(solver=dataclasses.replace(base.solver, coarse_refresh=k))
-        cfg, prm, x, v, act = sc.build()
-        init, step = make_step(cfg)
-        st = jax.jit(init)(x, v, act, prm)
-        chunk = jax.jit(lambda s, p, step=step: jax.lax.scan(lambda c, _: step(c, p), s, None, length=STEPS))
-        t0 = time.perf_counter()
-        st, _ = chunk(st, prm)
-        jax.block_until_ready(st)
-        runs[k] = dict(chunk=chunk, st=st, prm=prm, times=[], cg=[], compile_s=time.perf_counter() - t0,
-                       particles=int(np.sum(np.asarray(act))), grid=(cfg.pressure.coarse_nodes, cfg.pressure.coarse_across))
-    for _ in range(repeats):  # round-robin: a drift of the machine's speed hits every variant alike
-        for r in runs.values():
-            t0 = time.perf_counter()
-            out, info = r["chunk"](r["st"], r["prm"])
-            jax.block_until_ready(out)
-            r["times"].append(time.perf_counter() - t0)
-            r["cg"].append(float(np.mean(np.asarray(info.cg_iters))))
-            r["x"] = np.asarray(out.x)
-            assert int(out.status) == 0, describe_fault(out.fault)
+    runs = round_robin({k: base.replace(solver=dataclasses.replace(base.solver, coarse_refresh=k)) for k in refresh},
+                       repeats)
     ref = runs[refresh[0]]
     return dict(particles=ref["particles"], grid=list(ref["grid"]),
                 variants=[dict(refresh=k, cg=statistics.mean(r["cg"]), ms=1e3 * statistics.median(r["times"]) / STEPS,

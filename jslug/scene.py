@@ -222,7 +222,8 @@ CAPACITY_FIELDS = NEIGHBOR_CAPACITIES + ("hybrid_capacity",)
 DEFAULT_EFFECTS = ("gravity", "friction", "free_surface", "shifting", "drive")
 
 #: ``coarse_nodes = "auto"``: the fewest and the most axial coarse-space nodes. Past about 512 the
-#: dense coarse inverse (two a build, every solver.coarse_refresh steps) and its products (one an iteration) cost more than they save.
+#: dense coarse inverses (two a build, every solver.coarse_refresh steps) and their products (one an
+#: iteration) cost more than they save.
 COARSE_NODES_MIN, COARSE_NODES_MAX = 16, 512
 #: ``coarse_nodes_across``: the most nodes across (an explicit value; 'auto' keeps to the same bound)
 COARSE_ACROSS_MAX = 32

@@ -559,11 +559,12 @@ def test_coarse_refresh_reuses_the_coarse_part_and_reaches_the_same_flow(dam_pai
     same = mark[1:] == mark[:-1]
     assert np.all(same[age4[1:] > 0]) and not np.any(same[age4[1:] == 0])   # kept, then built anew
     # CG stops at 1e-8 of the residual's reference: positions and pressures agree to the
-    # solve's tolerance (measured 1.4e-10 d and 1.0e-9 of the largest pressure)
-    assert np.max(np.abs(s4.x - s1.x)) < 1e-7 * cfg.d, np.max(np.abs(s4.x - s1.x))
-    np.testing.assert_allclose(s4.p, s1.p, rtol=0, atol=1e-7 * np.max(np.abs(s1.p)))
-    # a stale coarse part costs few iterations (measured 4,550 against 4,555 over the 48 steps)
-    assert i4.cg_iters.sum() <= 1.15 * i1.cg_iters.sum(), (i4.cg_iters.sum(), i1.cg_iters.sum())
+    # solve's tolerance (measured 1.4e-10 d and 1.0e-9 of the largest pressure; asserted 3x)
+    assert np.max(np.abs(s4.x - s1.x)) < 4.5e-10 * cfg.d, np.max(np.abs(s4.x - s1.x)) / cfg.d
+    np.testing.assert_allclose(s4.p, s1.p, rtol=0, atol=3e-9 * np.max(np.abs(s1.p)))
+    # a stale coarse part costs no more iterations (measured 4,550 against 4,555 over the 48
+    # steps; asserted: at most 0.3 % more)
+    assert i4.cg_iters.sum() <= 1.003 * i1.cg_iters.sum(), (i4.cg_iters.sum(), i1.cg_iters.sum())
 
 
 @pytest.mark.parametrize("bad", [0, -1, 2.5, "8", True, 65])

@@ -218,18 +218,10 @@ def make_step(cfg: StepConfig, *, scheme=None, linear_solver=None, model=None):
             s_ax = cfg.conduit.axial(b.x)
             corr = stages.correction_terms(cfg, fr)
         warm = [b.p_aux[k] for k in range(cfg.pressure.pressure_corrections)] + [b.p_prev]
-        cache = state.coarse
-        if cache is not None:   # the preconditioner's coarse part: every K steps, and anew when slots moved
-            refresh = stages.shared_across_members(b.force_rebuild | (cache.age + 1 >= cfg.pressure.coarse_refresh))
-        with stage("solve"):
-            # the cache only where the state has one: a model written to the earlier hooks
-            # (solve without ``coarse``, four results) runs unchanged without it
-            out = model.solve(b.ctx, fr, prm, nl, s_ax, nb_off,                 # (5) and its correction passes
-                              lambda solver: scheme.passes(cfg, scheme, fr, source, nb_off, corr, warm, solver, prm),
-                              **({} if cache is None else {"coarse": (cache.part, refresh)}))
-            sol, nl, solve_status, ctx = out[:4]
-        if cache is not None:
-            cache = CoarseCache(jnp.where(refresh, 0, cache.age + 1).astype(jnp.int32), out[4])
+        with stage("solve"):                                               # (5) and its correction passes
+            sol, nl, solve_status, ctx, cache = solve_stage(
+                cfg, model, state.coarse, b, fr, prm, nl, s_ax, nb_off,
+                lambda solver: scheme.passes(cfg, scheme, fr, source, nb_off, corr, warm, solver, prm))
         with stage("correct"):
             x_new, v_new = stages.correct(cfg, scheme, fr, v_star, sol, nb_off, prm)   # (6)-(8)
         rec = {"shift_limited": jnp.int32(0), "monitor_p": jnp.zeros((0,), b.x.dtype),
@@ -258,6 +250,20 @@ def make_step(cfg: StepConfig, *, scheme=None, linear_solver=None, model=None):
                              rec["monitor_p"], rec["inner_u"])
 
     return model.init, step
+
+
+def solve_stage(cfg, model, cache, b: Begin, fr, prm, nl, s_ax, nb_off, passes):
+    """The model's PPE passes with the state's preconditioner cache ``cache`` (None: none):
+    (PressureSolution, neighbour list, status bits, ctx, the next cache). The coarse part is
+    built anew every ``coarse_refresh`` steps and when slots moved (``b.force_rebuild``), for
+    all of a sweep's members at once; a model written to the earlier hooks (``solve`` without
+    ``coarse``, four results) is called as before where the state has no cache."""
+    if cache is None:
+        sol, nl, status, ctx = model.solve(b.ctx, fr, prm, nl, s_ax, nb_off, passes)[:4]
+        return sol, nl, status, ctx, None
+    refresh = stages.shared_across_members(b.force_rebuild | (cache.age + 1 >= cfg.pressure.coarse_refresh))
+    sol, nl, status, ctx, part = model.solve(b.ctx, fr, prm, nl, s_ax, nb_off, passes, coarse=(cache.part, refresh))
+    return sol, nl, status, ctx, CoarseCache(jnp.where(refresh, 0, cache.age + 1).astype(jnp.int32), part)
 
 
 def default_model(cfg: StepConfig, scheme=None, linear_solver=None):

@@ -203,7 +203,7 @@ class CoarseCache(NamedTuple):
     """The PPE preconditioner's coarse part carried from the step that built it."""
 
     age: jax.Array   # int32 steps since it was built (coarse_refresh: build at the next step)
-    part: object     # jslug.pressure.Coarse
+    part: object     # (jslug.pressure.Coarse or None, the increment's diagonal (N,) or None)
 
 
 class StepInfo(NamedTuple):
